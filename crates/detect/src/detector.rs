@@ -1,0 +1,837 @@
+use msgs::{PadObservation, PixelFormat, PointPx};
+use opencv::calib3d;
+use opencv::core::{self, DMatch, KeyPoint, Mat, Point2f, Ptr, Rect, Vector};
+use opencv::features2d::{self, BFMatcher, Feature2D};
+use opencv::imgproc;
+use opencv::prelude::*;
+use serde::{Deserialize, Serialize};
+
+use crate::error::{CvContext, DetectError};
+use crate::frame::Frame;
+use crate::geometry::{Degenerate, Homography, SanityLimits, pad_geometry};
+use crate::template::PadTemplate;
+
+/// Which OpenCV feature detector and descriptor to use.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum DetectorKind {
+    /// Float descriptors, matched with L1 as in the paper. The most accurate; the default.
+    Sift,
+    /// Binary descriptors (Hamming). Fast, less precise at small scales.
+    Orb,
+    /// Binary descriptors (Hamming).
+    Brisk,
+    /// Binary descriptors (Hamming), nonlinear scale space.
+    Akaze,
+}
+
+impl DetectorKind {
+    pub const ALL: [DetectorKind; 4] = [Self::Sift, Self::Orb, Self::Brisk, Self::Akaze];
+
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Sift => "sift",
+            Self::Orb => "orb",
+            Self::Brisk => "brisk",
+            Self::Akaze => "akaze",
+        }
+    }
+
+    /// The distance the paper uses for this descriptor.
+    fn norm(self) -> i32 {
+        match self {
+            Self::Sift => core::NORM_L1,
+            Self::Orb | Self::Brisk | Self::Akaze => core::NORM_HAMMING,
+        }
+    }
+}
+
+impl DetectorKind {
+    /// What to add to this detector's keypoint coordinates to put them in OpenCV's pixel-centre
+    /// convention. SIFT doubles the image with a linear resize, which samples the source at
+    /// i/2 − ¼, and then halves the coordinates as if it sampled at i/2: every SIFT keypoint
+    /// sits ¼ px right of and below where it was found (OpenCV before 4.8, and later ones
+    /// unless `enable_precise_upscale` is set). Measured on synthetic scenes: a mean centre
+    /// bias of (+0.28, +0.26) px without this, (0.0, 0.0) ± noise with it.
+    fn keypoint_offset_px(self) -> f32 {
+        match self {
+            Self::Sift => -0.25,
+            Self::Orb | Self::Brisk | Self::Akaze => 0.0,
+        }
+    }
+}
+
+impl std::str::FromStr for DetectorKind {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        Self::ALL
+            .into_iter()
+            .find(|k| k.name().eq_ignore_ascii_case(s))
+            .ok_or_else(|| format!("unknown detector {s:?}; expected sift, orb, brisk or akaze"))
+    }
+}
+
+/// SIFT parameters (OpenCV's names and defaults).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct SiftParams {
+    /// Keep the best N features per frame; 0 keeps all.
+    pub max_features: i32,
+    pub octave_layers: i32,
+    pub contrast_threshold: f64,
+    pub edge_threshold: f64,
+    pub sigma: f64,
+}
+impl Default for SiftParams {
+    fn default() -> Self {
+        Self {
+            max_features: 0,
+            octave_layers: 3,
+            contrast_threshold: 0.04,
+            edge_threshold: 10.0,
+            sigma: 1.6,
+        }
+    }
+}
+
+/// ORB parameters.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct OrbParams {
+    pub max_features: i32,
+    pub scale_factor: f32,
+    pub levels: i32,
+    pub fast_threshold: i32,
+}
+impl Default for OrbParams {
+    fn default() -> Self {
+        Self {
+            max_features: 1000,
+            scale_factor: 1.2,
+            levels: 8,
+            fast_threshold: 20,
+        }
+    }
+}
+
+/// BRISK parameters.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct BriskParams {
+    pub threshold: i32,
+    pub octaves: i32,
+    pub pattern_scale: f32,
+}
+impl Default for BriskParams {
+    fn default() -> Self {
+        Self {
+            threshold: 30,
+            octaves: 3,
+            pattern_scale: 1.0,
+        }
+    }
+}
+
+/// AKAZE parameters.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct AkazeParams {
+    pub threshold: f32,
+    pub octaves: i32,
+    pub octave_layers: i32,
+}
+impl Default for AkazeParams {
+    fn default() -> Self {
+        Self {
+            threshold: 0.001,
+            octaves: 4,
+            octave_layers: 4,
+        }
+    }
+}
+
+/// Searching only a window around where the tracker expects the pad.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct RoiConfig {
+    pub enabled: bool,
+    /// Half the window's side, in multiples of the pad's expected size (0.71 just holds a pad
+    /// at 45°; the rest is room for motion between frames).
+    pub half_window_pad_sizes: f64,
+    /// The window is never smaller than this, px.
+    pub min_window_px: u32,
+    /// Search the full frame when the window misses.
+    pub fallback_full_frame: bool,
+}
+impl Default for RoiConfig {
+    fn default() -> Self {
+        Self {
+            enabled: true,
+            half_window_pad_sizes: 1.1,
+            min_window_px: 96,
+            fallback_full_frame: true,
+        }
+    }
+}
+
+/// Everything the detector can be told, as it appears under `[detector]` in a config file.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct DetectorConfig {
+    pub kind: DetectorKind,
+    /// The template is resized so its longer side is this many pixels before features are
+    /// taken from it: larger finds the pad closer up, smaller matches faster.
+    pub template_px: u32,
+    /// Lowe's ratio test: best match distance below `ratio` × second best.
+    pub ratio: f64,
+    /// RANSAC inlier threshold, px.
+    pub ransac_reproj_px: f64,
+    pub ransac_max_iters: i32,
+    pub ransac_confidence: f64,
+    /// The pad's rotational symmetry for θ, degrees (90 for a square pad).
+    pub symmetry_deg: f64,
+    pub sanity: SanityLimits,
+    /// Appearance check: the frame, rectified through H, must correlate with the template's
+    /// inner part at least this much (normalised cross-correlation, -1..1; 0 turns it off).
+    /// Catches what geometry cannot: a mirrored print, a homography fitted to look-alike
+    /// features.
+    pub min_correlation: f64,
+    pub roi: RoiConfig,
+    pub sift: SiftParams,
+    pub orb: OrbParams,
+    pub brisk: BriskParams,
+    pub akaze: AkazeParams,
+}
+
+impl Default for DetectorConfig {
+    fn default() -> Self {
+        Self {
+            kind: DetectorKind::Sift,
+            template_px: 320,
+            ratio: 0.8,
+            ransac_reproj_px: 2.0,
+            ransac_max_iters: 2000,
+            ransac_confidence: 0.995,
+            symmetry_deg: 90.0,
+            sanity: SanityLimits::default(),
+            min_correlation: 0.5,
+            roi: RoiConfig::default(),
+            sift: SiftParams::default(),
+            orb: OrbParams::default(),
+            brisk: BriskParams::default(),
+            akaze: AkazeParams::default(),
+        }
+    }
+}
+
+impl DetectorConfig {
+    /// Checks ranges that OpenCV would otherwise reject with an obscure message (or accept and
+    /// misbehave).
+    pub fn validate(&self) -> Result<(), DetectError> {
+        let bad = |what: &str| Err(DetectError::Config(what.to_string()));
+        if !(32..=4096).contains(&self.template_px) {
+            return bad("template_px must be within 32..=4096");
+        }
+        if !(self.ratio > 0.0 && self.ratio <= 1.0) {
+            return bad("ratio must be in (0, 1]");
+        }
+        if !(self.ransac_reproj_px > 0.0 && self.ransac_reproj_px.is_finite()) {
+            return bad("ransac_reproj_px must be positive");
+        }
+        if self.ransac_max_iters < 1 {
+            return bad("ransac_max_iters must be at least 1");
+        }
+        if !(self.ransac_confidence > 0.0 && self.ransac_confidence < 1.0) {
+            return bad("ransac_confidence must be in (0, 1)");
+        }
+        if !(self.symmetry_deg > 0.0 && self.symmetry_deg <= 360.0) {
+            return bad("symmetry_deg must be in (0, 360]");
+        }
+        if !(-1.0..=1.0).contains(&self.min_correlation) {
+            return bad("min_correlation must be within -1..=1");
+        }
+        if self.sanity.min_inliers < 4 {
+            return bad("sanity.min_inliers must be at least 4 (a homography needs 4 points)");
+        }
+        if !(self.roi.half_window_pad_sizes >= 0.5 && self.roi.half_window_pad_sizes.is_finite()) {
+            return bad("roi.half_window_pad_sizes must be at least 0.5");
+        }
+        Ok(())
+    }
+
+    fn feature2d(&self) -> Result<Ptr<Feature2D>, DetectError> {
+        let ctx = "creating the feature detector";
+        Ok(match self.kind {
+            DetectorKind::Sift => {
+                let p = self.sift;
+                features2d::SIFT::create(
+                    p.max_features,
+                    p.octave_layers,
+                    p.contrast_threshold,
+                    p.edge_threshold,
+                    p.sigma,
+                )
+                .cv(ctx)?
+                .into()
+            }
+            DetectorKind::Orb => {
+                let p = self.orb;
+                features2d::ORB::create(
+                    p.max_features,
+                    p.scale_factor,
+                    p.levels,
+                    31,
+                    0,
+                    2,
+                    features2d::ORB_ScoreType::HARRIS_SCORE,
+                    31,
+                    p.fast_threshold,
+                )
+                .cv(ctx)?
+                .into()
+            }
+            DetectorKind::Brisk => {
+                let p = self.brisk;
+                features2d::BRISK::create(p.threshold, p.octaves, p.pattern_scale)
+                    .cv(ctx)?
+                    .into()
+            }
+            DetectorKind::Akaze => {
+                let p = self.akaze;
+                features2d::AKAZE::create(
+                    features2d::AKAZE_DescriptorType::DESCRIPTOR_MLDB,
+                    0,
+                    3,
+                    p.threshold,
+                    p.octaves,
+                    p.octave_layers,
+                    features2d::KAZE_DiffusivityType::DIFF_PM_G2,
+                )
+                .cv(ctx)?
+                .into()
+            }
+        })
+    }
+}
+
+/// A window of the frame, px.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub struct Region {
+    pub x: u32,
+    pub y: u32,
+    pub width: u32,
+    pub height: u32,
+}
+
+impl Region {
+    fn full(frame: &Frame<'_>) -> Self {
+        Self {
+            x: 0,
+            y: 0,
+            width: frame.width_px(),
+            height: frame.height_px(),
+        }
+    }
+    fn area(&self) -> u64 {
+        self.width as u64 * self.height as u64
+    }
+}
+
+/// Where the tracker expects the pad: centre and size, px.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct RoiHint {
+    pub centre_px: PointPx,
+    pub size_px: f64,
+}
+
+/// Why a frame gave no pad.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "reason", rename_all = "snake_case")]
+pub enum Miss {
+    /// The frame (or window) has too few features to match: blank, dark, blurred.
+    NoFeatures { keypoints: u32 },
+    /// Too few matches passed the ratio test.
+    TooFewMatches { matches: u32, required: u32 },
+    /// RANSAC found no homography.
+    NoHomography { matches: u32 },
+    /// RANSAC's homography failed a plausibility test.
+    Degenerate(Degenerate),
+    /// The geometry is plausible but the frame there does not look like the pad.
+    Appearance { correlation: f64, required: f64 },
+}
+
+impl Miss {
+    /// A short stable name, for tables and JSON.
+    pub fn code(&self) -> &'static str {
+        match self {
+            Miss::NoFeatures { .. } => "no_features",
+            Miss::TooFewMatches { .. } => "too_few_matches",
+            Miss::NoHomography { .. } => "no_homography",
+            Miss::Appearance { .. } => "appearance",
+            Miss::Degenerate(d) => match d {
+                Degenerate::NonFinite => "degenerate_non_finite",
+                Degenerate::Mirrored => "degenerate_mirrored",
+                Degenerate::NonConvex => "degenerate_non_convex",
+                Degenerate::TooSmall { .. } => "degenerate_too_small",
+                Degenerate::TooLarge { .. } => "degenerate_too_large",
+                Degenerate::SideRatio { .. } => "degenerate_side_ratio",
+                Degenerate::TooFewInliers { .. } => "too_few_inliers",
+                Degenerate::OutOfFrame => "out_of_frame",
+            },
+        }
+    }
+}
+
+impl std::fmt::Display for Miss {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            Miss::NoFeatures { keypoints } => write!(f, "no features ({keypoints} keypoints)"),
+            Miss::TooFewMatches { matches, required } => {
+                write!(f, "too few matches ({matches}, {required} required)")
+            }
+            Miss::NoHomography { matches } => write!(f, "no homography from {matches} matches"),
+            Miss::Degenerate(d) => write!(f, "degenerate homography: {d}"),
+            Miss::Appearance {
+                correlation,
+                required,
+            } => write!(
+                f,
+                "does not look like the pad (correlation {correlation:.2}, {required:.2} required)"
+            ),
+        }
+    }
+}
+
+/// The result of one frame: the pad or why not, and what was searched.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Detection {
+    pub outcome: Result<PadObservation, Miss>,
+    /// The region of the last search (the full frame after a fallback).
+    pub region: Region,
+    /// A window search was tried first.
+    pub used_roi: bool,
+    /// The window missed and the full frame was searched.
+    pub fell_back: bool,
+    /// Keypoints in the last searched region.
+    pub keypoints: u32,
+    /// Matches that passed the ratio test in the last searched region.
+    pub matches: u32,
+    /// The homography behind a found pad (template px → frame px).
+    pub homography: Option<Homography>,
+    /// The appearance check's correlation, when it ran.
+    pub correlation: Option<f64>,
+}
+
+/// Finds one known pad in frames. Holds OpenCV objects and scratch buffers reused frame to
+/// frame, so it is `Send` but used from one thread at a time.
+pub struct Detector {
+    config: DetectorConfig,
+    features: Ptr<Feature2D>,
+    matcher: Ptr<BFMatcher>,
+    template_keypoints: Vector<KeyPoint>,
+    template_descriptors: Mat,
+    template_w_px: f64,
+    template_h_px: f64,
+    side_m: f64,
+    /// The template's inner part, small, for the appearance check.
+    thumbnail: Mat,
+    /// Thumbnail pixel → template pixel.
+    thumbnail_to_template: Homography,
+    patch: Mat,
+    correlation: Mat,
+    gray: Mat,
+    keypoints: Vector<KeyPoint>,
+    descriptors: Mat,
+    knn: Vector<Vector<DMatch>>,
+    src: Vector<Point2f>,
+    dst: Vector<Point2f>,
+    inlier_mask: Mat,
+}
+
+impl std::fmt::Debug for Detector {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Detector")
+            .field("config", &self.config)
+            .field("template_keypoints", &self.template_keypoints.len())
+            .field("template_px", &(self.template_w_px, self.template_h_px))
+            .finish()
+    }
+}
+
+impl Detector {
+    /// Prepares the template's features once.
+    pub fn new(template: &PadTemplate, config: DetectorConfig) -> Result<Self, DetectError> {
+        config.validate()?;
+        let mut features = config.feature2d()?;
+        let template_gray = template.resized(config.template_px)?;
+        let mut template_keypoints = Vector::new();
+        let mut template_descriptors = Mat::default();
+        features
+            .detect_and_compute(
+                &template_gray,
+                &core::no_array(),
+                &mut template_keypoints,
+                &mut template_descriptors,
+                false,
+            )
+            .cv("taking features from the template")?;
+        if template_keypoints.len() < config.sanity.min_inliers as usize {
+            return Err(DetectError::Template {
+                path: template.source().into(),
+                reason: format!(
+                    "only {} {} features in the template at {} px; it needs more texture",
+                    template_keypoints.len(),
+                    config.kind.name(),
+                    config.template_px
+                ),
+            });
+        }
+        let matcher = BFMatcher::create(config.kind.norm(), false).cv("creating the matcher")?;
+        let (thumbnail, thumbnail_to_template) = thumbnail(&template_gray)?;
+        Ok(Self {
+            thumbnail,
+            thumbnail_to_template,
+            patch: Mat::default(),
+            correlation: Mat::default(),
+            template_w_px: template_gray.cols() as f64,
+            template_h_px: template_gray.rows() as f64,
+            side_m: template.side_m(),
+            config,
+            features,
+            matcher,
+            template_keypoints,
+            template_descriptors,
+            gray: Mat::default(),
+            keypoints: Vector::new(),
+            descriptors: Mat::default(),
+            knn: Vector::new(),
+            src: Vector::new(),
+            dst: Vector::new(),
+            inlier_mask: Mat::default(),
+        })
+    }
+
+    pub fn config(&self) -> &DetectorConfig {
+        &self.config
+    }
+
+    /// Physical side of the pad, metres.
+    pub fn pad_side_m(&self) -> f64 {
+        self.side_m
+    }
+
+    /// Features found in the template.
+    pub fn template_keypoints(&self) -> usize {
+        self.template_keypoints.len()
+    }
+
+    /// Searches the whole frame.
+    pub fn detect(&mut self, frame: &Frame<'_>, t_ns: u64) -> Result<Detection, DetectError> {
+        self.detect_with_hint(frame, t_ns, None)
+    }
+
+    /// Searches a window around `hint` first when ROI search is on, then (if configured) the
+    /// full frame on a miss.
+    pub fn detect_with_hint(
+        &mut self,
+        frame: &Frame<'_>,
+        t_ns: u64,
+        hint: Option<RoiHint>,
+    ) -> Result<Detection, DetectError> {
+        let borrowed;
+        let mut converted: Option<Mat> = None;
+        let gray: &Mat = match frame.format() {
+            PixelFormat::Gray8 => {
+                borrowed = frame.as_mat()?;
+                borrowed.mat()
+            }
+            PixelFormat::Rgb8 | PixelFormat::Bgr8 => {
+                let code = if frame.format() == PixelFormat::Rgb8 {
+                    imgproc::COLOR_RGB2GRAY
+                } else {
+                    imgproc::COLOR_BGR2GRAY
+                };
+                let colour = frame.as_mat()?;
+                // Reuse last frame's gray buffer: same size, no allocation.
+                let mut gray = std::mem::take(&mut self.gray);
+                imgproc::cvt_color_def(colour.mat(), &mut gray, code)
+                    .cv("converting the frame to gray")?;
+                converted.insert(gray)
+            }
+        };
+        let full = Region::full(frame);
+        let window = hint
+            .filter(|_| self.config.roi.enabled)
+            .and_then(|h| self.window(h, full));
+        let result = match window {
+            Some(region) => {
+                let found = self.search(gray, region, full, t_ns)?;
+                if found.outcome.is_ok() || !self.config.roi.fallback_full_frame {
+                    Detection {
+                        used_roi: true,
+                        ..found
+                    }
+                } else {
+                    Detection {
+                        used_roi: true,
+                        fell_back: true,
+                        ..self.search(gray, full, full, t_ns)?
+                    }
+                }
+            }
+            None => self.search(gray, full, full, t_ns)?,
+        };
+        if let Some(buffer) = converted {
+            self.gray = buffer;
+        }
+        Ok(result)
+    }
+
+    /// The window for a hint, or None when it would not save anything or the hint is unusable.
+    fn window(&self, hint: RoiHint, full: Region) -> Option<Region> {
+        let [cx, cy] = hint.centre_px;
+        if !(cx.is_finite() && cy.is_finite() && hint.size_px.is_finite() && hint.size_px > 0.0) {
+            return None;
+        }
+        let half = (hint.size_px * self.config.roi.half_window_pad_sizes)
+            .max(self.config.roi.min_window_px as f64 / 2.0);
+        let x0 = (cx - half).floor().max(0.0);
+        let y0 = (cy - half).floor().max(0.0);
+        let x1 = (cx + half).ceil().min(full.width as f64);
+        let y1 = (cy + half).ceil().min(full.height as f64);
+        if x1 - x0 < 16.0 || y1 - y0 < 16.0 {
+            return None;
+        }
+        let region = Region {
+            x: x0 as u32,
+            y: y0 as u32,
+            width: (x1 - x0) as u32,
+            height: (y1 - y0) as u32,
+        };
+        // A window of most of the frame costs as much as the frame and sees less.
+        (region.area() * 10 < full.area() * 6).then_some(region)
+    }
+
+    fn search(
+        &mut self,
+        gray: &Mat,
+        region: Region,
+        full: Region,
+        t_ns: u64,
+    ) -> Result<Detection, DetectError> {
+        let mut result = Detection {
+            outcome: Err(Miss::NoFeatures { keypoints: 0 }),
+            region,
+            used_roi: false,
+            fell_back: false,
+            keypoints: 0,
+            matches: 0,
+            homography: None,
+            correlation: None,
+        };
+        let rect = Rect::new(
+            region.x as i32,
+            region.y as i32,
+            region.width as i32,
+            region.height as i32,
+        );
+        let view = Mat::roi(gray, rect).cv("taking the search window")?;
+        self.keypoints.clear();
+        self.features
+            .detect_and_compute(
+                &view,
+                &core::no_array(),
+                &mut self.keypoints,
+                &mut self.descriptors,
+                false,
+            )
+            .cv("taking features from the frame")?;
+        let keypoints = self.keypoints.len() as u32;
+        result.keypoints = keypoints;
+        if keypoints < 4 || self.descriptors.empty() {
+            result.outcome = Err(Miss::NoFeatures { keypoints });
+            return Ok(result);
+        }
+        // Template features are the queries: each looks for its two nearest frame features.
+        // OpenCV appends to the output vector, so clear it first.
+        self.knn.clear();
+        self.matcher
+            .knn_train_match(
+                &self.template_descriptors,
+                &self.descriptors,
+                &mut self.knn,
+                2,
+                &core::no_array(),
+                false,
+            )
+            .cv("matching features")?;
+        self.src.clear();
+        self.dst.clear();
+        let k = self.config.kind.keypoint_offset_px();
+        let (ox, oy) = (region.x as f32 + k, region.y as f32 + k);
+        for pair in self.knn.iter() {
+            if pair.len() < 2 {
+                continue;
+            }
+            let (best, second) = (
+                pair.get(0).cv("reading a match")?,
+                pair.get(1).cv("reading a match")?,
+            );
+            if (best.distance as f64) >= self.config.ratio * second.distance as f64 {
+                continue;
+            }
+            let t = self
+                .template_keypoints
+                .get(best.query_idx as usize)
+                .cv("reading a template keypoint")?;
+            let f = self
+                .keypoints
+                .get(best.train_idx as usize)
+                .cv("reading a frame keypoint")?;
+            let tp = t.pt();
+            self.src.push(Point2f::new(tp.x + k, tp.y + k));
+            let p = f.pt();
+            self.dst.push(Point2f::new(p.x + ox, p.y + oy));
+        }
+        let matches = self.src.len() as u32;
+        result.matches = matches;
+        let required = self.config.sanity.min_inliers.max(4);
+        if matches < required {
+            result.outcome = Err(Miss::TooFewMatches { matches, required });
+            return Ok(result);
+        }
+        let h = calib3d::find_homography_ext(
+            &self.src,
+            &self.dst,
+            calib3d::RANSAC,
+            self.config.ransac_reproj_px,
+            &mut self.inlier_mask,
+            self.config.ransac_max_iters,
+            self.config.ransac_confidence,
+        )
+        .cv("estimating the homography")?;
+        if h.empty() || h.rows() != 3 || h.cols() != 3 {
+            result.outcome = Err(Miss::NoHomography { matches });
+            return Ok(result);
+        }
+        let mut hm = [[0.0f64; 3]; 3];
+        for (r, row) in hm.iter_mut().enumerate() {
+            for (c, v) in row.iter_mut().enumerate() {
+                *v = *h
+                    .at_2d::<f64>(r as i32, c as i32)
+                    .cv("reading the homography")?;
+            }
+        }
+        let inliers = core::count_non_zero(&self.inlier_mask).cv("counting inliers")? as u32;
+        let geometry = pad_geometry(
+            &hm,
+            self.template_w_px,
+            self.template_h_px,
+            full.width as f64,
+            full.height as f64,
+            self.config.symmetry_deg,
+            inliers,
+            &self.config.sanity,
+        );
+        let geometry = match geometry {
+            Ok(g) if self.config.min_correlation > 0.0 => {
+                let correlation = self.correlation(gray, &hm)?;
+                result.correlation = Some(correlation);
+                if correlation >= self.config.min_correlation {
+                    Ok(g)
+                } else {
+                    result.outcome = Err(Miss::Appearance {
+                        correlation,
+                        required: self.config.min_correlation,
+                    });
+                    return Ok(result);
+                }
+            }
+            other => other,
+        };
+        result.outcome = match geometry {
+            Ok(g) => {
+                result.homography = Some(hm);
+                Ok(PadObservation {
+                    t_ns,
+                    centre_px: g.centre_px,
+                    corners_px: g.corners_px,
+                    width_px: g.width_px,
+                    height_px: g.height_px,
+                    theta_deg: g.theta_deg,
+                    inliers,
+                })
+            }
+            Err(d) => Err(Miss::Degenerate(d)),
+        };
+        Ok(result)
+    }
+
+    /// Normalised cross-correlation between the thumbnail and the frame rectified through `h`.
+    fn correlation(&mut self, gray: &Mat, h: &Homography) -> Result<f64, DetectError> {
+        let m = mul3(h, &self.thumbnail_to_template);
+        let m_mat = Mat::from_slice_2d(&m).cv("building the rectifying warp")?;
+        let size = self.thumbnail.size().cv("reading the thumbnail size")?;
+        imgproc::warp_perspective(
+            gray,
+            &mut self.patch,
+            &m_mat,
+            size,
+            imgproc::INTER_LINEAR | imgproc::WARP_INVERSE_MAP,
+            core::BORDER_REPLICATE,
+            core::Scalar::all(0.0),
+        )
+        .cv("rectifying the pad")?;
+        imgproc::match_template_def(
+            &self.patch,
+            &self.thumbnail,
+            &mut self.correlation,
+            imgproc::TM_CCOEFF_NORMED,
+        )
+        .cv("correlating with the template")?;
+        let c = *self
+            .correlation
+            .at_2d::<f32>(0, 0)
+            .cv("reading the correlation")? as f64;
+        // A flat patch gives NaN (0/0): it does not look like the pad.
+        Ok(if c.is_finite() { c } else { -1.0 })
+    }
+}
+
+/// Side of the appearance thumbnail, px. Small enough to cost little, large enough to hold
+/// the pad's coarse structure.
+const THUMBNAIL_PX: i32 = 40;
+/// The thumbnail skips this fraction of the template on each side: the border is the same in
+/// a mirror image and would dilute the test.
+const THUMBNAIL_INSET: f64 = 0.12;
+
+fn thumbnail(template_gray: &Mat) -> Result<(Mat, Homography), DetectError> {
+    let (w, h) = (template_gray.cols() as f64, template_gray.rows() as f64);
+    let (x0, y0) = ((w * THUMBNAIL_INSET).round(), (h * THUMBNAIL_INSET).round());
+    let (cw, ch) = (w - 2.0 * x0, h - 2.0 * y0);
+    let rect = Rect::new(x0 as i32, y0 as i32, cw as i32, ch as i32);
+    let inner = Mat::roi(template_gray, rect).cv("cropping the template")?;
+    let n = THUMBNAIL_PX;
+    let mut out = Mat::default();
+    imgproc::resize(
+        &inner,
+        &mut out,
+        core::Size::new(n, n),
+        0.0,
+        0.0,
+        imgproc::INTER_AREA,
+    )
+    .cv("making the thumbnail")?;
+    // Thumbnail pixel centre (i + ½)·(crop / n) − ½ + offset, in template pixels.
+    let (sx, sy) = (cw / n as f64, ch / n as f64);
+    let map = [
+        [sx, 0.0, 0.5 * sx - 0.5 + x0],
+        [0.0, sy, 0.5 * sy - 0.5 + y0],
+        [0.0, 0.0, 1.0],
+    ];
+    Ok((out, map))
+}
+
+fn mul3(a: &Homography, b: &Homography) -> Homography {
+    std::array::from_fn(|i| std::array::from_fn(|j| (0..3).map(|k| a[i][k] * b[k][j]).sum()))
+}

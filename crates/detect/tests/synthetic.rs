@@ -1,0 +1,262 @@
+//! Detection on synthetic scenes with known ground truth (see `detect::scene`).
+#![allow(clippy::unwrap_used, clippy::expect_used)]
+
+use detect::scene::{PadPose, SceneSpec, render};
+use detect::{Detector, DetectorConfig, DetectorKind, Miss, PadTemplate, RoiHint};
+
+fn sift() -> Detector {
+    let template = PadTemplate::generated(512, 0.9).unwrap();
+    Detector::new(&template, DetectorConfig::default()).unwrap()
+}
+
+fn dist(a: [f64; 2], b: [f64; 2]) -> f64 {
+    (a[0] - b[0]).hypot(a[1] - b[1])
+}
+
+/// A frame big enough to hold the pad at any rotation and tilt.
+fn frame_for(size_px: f64) -> (u32, u32) {
+    let side = (size_px * 1.75).max(480.0);
+    ((side * 4.0 / 3.0) as u32, side as u32)
+}
+
+#[test]
+fn sift_centre_within_one_pixel_across_rotation_size_and_tilt() {
+    let mut det = sift();
+    let mut worst = (0.0, String::new());
+    let mut min_correlation = f64::INFINITY;
+    let mut seed = 10;
+    for size in [40.0, 60.0, 100.0, 200.0, 400.0] {
+        for yaw in (0..360).step_by(30) {
+            for (tilt, axis) in [(0.0, 0.0), (15.0, 30.0), (30.0, 110.0)] {
+                seed += 1;
+                let (w, h) = frame_for(size);
+                let mut pose = PadPose::centred(w, h, size);
+                // Off centre, so the test does not lean on symmetry of the frame.
+                pose.centre_px[0] +=
+                    0.13 * w as f64 * ((seed % 3) as f64 - 1.0) * (1.0 - size / 500.0);
+                pose.yaw_deg = yaw as f64 + 7.0;
+                pose.tilt_deg = tilt;
+                pose.tilt_axis_deg = axis;
+                let mut spec = SceneSpec::new(w, h, Some(pose));
+                spec.seed = seed;
+                let scene = render(&spec, None).unwrap();
+                let got = det.detect(&scene.frame().unwrap(), 0).unwrap();
+                let case = format!("size {size} yaw {yaw} tilt {tilt}");
+                let obs = got
+                    .outcome
+                    .unwrap_or_else(|m| panic!("{case}: missed: {m}"));
+                let err = dist(obs.centre_px, scene.centre_px.unwrap());
+                assert!(err < 1.0, "{case}: centre off by {err:.2} px");
+                // Corner identity: each corner lands nearest its own true corner, whatever the yaw.
+                let truth = scene.corners_px.unwrap();
+                for (k, corner) in obs.corners_px.iter().enumerate() {
+                    let nearest = (0..4)
+                        .min_by(|&a, &b| {
+                            dist(*corner, truth[a]).total_cmp(&dist(*corner, truth[b]))
+                        })
+                        .unwrap();
+                    assert_eq!(
+                        nearest, k,
+                        "{case}: corner {k} is nearest true corner {nearest}"
+                    );
+                }
+                min_correlation = min_correlation.min(got.correlation.unwrap());
+                if err > worst.0 {
+                    worst = (err, case);
+                }
+            }
+        }
+    }
+    eprintln!(
+        "worst centre error {:.3} px at {}; lowest correlation {min_correlation:.2}",
+        worst.0, worst.1
+    );
+}
+
+#[test]
+fn theta_follows_yaw_wrapped_to_plus_minus_45() {
+    let mut det = sift();
+    for yaw in [
+        -170.0, -100.0, -44.0, -10.0, 0.0, 30.0, 44.0, 46.0, 95.0, 179.0,
+    ] {
+        let mut pose = PadPose::centred(640, 480, 150.0);
+        pose.yaw_deg = yaw;
+        let scene = render(&SceneSpec::new(640, 480, Some(pose)), None).unwrap();
+        let obs = det
+            .detect(&scene.frame().unwrap(), 0)
+            .unwrap()
+            .outcome
+            .unwrap();
+        let expect = detect::geometry::wrap_angle_deg(yaw, 90.0);
+        let diff = detect::geometry::wrap_angle_deg(obs.theta_deg - expect, 90.0).abs();
+        assert!(
+            diff < 0.5,
+            "yaw {yaw}: θ {} expected {expect}",
+            obs.theta_deg
+        );
+        assert!((-45.0..45.0).contains(&obs.theta_deg));
+    }
+}
+
+fn assert_miss(det: &mut Detector, spec: &SceneSpec, what: &str) -> Miss {
+    let scene = render(spec, None).unwrap();
+    let got = det.detect(&scene.frame().unwrap(), 0).unwrap();
+    match got.outcome {
+        Ok(obs) => panic!("{what}: reported a pad at {:?}", obs.centre_px),
+        Err(miss) => {
+            assert!(!miss.to_string().is_empty());
+            miss
+        }
+    }
+}
+
+#[test]
+fn mirrored_pad_is_rejected() {
+    let mut det = sift();
+    for yaw in [0.0, 37.0, 120.0] {
+        let mut pose = PadPose::centred(640, 480, 180.0);
+        pose.yaw_deg = yaw;
+        let mut spec = SceneSpec::new(640, 480, Some(pose));
+        spec.mirrored = true;
+        let miss = assert_miss(&mut det, &spec, "mirrored pad");
+        eprintln!("mirrored at {yaw}°: {miss}");
+    }
+}
+
+#[test]
+fn blank_frame_has_no_features() {
+    let mut det = sift();
+    let mut spec = SceneSpec::new(640, 480, None);
+    spec.noise_sigma = 0.0;
+    let blank = vec![128u8; 640 * 480];
+    let frame = detect::Frame::packed(&blank, 640, 480, msgs::PixelFormat::Gray8).unwrap();
+    let got = det.detect(&frame, 0).unwrap();
+    assert!(
+        matches!(got.outcome, Err(Miss::NoFeatures { .. })),
+        "{:?}",
+        got.outcome
+    );
+    // Grass without a pad: features, but not the pad.
+    let miss = assert_miss(&mut det, &spec, "grass only");
+    assert_ne!(miss.code(), "no_features");
+}
+
+#[test]
+fn random_noise_frames_never_give_a_pad() {
+    let mut det = sift();
+    for seed in 0..6 {
+        let mut spec = SceneSpec::new(640, 480, None);
+        spec.pure_noise = true;
+        spec.seed = seed;
+        spec.blur_sigma_px = [0.0, 1.0, 2.0][seed as usize % 3];
+        assert_miss(&mut det, &spec, &format!("noise seed {seed}"));
+    }
+}
+
+#[test]
+fn pad_half_out_of_frame_is_a_miss_with_a_reason() {
+    let mut det = sift();
+    for (cx, cy) in [(640.0, 240.0), (0.0, 200.0), (320.0, 470.0)] {
+        let mut pose = PadPose::centred(640, 480, 200.0);
+        pose.centre_px = [cx, cy];
+        pose.yaw_deg = 20.0;
+        let miss = assert_miss(&mut det, &SceneSpec::new(640, 480, Some(pose)), "half out");
+        eprintln!("half out at ({cx}, {cy}): {miss}");
+    }
+}
+
+#[test]
+fn every_detector_finds_a_large_pad() {
+    let template = PadTemplate::generated(512, 0.9).unwrap();
+    let mut pose = PadPose::centred(640, 480, 220.0);
+    pose.yaw_deg = 25.0;
+    pose.tilt_deg = 10.0;
+    let scene = render(&SceneSpec::new(640, 480, Some(pose)), None).unwrap();
+    for kind in DetectorKind::ALL {
+        let config = DetectorConfig {
+            kind,
+            ..DetectorConfig::default()
+        };
+        let mut det = Detector::new(&template, config).unwrap();
+        let obs = det
+            .detect(&scene.frame().unwrap(), 0)
+            .unwrap()
+            .outcome
+            .unwrap_or_else(|m| panic!("{kind:?}: {m}"));
+        let err = dist(obs.centre_px, scene.centre_px.unwrap());
+        assert!(err < 3.0, "{kind:?}: centre off by {err:.2} px");
+    }
+}
+
+#[test]
+fn roi_search_matches_full_frame_and_falls_back() {
+    let mut det = sift();
+    let mut pose = PadPose::centred(640, 480, 90.0);
+    pose.centre_px = [250.0, 140.0];
+    pose.yaw_deg = -37.0;
+    let scene = render(&SceneSpec::new(640, 480, Some(pose)), None).unwrap();
+    let frame = scene.frame().unwrap();
+    let full = det.detect(&frame, 0).unwrap();
+    let full_obs = full.outcome.unwrap();
+    let hint = RoiHint {
+        centre_px: [full_obs.centre_px[0] + 8.0, full_obs.centre_px[1] - 5.0],
+        size_px: 90.0,
+    };
+    let roi = det.detect_with_hint(&frame, 0, Some(hint)).unwrap();
+    assert!(roi.used_roi && !roi.fell_back);
+    assert!(roi.region.width < 640 && roi.region.height < 480);
+    let roi_obs = roi.outcome.unwrap();
+    assert!(
+        dist(roi_obs.centre_px, full_obs.centre_px) < 1.0,
+        "ROI moved the centre"
+    );
+    // A hint far from the pad misses in the window and finds it in the full frame.
+    let wrong = RoiHint {
+        centre_px: [560.0, 400.0],
+        size_px: 90.0,
+    };
+    let fb = det.detect_with_hint(&frame, 0, Some(wrong)).unwrap();
+    assert!(fb.used_roi && fb.fell_back);
+    assert!(dist(fb.outcome.unwrap().centre_px, full_obs.centre_px) < 1e-6);
+}
+
+#[test]
+fn colour_frames_with_stride_give_the_gray_result() {
+    let mut det = sift();
+    let mut pose = PadPose::centred(640, 480, 120.0);
+    pose.yaw_deg = 12.0;
+    let scene = render(&SceneSpec::new(640, 480, Some(pose)), None).unwrap();
+    let gray = det
+        .detect(&scene.frame().unwrap(), 5)
+        .unwrap()
+        .outcome
+        .unwrap();
+    let stride = 640 * 3 + 64;
+    let mut rgb = vec![0u8; stride * 480];
+    for y in 0..480 {
+        for x in 0..640 {
+            let v = scene.pixels[y * 640 + x];
+            rgb[y * stride + x * 3..y * stride + x * 3 + 3].copy_from_slice(&[v, v, v]);
+        }
+    }
+    for format in [msgs::PixelFormat::Rgb8, msgs::PixelFormat::Bgr8] {
+        let frame = detect::Frame::new(&rgb, 640, 480, stride, format).unwrap();
+        let obs = det.detect(&frame, 5).unwrap().outcome.unwrap();
+        assert_eq!(obs, gray, "{format:?}");
+    }
+    // Short buffers and strides are errors, not crashes.
+    assert!(detect::Frame::new(&rgb[..1000], 640, 480, stride, msgs::PixelFormat::Rgb8).is_err());
+    assert!(detect::Frame::new(&rgb, 640, 480, 100, msgs::PixelFormat::Rgb8).is_err());
+    assert!(detect::Frame::new(&rgb, 0, 480, stride, msgs::PixelFormat::Rgb8).is_err());
+}
+
+#[test]
+fn same_frame_same_answer() {
+    let mut det = sift();
+    let mut pose = PadPose::centred(640, 480, 100.0);
+    pose.yaw_deg = 33.0;
+    let scene = render(&SceneSpec::new(640, 480, Some(pose)), None).unwrap();
+    let a = det.detect(&scene.frame().unwrap(), 1).unwrap();
+    let b = det.detect(&scene.frame().unwrap(), 1).unwrap();
+    assert_eq!(a, b);
+}

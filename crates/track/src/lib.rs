@@ -1,0 +1,21 @@
+//! Landing-pad tracking for touchdown.
+//!
+//! - [`KalmanFilter`]: a small const-generic linear Kalman filter on stack matrices (Joseph-form
+//!   update, Cholesky solves, no heap allocation, errors instead of panics).
+//! - [`PadTracker`]: the paper's 10-state constant-velocity model of the pad's image
+//!   `[xc, yc, w, h, θ]` with gating, coasting, θ symmetry wrapping and Δt from timestamps.
+//! - [`reference`](mod@reference): the paper's equations transcribed literally, as test oracle and benchmark
+//!   baseline.
+
+pub mod error;
+pub mod kalman;
+pub mod reference;
+pub mod tracker;
+
+pub use error::{KalmanError, TrackError};
+pub use kalman::{KalmanFilter, UpdateInfo};
+pub use reference::ReferenceKalman;
+pub use tracker::{
+    CHI2_5DOF_999, MEAS_DIM, PAPER_P0_DIAG, PAPER_Q_DIAG, PAPER_R_DIAG, PadFilter, PadTracker,
+    Preset, STATE_DIM, TrackerConfig, TrackerStats, wrap_angle_deg,
+};

@@ -1,0 +1,471 @@
+//! The paper's 10-state constant-velocity landing-pad tracker.
+//!
+//! State `[xc, yc, w, h, θ, ẋc, ẏc, ẇ, ḣ, θ̇]` (px, px, px, px, deg, then per second),
+//! `A = [[I5, Δt·I5], [0, I5]]`, `H = [I5 0]`. Δt comes from the frame timestamps.
+
+use msgs::{PadObservation, TrackState, TrackStatus};
+use nalgebra::{SMatrix, SVector};
+use serde::{Deserialize, Serialize};
+
+use crate::error::{KalmanError, TrackError};
+use crate::kalman::KalmanFilter;
+
+/// Dimension of the tracker state.
+pub const STATE_DIM: usize = 10;
+/// Dimension of the measurement `[xc, yc, w, h, θ]`.
+pub const MEAS_DIM: usize = 5;
+
+/// Index of θ in state and measurement.
+const THETA: usize = 4;
+
+/// Paper preset: initial covariance diagonal `P0`.
+pub const PAPER_P0_DIAG: [f64; STATE_DIM] =
+    [2.0, 2.0, 5.0, 5.0, 5.625, 1e-3, 1e-3, 1e-3, 1e-3, 1e-3];
+/// Paper preset: process noise diagonal `Q` (added once per predicted frame).
+pub const PAPER_Q_DIAG: [f64; STATE_DIM] = [1e-4; STATE_DIM];
+/// Paper preset: measurement noise diagonal `R`.
+pub const PAPER_R_DIAG: [f64; MEAS_DIM] = [1e-4, 1e-4, 1e-2, 1e-2, 1e-2];
+
+/// χ² quantile for 5 degrees of freedom at 99.9 %: the default NIS gate.
+pub const CHI2_5DOF_999: f64 = 20.515;
+
+/// The 10-state filter the tracker runs.
+pub type PadFilter = KalmanFilter<STATE_DIM, MEAS_DIM>;
+
+/// Wraps `angle_deg` into `[-symmetry_deg/2, symmetry_deg/2)`.
+///
+/// A pad that looks the same after a rotation by `symmetry_deg` (90° for a square) has its
+/// angle defined only modulo that. Angles already in range are returned bit-for-bit unchanged.
+/// A non-finite angle is returned as is; a `symmetry_deg` that is not finite and positive
+/// means "no symmetry" and also returns the angle unchanged.
+pub fn wrap_angle_deg(angle_deg: f64, symmetry_deg: f64) -> f64 {
+    if !angle_deg.is_finite() || !symmetry_deg.is_finite() || symmetry_deg <= 0.0 {
+        return angle_deg;
+    }
+    let half = 0.5 * symmetry_deg;
+    if (-half..half).contains(&angle_deg) {
+        return angle_deg;
+    }
+    let mut wrapped = (angle_deg + half).rem_euclid(symmetry_deg) - half;
+    // rem_euclid can round up to exactly `symmetry_deg` for tiny negative inputs.
+    if wrapped >= half {
+        wrapped -= symmetry_deg;
+    }
+    if wrapped < -half {
+        wrapped += symmetry_deg;
+    }
+    wrapped
+}
+
+/// Named sets of `P0`, `Q`, `R`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Preset {
+    /// The original system's values ([`PAPER_P0_DIAG`], [`PAPER_Q_DIAG`], [`PAPER_R_DIAG`]).
+    #[default]
+    Paper,
+}
+
+impl Preset {
+    /// `(P0 diagonal, Q diagonal, R diagonal)` of this preset.
+    pub fn diagonals(self) -> ([f64; STATE_DIM], [f64; STATE_DIM], [f64; MEAS_DIM]) {
+        match self {
+            Preset::Paper => (PAPER_P0_DIAG, PAPER_Q_DIAG, PAPER_R_DIAG),
+        }
+    }
+}
+
+/// Tracker settings, loadable from a config file.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct TrackerConfig {
+    /// Source of `P0`, `Q`, `R` unless overridden below. Default `paper`.
+    pub preset: Preset,
+    /// Overrides the preset's initial covariance diagonal (state order).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub p0_diag: Option<[f64; STATE_DIM]>,
+    /// Overrides the preset's process noise diagonal, added once per predicted frame.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub q_diag: Option<[f64; STATE_DIM]>,
+    /// Overrides the preset's measurement noise diagonal (`[xc, yc, w, h, θ]`).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub r_diag: Option<[f64; MEAS_DIM]>,
+    /// Time without an accepted detection after which the status becomes Lost. Default 1.0.
+    pub coast_time_s: f64,
+    /// NIS threshold above which a detection is rejected as an outlier, e.g. [`CHI2_5DOF_999`];
+    /// `0` turns the gate off (a plain number rather than an `Option` so that "off" survives a
+    /// TOML round trip). Default `0`: the paper's tiny `P0` velocity variance and `R` make any
+    /// moving pad's innovations far exceed a χ² gate until the velocity has converged, so with
+    /// the paper preset a gate would keep rejecting and re-initialising (velocity back to 0) and
+    /// never converge. Turn it on only with noise values that match the detector.
+    pub gate_nis: f64,
+    /// Consecutive gate rejections tolerated; the next valid detection after that many
+    /// re-initialises the track there, so a gate cannot lock out the real pad. Default 5.
+    pub max_gate_rejections: u32,
+    /// Rotational symmetry of the pad; θ is kept in `[-sym/2, sym/2)`. Default 90.
+    pub theta_symmetry_deg: f64,
+}
+
+impl Default for TrackerConfig {
+    fn default() -> Self {
+        Self {
+            preset: Preset::Paper,
+            p0_diag: None,
+            q_diag: None,
+            r_diag: None,
+            coast_time_s: 1.0,
+            gate_nis: 0.0,
+            max_gate_rejections: 5,
+            theta_symmetry_deg: 90.0,
+        }
+    }
+}
+
+fn invalid(field: String, value: f64, reason: &'static str) -> TrackError {
+    TrackError::InvalidConfig {
+        field,
+        value,
+        reason,
+    }
+}
+
+fn check_positive_diag(name: &str, diag: &[f64]) -> Result<(), TrackError> {
+    for (i, &v) in diag.iter().enumerate() {
+        if !(v.is_finite() && v > 0.0) {
+            return Err(invalid(format!("{name}[{i}]"), v, "must be finite and > 0"));
+        }
+    }
+    Ok(())
+}
+
+impl TrackerConfig {
+    /// The effective `(P0, Q, R)` diagonals: the preset's, with any explicit overrides applied.
+    pub fn diagonals(&self) -> ([f64; STATE_DIM], [f64; STATE_DIM], [f64; MEAS_DIM]) {
+        let (p0, q, r) = self.preset.diagonals();
+        (
+            self.p0_diag.unwrap_or(p0),
+            self.q_diag.unwrap_or(q),
+            self.r_diag.unwrap_or(r),
+        )
+    }
+
+    /// Checks every value; the error names the offending field.
+    pub fn validate(&self) -> Result<(), TrackError> {
+        let (p0, q, r) = self.diagonals();
+        check_positive_diag("p0_diag", &p0)?;
+        check_positive_diag("q_diag", &q)?;
+        check_positive_diag("r_diag", &r)?;
+        if !(self.coast_time_s.is_finite() && self.coast_time_s >= 0.0) {
+            return Err(invalid(
+                "coast_time_s".into(),
+                self.coast_time_s,
+                "must be finite and >= 0",
+            ));
+        }
+        if !(self.gate_nis.is_finite() && self.gate_nis >= 0.0) {
+            return Err(invalid(
+                "gate_nis".into(),
+                self.gate_nis,
+                "must be finite and >= 0 (0 = gate off)",
+            ));
+        }
+        let sym = self.theta_symmetry_deg;
+        if !(sym.is_finite() && sym > 0.0 && sym <= 360.0) {
+            return Err(invalid(
+                "theta_symmetry_deg".into(),
+                sym,
+                "must be in (0, 360]",
+            ));
+        }
+        Ok(())
+    }
+}
+
+/// Per-frame outcome counts since construction or [`PadTracker::reset`].
+///
+/// Every frame lands in exactly one of `accepted`, `gated_out`, `missed`, `invalid`.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+pub struct TrackerStats {
+    /// Frames passed to [`PadTracker::step`].
+    pub frames: u64,
+    /// Detections used, either to correct or to (re-)initialise.
+    pub accepted: u64,
+    /// Of `accepted`: (re-)initialisations (first detection, after Lost, after the gate gave up).
+    pub initialisations: u64,
+    /// Detections rejected by the NIS gate.
+    pub gated_out: u64,
+    /// Frames without a detection.
+    pub missed: u64,
+    /// Detections with non-finite or non-positive-size values, or that the filter refused.
+    pub invalid: u64,
+    /// Frames whose timestamp did not advance (Δt ≤ 0), so no prediction was made.
+    pub non_advancing_frames: u64,
+}
+
+/// Builds `A = [[I5, Δt·I5], [0, I5]]`.
+fn transition(dt_s: f64) -> SMatrix<f64, STATE_DIM, STATE_DIM> {
+    let mut a = SMatrix::<f64, STATE_DIM, STATE_DIM>::identity();
+    for i in 0..MEAS_DIM {
+        a[(i, i + MEAS_DIM)] = dt_s;
+    }
+    a
+}
+
+/// Tracks the landing pad across frames: predict every frame, correct on gated detections.
+#[derive(Debug, Clone)]
+pub struct PadTracker {
+    config: TrackerConfig,
+    filter: PadFilter,
+    p0: SMatrix<f64, STATE_DIM, STATE_DIM>,
+    coast_time_ns: u64,
+    initialised: bool,
+    /// Time the filter state refers to: the latest frame time seen.
+    t_state_ns: u64,
+    t_last_accept_ns: u64,
+    consecutive_rejections: u32,
+    stats: TrackerStats,
+}
+
+impl PadTracker {
+    /// Validates `config` and builds an uninitialised tracker.
+    pub fn new(config: TrackerConfig) -> Result<Self, TrackError> {
+        config.validate()?;
+        let (p0_diag, q_diag, r_diag) = config.diagonals();
+        let p0 = SMatrix::from_diagonal(&SVector::from(p0_diag));
+        let mut h = SMatrix::<f64, MEAS_DIM, STATE_DIM>::zeros();
+        for i in 0..MEAS_DIM {
+            h[(i, i)] = 1.0;
+        }
+        let filter = KalmanFilter::new(
+            SVector::zeros(),
+            p0,
+            transition(0.0),
+            h,
+            SMatrix::from_diagonal(&SVector::from(q_diag)),
+            SMatrix::from_diagonal(&SVector::from(r_diag)),
+        )?;
+        // `as` saturates, which is what an absurdly long coast time should mean.
+        let coast_time_ns = (config.coast_time_s * 1e9) as u64;
+        Ok(Self {
+            config,
+            filter,
+            p0,
+            coast_time_ns,
+            initialised: false,
+            t_state_ns: 0,
+            t_last_accept_ns: 0,
+            consecutive_rejections: 0,
+            stats: TrackerStats::default(),
+        })
+    }
+
+    /// The validated config.
+    pub fn config(&self) -> &TrackerConfig {
+        &self.config
+    }
+
+    /// Outcome counts.
+    pub fn stats(&self) -> &TrackerStats {
+        &self.stats
+    }
+
+    /// The underlying filter, `None` until the first valid detection.
+    pub fn filter(&self) -> Option<&PadFilter> {
+        self.initialised.then_some(&self.filter)
+    }
+
+    /// Forgets the track and the stats, as if freshly built from the same config.
+    pub fn reset(&mut self) {
+        self.initialised = false;
+        self.t_state_ns = 0;
+        self.t_last_accept_ns = 0;
+        self.consecutive_rejections = 0;
+        self.stats = TrackerStats::default();
+    }
+
+    /// Processes one frame taken at `t_ns`, with the detector's result for it (if any).
+    ///
+    /// Predicts by the real Δt since the latest frame, then corrects with the detection if it is
+    /// valid and passes the gate. The first valid detection, any after Lost, and the one after
+    /// `max_gate_rejections` consecutive rejections (re-)initialise the track there (rates 0,
+    /// `P = P0`). Status: Locked if this frame's detection was used, otherwise Coasting, or
+    /// Lost once more than `coast_time_s` has passed since the last used one. `nis` is set
+    /// whenever a detection was tested against the estimate, including a gated-out one.
+    ///
+    /// Never panics and never returns non-finite numbers, whatever the input: invalid
+    /// detections (non-finite, or width/height ≤ 0) count as misses, and a timestamp that does
+    /// not advance means no time passed (no prediction). `observation.t_ns` is not used.
+    /// Until the first valid detection the state is Uninitialised and all estimate fields are 0.
+    pub fn step(&mut self, t_ns: u64, observation: Option<&PadObservation>) -> TrackState {
+        self.stats.frames += 1;
+        let z = match observation {
+            None => {
+                self.stats.missed += 1;
+                None
+            }
+            Some(obs) => {
+                let z = self.valid_measurement(obs);
+                if z.is_none() {
+                    self.stats.invalid += 1;
+                }
+                z
+            }
+        };
+
+        if !self.initialised {
+            return match z {
+                Some(z) => {
+                    self.t_state_ns = t_ns;
+                    self.initialise(&z);
+                    self.output(t_ns, TrackStatus::Locked, None)
+                }
+                None => self.uninitialised_output(t_ns),
+            };
+        }
+
+        self.time_update(t_ns);
+
+        let Some(z) = z else {
+            return self.output(t_ns, self.coast_status(), None);
+        };
+        if self.coast_status() == TrackStatus::Lost {
+            self.initialise(&z);
+            return self.output(t_ns, TrackStatus::Locked, None);
+        }
+
+        // Put θ on the branch nearest the estimate, so the innovation is the short way round.
+        let mut z_near = z;
+        let d_theta = z[THETA] - self.filter.state()[THETA];
+        z_near[THETA] += wrap_angle_deg(d_theta, self.config.theta_symmetry_deg) - d_theta;
+        let z_near = SVector::from(z_near);
+
+        let nis = match self.filter.nis(&z_near) {
+            Ok(nis) => nis,
+            Err(_) => return self.refuse(t_ns, None),
+        };
+        let gate_on = self.config.gate_nis > 0.0;
+        if gate_on && nis > self.config.gate_nis {
+            if self.consecutive_rejections >= self.config.max_gate_rejections {
+                self.initialise(&z);
+                return self.output(t_ns, TrackStatus::Locked, Some(nis));
+            }
+            self.consecutive_rejections += 1;
+            self.stats.gated_out += 1;
+            return self.output(t_ns, self.coast_status(), Some(nis));
+        }
+        match self.filter.update(&z_near) {
+            Ok(info) => {
+                self.wrap_state_theta();
+                self.consecutive_rejections = 0;
+                self.t_last_accept_ns = self.t_state_ns;
+                self.stats.accepted += 1;
+                self.output(t_ns, TrackStatus::Locked, Some(info.nis))
+            }
+            Err(_) => self.refuse(t_ns, Some(nis)),
+        }
+    }
+
+    /// The measurement vector with θ wrapped, or `None` if it cannot be a real pad.
+    fn valid_measurement(&self, obs: &PadObservation) -> Option<[f64; MEAS_DIM]> {
+        let mut z = obs.measurement();
+        if !z.iter().all(|v| v.is_finite()) || z[2] <= 0.0 || z[3] <= 0.0 {
+            return None;
+        }
+        z[THETA] = wrap_angle_deg(z[THETA], self.config.theta_symmetry_deg);
+        Some(z)
+    }
+
+    /// Predicts to `t_ns` if time moved forward; otherwise treats the frame as simultaneous.
+    fn time_update(&mut self, t_ns: u64) {
+        if t_ns <= self.t_state_ns {
+            self.stats.non_advancing_frames += 1;
+            return;
+        }
+        // Dividing by the exact 1e9 keeps e.g. 100 ms at exactly the f64 nearest 0.1.
+        let dt_s = (t_ns - self.t_state_ns) as f64 / 1e9;
+        self.t_state_ns = t_ns;
+        // On overflow the estimate freezes (finite); time still passes so the track goes Lost.
+        if self.filter.set_transition(transition(dt_s)).is_ok() && self.filter.predict().is_ok() {
+            self.wrap_state_theta();
+        }
+    }
+
+    fn initialise(&mut self, z: &[f64; MEAS_DIM]) {
+        let mut x = SVector::<f64, STATE_DIM>::zeros();
+        x.fixed_rows_mut::<MEAS_DIM>(0).copy_from_slice(z);
+        // `z` was checked finite, so this cannot fail; if it somehow did, keep the old state.
+        if self.filter.set_state(x, self.p0).is_ok() {
+            self.initialised = true;
+        }
+        self.t_last_accept_ns = self.t_state_ns;
+        self.consecutive_rejections = 0;
+        self.stats.accepted += 1;
+        self.stats.initialisations += 1;
+    }
+
+    /// A detection the filter refused (e.g. S not positive definite): counted, then coast.
+    fn refuse(&mut self, t_ns: u64, nis: Option<f64>) -> TrackState {
+        self.stats.invalid += 1;
+        self.output(t_ns, self.coast_status(), nis)
+    }
+
+    /// Moves θ back into `[-sym/2, sym/2)`; a shift by whole periods leaves P valid.
+    fn wrap_state_theta(&mut self) {
+        let mut x = *self.filter.state();
+        let wrapped = wrap_angle_deg(x[THETA], self.config.theta_symmetry_deg);
+        if wrapped != x[THETA] {
+            x[THETA] = wrapped;
+            let p = *self.filter.covariance();
+            // Both are finite already; ignoring the impossible error keeps the old state.
+            let _: Result<(), KalmanError> = self.filter.set_state(x, p);
+        }
+    }
+
+    fn since_detection_ns(&self) -> u64 {
+        self.t_state_ns.saturating_sub(self.t_last_accept_ns)
+    }
+
+    fn coast_status(&self) -> TrackStatus {
+        if self.since_detection_ns() > self.coast_time_ns {
+            TrackStatus::Lost
+        } else {
+            TrackStatus::Coasting
+        }
+    }
+
+    fn output(&self, t_ns: u64, status: TrackStatus, nis: Option<f64>) -> TrackState {
+        let x = self.filter.state();
+        let p = self.filter.covariance();
+        TrackState {
+            t_ns,
+            status,
+            centre_px: [x[0], x[1]],
+            width_px: x[2],
+            height_px: x[3],
+            theta_deg: x[4],
+            velocity: [x[5], x[6], x[7], x[8], x[9]],
+            covariance_diag: std::array::from_fn(|i| p[(i, i)]),
+            since_detection_ns: if status == TrackStatus::Locked {
+                0
+            } else {
+                self.since_detection_ns()
+            },
+            nis,
+        }
+    }
+
+    fn uninitialised_output(&self, t_ns: u64) -> TrackState {
+        TrackState {
+            t_ns,
+            status: TrackStatus::Uninitialised,
+            centre_px: [0.0; 2],
+            width_px: 0.0,
+            height_px: 0.0,
+            theta_deg: 0.0,
+            velocity: [0.0; 5],
+            covariance_diag: [0.0; STATE_DIM],
+            since_detection_ns: 0,
+            nis: None,
+        }
+    }
+}
