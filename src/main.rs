@@ -1,1 +1,319 @@
-fn main() {}
+//! touchdown: vision-based precision landing for multicopters.
+
+use std::io::Write;
+use std::path::PathBuf;
+
+use anyhow::{Context, Result, bail};
+use clap::{Args, Parser, Subcommand};
+use detect::{Detector, DetectorKind};
+use touchdown::bench::{self, BenchOptions};
+use touchdown::config::Config;
+use touchdown::detect_cmd::{self, DetectLine, LoadedImage};
+use tracing_subscriber::EnvFilter;
+
+#[derive(Parser, Debug)]
+#[command(
+    name = "touchdown",
+    version,
+    about = "Vision-based precision landing for multicopters",
+    long_about = "touchdown finds a known landing pad in a downward camera's frames, tracks it, \
+                  and (in later releases) flies the vehicle onto it. Every subcommand is \
+                  deterministic: the same input gives the same output."
+)]
+struct Cli {
+    /// Diagnostics level (error, warn, info, debug, trace); RUST_LOG overrides it.
+    #[arg(long, global = true, default_value = "warn")]
+    log_level: String,
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand, Debug)]
+enum Command {
+    /// Find the pad in image files (or in generated demo scenes): one JSON line per image.
+    ///
+    /// Each line has image, found, centre_px [x, y], corners_px (template order TL, TR, BR,
+    /// BL), width_px, height_px, theta_deg, inliers, ms, and reason/reason_code when the pad
+    /// was not found. Exits 0 when every image could be read (found or not), 1 otherwise.
+    Detect(DetectArgs),
+    /// Write the built-in pad as a PNG, ready to print.
+    ///
+    /// Print it so that the outer edge of the black border measures the side you give the
+    /// detector (pad.side_m in the config, --pad-size-m on the command line). Flat and matte
+    /// is best: gloss reflects the sky into the camera.
+    Pad(PadArgs),
+    /// Measure whether this machine keeps up: each benchmark beside a baseline run in the
+    /// same process.
+    ///
+    /// kf_step: the 10-state Kalman filter vs a heap-allocated dynamic-matrix filter.
+    /// detect_sift_640, detect_sift_320, detect_orb_640: our detector vs bare OpenCV calls
+    /// on the same frame (our overhead). detect_roi_640: searching a window around the
+    /// tracked pad vs the full frame.
+    Bench(BenchArgs),
+    /// Print the effective configuration (defaults merged with a file) as TOML.
+    Config {
+        #[arg(long)]
+        config: Option<PathBuf>,
+    },
+}
+
+#[derive(Args, Debug)]
+struct DetectArgs {
+    /// Config file (TOML); see configs/default.toml.
+    #[arg(long)]
+    config: Option<PathBuf>,
+    /// Pad image to look for (overrides pad.template; default: the built-in pad).
+    #[arg(long)]
+    template: Option<PathBuf>,
+    /// Side of the pad in metres (overrides pad.side_m).
+    #[arg(long)]
+    pad_size_m: Option<f64>,
+    /// Feature detector (overrides detector.kind).
+    #[arg(long, value_parser = parse_kind)]
+    detector: Option<DetectorKind>,
+    /// Run on generated scenes with known ground truth instead of files.
+    #[arg(long)]
+    demo: bool,
+    /// Also write each image with the detection drawn on it into this folder.
+    #[arg(long)]
+    save: Option<PathBuf>,
+    /// Images (PNG, JPEG, anything OpenCV reads).
+    images: Vec<PathBuf>,
+}
+
+fn parse_kind(s: &str) -> Result<DetectorKind, String> {
+    s.parse()
+}
+
+#[derive(Args, Debug)]
+struct PadArgs {
+    /// Where to write the PNG.
+    #[arg(long)]
+    out: PathBuf,
+    /// Side of the pad image in pixels.
+    #[arg(long, default_value_t = 2048)]
+    pixels: u32,
+    /// White margin around the pad, pixels (cut or leave it; it is not part of the pad).
+    #[arg(long, default_value_t = 0)]
+    margin_px: u32,
+}
+
+#[derive(Args, Debug)]
+struct BenchArgs {
+    /// One JSON object per benchmark instead of a table.
+    #[arg(long)]
+    json: bool,
+    /// Frames per detection benchmark.
+    #[arg(long, default_value_t = 30)]
+    frames: usize,
+    /// OpenCV worker threads (default: OpenCV's choice, usually one per core).
+    #[arg(long)]
+    threads: Option<i32>,
+    /// Benchmarks to run (default: all).
+    names: Vec<String>,
+}
+
+fn main() -> std::process::ExitCode {
+    let cli = Cli::parse();
+    let filter = EnvFilter::try_from_default_env()
+        .or_else(|_| EnvFilter::try_new(&cli.log_level))
+        .unwrap_or_else(|_| EnvFilter::new("warn"));
+    tracing_subscriber::fmt()
+        .with_env_filter(filter)
+        .with_writer(std::io::stderr)
+        .init();
+    match run(cli.command) {
+        Ok(code) => code,
+        Err(err) => {
+            eprintln!("error: {err:#}");
+            std::process::ExitCode::from(2)
+        }
+    }
+}
+
+fn run(command: Command) -> Result<std::process::ExitCode> {
+    match command {
+        Command::Detect(args) => run_detect(args),
+        Command::Pad(args) => {
+            touchdown::pad_cmd::write_pad(&args.out, args.pixels, args.margin_px)?;
+            eprintln!(
+                "wrote {} ({} px). Print it so the black square's outer edge measures pad.side_m (default 0.9 m).",
+                args.out.display(),
+                args.pixels
+            );
+            Ok(std::process::ExitCode::SUCCESS)
+        }
+        Command::Bench(args) => run_bench(args),
+        Command::Config { config } => {
+            let loaded = Config::load(config.as_deref())?;
+            print!("{}", loaded.config.to_toml()?);
+            Ok(std::process::ExitCode::SUCCESS)
+        }
+    }
+}
+
+fn run_detect(args: DetectArgs) -> Result<std::process::ExitCode> {
+    let mut loaded = Config::load(args.config.as_deref())?;
+    if let Some(t) = args.template {
+        // A path on the command line is relative to where the user is, not to the config.
+        loaded.config.pad.template = Some(std::path::absolute(&t).unwrap_or(t));
+    }
+    if let Some(s) = args.pad_size_m {
+        loaded.config.pad.side_m = s;
+    }
+    if let Some(k) = args.detector {
+        loaded.config.detector.kind = k;
+    }
+    loaded.config.validate().context("command-line overrides")?;
+    if args.demo != args.images.is_empty() {
+        bail!("give either image files or --demo");
+    }
+    let template = loaded.config.pad.load_template(&loaded.base_dir())?;
+    let mut detector = Detector::new(&template, loaded.config.detector.clone())?;
+    if let Some(dir) = &args.save {
+        std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
+    }
+    let stdout = std::io::stdout();
+    let mut out = stdout.lock();
+    let mut unreadable = 0usize;
+    let mut summary = DemoSummary::default();
+    let emit = |out: &mut std::io::StdoutLock<'_>, line: &DetectLine| -> Result<()> {
+        writeln!(out, "{}", serde_json::to_string(line)?)?;
+        Ok(())
+    };
+    if args.demo {
+        for (name, scene) in detect_cmd::demo_scenes()? {
+            let frame = scene.frame()?;
+            let (d, ms) = detect_cmd::detect_timed(&mut detector, &frame)?;
+            let mut line = DetectLine::from_detection(name.clone(), &d, ms);
+            line.truth_centre_px = scene.centre_px;
+            if let (Some(t), Some(c)) = (scene.centre_px, line.centre_px) {
+                line.centre_error_px = Some((c[0] - t[0]).hypot(c[1] - t[1]));
+            }
+            summary.add(&line, scene.centre_px.is_some());
+            emit(&mut out, &line)?;
+            if let Some(dir) = &args.save {
+                let mat = detect::scene::scene_mat(&scene)?;
+                let path = detect_cmd::annotated_path(dir, &name);
+                detect_cmd::write_image(&path, &detect_cmd::annotate(&mat, &line)?)?;
+            }
+        }
+        summary.print();
+        return Ok(if summary.all_right() {
+            std::process::ExitCode::SUCCESS
+        } else {
+            std::process::ExitCode::FAILURE
+        });
+    }
+    for path in &args.images {
+        let name = path.display().to_string();
+        let image = match LoadedImage::read(path) {
+            Ok(i) => i,
+            Err(e) => {
+                // Keep going: one bad file must not lose the results of the others.
+                eprintln!("error: {e:#}");
+                unreadable += 1;
+                continue;
+            }
+        };
+        let (d, ms) = detect_cmd::detect_timed(&mut detector, &image.frame()?)?;
+        let line = DetectLine::from_detection(name.clone(), &d, ms);
+        emit(&mut out, &line)?;
+        if let Some(dir) = &args.save {
+            let target = detect_cmd::annotated_path(dir, &name);
+            detect_cmd::write_image(&target, &detect_cmd::annotate(image.mat(), &line)?)?;
+        }
+    }
+    if unreadable > 0 {
+        eprintln!(
+            "{unreadable} of {} images could not be read",
+            args.images.len()
+        );
+        return Ok(std::process::ExitCode::FAILURE);
+    }
+    Ok(std::process::ExitCode::SUCCESS)
+}
+
+/// What `touchdown detect --demo` prints at the end, for a person.
+#[derive(Default)]
+struct DemoSummary {
+    with_pad: usize,
+    found: usize,
+    worst_error_px: f64,
+    without_pad: usize,
+    rejected: usize,
+}
+
+impl DemoSummary {
+    fn add(&mut self, line: &DetectLine, has_pad: bool) {
+        if has_pad {
+            self.with_pad += 1;
+            if let Some(e) = line.centre_error_px {
+                self.found += 1;
+                self.worst_error_px = self.worst_error_px.max(e);
+            }
+        } else {
+            self.without_pad += 1;
+            self.rejected += usize::from(!line.found);
+        }
+    }
+    fn all_right(&self) -> bool {
+        self.found == self.with_pad && self.rejected == self.without_pad
+    }
+    fn print(&self) {
+        eprintln!(
+            "demo: found {}/{} pads (worst centre error {:.2} px); rejected {}/{} scenes without the pad (a mirrored print, bare grass)",
+            self.found, self.with_pad, self.worst_error_px, self.rejected, self.without_pad
+        );
+    }
+}
+
+fn run_bench(args: BenchArgs) -> Result<std::process::ExitCode> {
+    if let Some(n) = args.threads {
+        opencv::core::set_num_threads(n).context("setting OpenCV threads")?;
+    }
+    let threads = opencv::core::get_num_threads().unwrap_or(-1);
+    let options = BenchOptions {
+        frames: args.frames.max(1),
+        progress: !args.json,
+        ..BenchOptions::default()
+    };
+    let results = bench::run(&args.names, &options)?;
+    let stdout = std::io::stdout();
+    let mut out = stdout.lock();
+    if args.json {
+        for r in &results {
+            writeln!(out, "{}", serde_json::to_string(r)?)?;
+        }
+    } else {
+        writeln!(out, "OpenCV threads: {threads}")?;
+        writeln!(
+            out,
+            "{:<16} {:>12} {:>12} {:>7}  notes",
+            "benchmark", "ours", "baseline", "ratio"
+        )?;
+        for r in &results {
+            writeln!(
+                out,
+                "{:<16} {:>12} {:>12} {:>7.3}  {}",
+                r.name,
+                human_ns(r.median_ns),
+                human_ns(r.baseline_median_ns),
+                r.ratio,
+                r.note.as_deref().unwrap_or("")
+            )?;
+            writeln!(out, "{:<16} baseline: {}", "", r.baseline)?;
+        }
+    }
+    Ok(std::process::ExitCode::SUCCESS)
+}
+
+fn human_ns(ns: f64) -> String {
+    if ns < 1e3 {
+        format!("{ns:.0} ns")
+    } else if ns < 1e6 {
+        format!("{:.2} µs", ns / 1e3)
+    } else {
+        format!("{:.2} ms", ns / 1e6)
+    }
+}

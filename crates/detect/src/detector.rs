@@ -8,7 +8,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::error::{CvContext, DetectError};
 use crate::frame::Frame;
-use crate::geometry::{Degenerate, Homography, SanityLimits, pad_geometry};
+use crate::geometry::{Degenerate, GeometryContext, Homography, SanityLimits, pad_geometry};
 use crate::template::PadTemplate;
 
 /// Which OpenCV feature detector and descriptor to use.
@@ -723,16 +723,13 @@ impl Detector {
             }
         }
         let inliers = core::count_non_zero(&self.inlier_mask).cv("counting inliers")? as u32;
-        let geometry = pad_geometry(
-            &hm,
-            self.template_w_px,
-            self.template_h_px,
-            full.width as f64,
-            full.height as f64,
-            self.config.symmetry_deg,
+        let context = GeometryContext {
+            template_px: [self.template_w_px, self.template_h_px],
+            frame_px: [full.width as f64, full.height as f64],
+            symmetry_deg: self.config.symmetry_deg,
             inliers,
-            &self.config.sanity,
-        );
+        };
+        let geometry = pad_geometry(&hm, &context, &self.config.sanity);
         let geometry = match geometry {
             Ok(g) if self.config.min_correlation > 0.0 => {
                 let correlation = self.correlation(gray, &hm)?;

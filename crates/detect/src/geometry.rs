@@ -24,17 +24,7 @@ fn oriented(h: &Homography, centre: PointPx) -> Homography {
     h.map(|row| row.map(|v| v * sign))
 }
 
-/// Wraps an angle into [-symmetry/2, symmetry/2).
-pub fn wrap_angle_deg(angle_deg: f64, symmetry_deg: f64) -> f64 {
-    let half = symmetry_deg / 2.0;
-    let wrapped = (angle_deg + half).rem_euclid(symmetry_deg) - half;
-    // rem_euclid of a tiny negative number rounds up to `symmetry`: keep the interval half open.
-    if wrapped >= half {
-        wrapped - symmetry_deg
-    } else {
-        wrapped
-    }
-}
+pub use msgs::wrap_angle_deg;
 
 /// The template's four corners in OpenCV's pixel-centre convention: pixel (0, 0) is centred at
 /// (0, 0), so the image's outer edge is at -0.5 and size - 0.5. Order TL, TR, BR, BL.
@@ -139,17 +129,28 @@ fn turn(a: PointPx, b: PointPx, c: PointPx) -> f64 {
     (b[0] - a[0]) * (c[1] - b[1]) - (b[1] - a[1]) * (c[0] - b[0])
 }
 
+/// What a homography is judged against besides itself.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct GeometryContext {
+    /// Template size (width, height), px.
+    pub template_px: [f64; 2],
+    /// Frame size (width, height), px.
+    pub frame_px: [f64; 2],
+    /// The pad's rotational symmetry, degrees.
+    pub symmetry_deg: f64,
+    /// RANSAC inliers behind the homography.
+    pub inliers: u32,
+}
+
 /// Maps the template through `h` and checks that the result is a plausible view of the pad.
 pub fn pad_geometry(
     h: &Homography,
-    template_w_px: f64,
-    template_h_px: f64,
-    frame_w_px: f64,
-    frame_h_px: f64,
-    symmetry_deg: f64,
-    inliers: u32,
+    context: &GeometryContext,
     limits: &SanityLimits,
 ) -> Result<PadGeometry, Degenerate> {
+    let [template_w_px, template_h_px] = context.template_px;
+    let [frame_w_px, frame_h_px] = context.frame_px;
+    let (symmetry_deg, inliers) = (context.symmetry_deg, context.inliers);
     if h.iter().flatten().any(|v| !v.is_finite()) {
         return Err(Degenerate::NonFinite);
     }

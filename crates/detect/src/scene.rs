@@ -48,7 +48,7 @@ impl SplitMix64 {
 pub fn grass_background(width_px: u32, height_px: u32, seed: u64) -> Vec<u8> {
     let (w, h) = (width_px as usize, height_px as usize);
     let mut acc = vec![0.0f32; w * h];
-    let mut rng = SplitMix64::new(seed ^ 0x6772_6173_73);
+    let mut rng = SplitMix64::new(seed ^ 0x0067_7261_7373);
     for (cell, amplitude) in [
         (64usize, 40.0f32),
         (32, 28.0),

@@ -28,6 +28,31 @@ impl PixelFormat {
     }
 }
 
+/// Wraps `angle_deg` into `[-symmetry_deg/2, symmetry_deg/2)`.
+///
+/// A pad that looks the same after a rotation by `symmetry_deg` (90° for a square) has its
+/// angle defined only modulo that. Angles already in range are returned bit-for-bit unchanged.
+/// A non-finite angle is returned as is; a `symmetry_deg` that is not finite and positive
+/// means "no symmetry" and also returns the angle unchanged.
+pub fn wrap_angle_deg(angle_deg: f64, symmetry_deg: f64) -> f64 {
+    if !angle_deg.is_finite() || !symmetry_deg.is_finite() || symmetry_deg <= 0.0 {
+        return angle_deg;
+    }
+    let half = 0.5 * symmetry_deg;
+    if (-half..half).contains(&angle_deg) {
+        return angle_deg;
+    }
+    let mut wrapped = (angle_deg + half).rem_euclid(symmetry_deg) - half;
+    // rem_euclid can round up to exactly `symmetry_deg` for tiny negative inputs.
+    if wrapped >= half {
+        wrapped -= symmetry_deg;
+    }
+    if wrapped < -half {
+        wrapped += symmetry_deg;
+    }
+    wrapped
+}
+
 /// A point in image coordinates: origin top-left, x right, y down, pixels.
 pub type PointPx = [f64; 2];
 

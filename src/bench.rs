@@ -1,0 +1,473 @@
+//! `touchdown bench`: each benchmark beside a baseline measured in the same run, interleaved
+//! sample by sample so that both see the same machine state.
+
+use std::hint::black_box;
+use std::time::Instant;
+
+use anyhow::{Context, Result, bail};
+use detect::scene::{PadPose, Scene, SceneSpec, render};
+use detect::{Detector, DetectorConfig, DetectorKind, PadTemplate, RoiHint};
+use indicatif::{ProgressBar, ProgressStyle};
+use nalgebra::{SMatrix, SVector};
+use opencv::calib3d;
+use opencv::core::{self, DMatch, KeyPoint, Mat, Point2f, Ptr, Vector};
+use opencv::features2d::{self, BFMatcher, Feature2D};
+use opencv::prelude::*;
+use serde::Serialize;
+use track::{KalmanFilter, PAPER_P0_DIAG, PAPER_Q_DIAG, PAPER_R_DIAG, ReferenceKalman};
+
+/// One benchmark's result.
+#[derive(Debug, Clone, Serialize)]
+pub struct BenchResult {
+    pub name: &'static str,
+    pub median_ns: f64,
+    pub baseline: &'static str,
+    pub baseline_median_ns: f64,
+    /// `median_ns / baseline_median_ns`: below 1 is faster than the baseline.
+    pub ratio: f64,
+    pub samples: usize,
+    /// What else was checked on the way (e.g. agreement with the baseline's answer).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub note: Option<String>,
+}
+
+/// The benchmarks, in the order they run.
+pub const NAMES: [&str; 5] = [
+    "kf_step",
+    "detect_sift_640",
+    "detect_sift_320",
+    "detect_orb_640",
+    "detect_roi_640",
+];
+
+/// Options for a bench run.
+#[derive(Debug, Clone)]
+pub struct BenchOptions {
+    /// Frames per detection benchmark (each timed once for ours and once for the baseline).
+    pub frames: usize,
+    /// Batches of 1000 steps for the filter benchmark.
+    pub kf_batches: usize,
+    pub progress: bool,
+}
+
+impl Default for BenchOptions {
+    fn default() -> Self {
+        Self {
+            frames: 30,
+            kf_batches: 200,
+            progress: true,
+        }
+    }
+}
+
+fn median(mut v: Vec<f64>) -> f64 {
+    v.sort_by(f64::total_cmp);
+    let n = v.len();
+    if n == 0 {
+        return f64::NAN;
+    }
+    if n % 2 == 1 {
+        v[n / 2]
+    } else {
+        0.5 * (v[n / 2 - 1] + v[n / 2])
+    }
+}
+
+/// Times `ours` and `baseline` alternately, `samples` times each; returns both medians in ns.
+fn interleaved(
+    samples: usize,
+    bar: &ProgressBar,
+    mut ours: impl FnMut() -> Result<()>,
+    mut baseline: impl FnMut() -> Result<()>,
+) -> Result<(f64, f64)> {
+    // One untimed round of each: first-call allocations and caches.
+    ours()?;
+    baseline()?;
+    let mut a = Vec::with_capacity(samples);
+    let mut b = Vec::with_capacity(samples);
+    for _ in 0..samples {
+        let t = Instant::now();
+        ours()?;
+        a.push(t.elapsed().as_nanos() as f64);
+        let t = Instant::now();
+        baseline()?;
+        b.push(t.elapsed().as_nanos() as f64);
+        bar.inc(1);
+    }
+    Ok((median(a), median(b)))
+}
+
+/// Runs the named benchmarks (all when `names` is empty).
+pub fn run(names: &[String], options: &BenchOptions) -> Result<Vec<BenchResult>> {
+    for n in names {
+        if !NAMES.contains(&n.as_str()) {
+            bail!(
+                "unknown benchmark {n:?}; the benchmarks are {}",
+                NAMES.join(", ")
+            );
+        }
+    }
+    let selected: Vec<&'static str> = NAMES
+        .into_iter()
+        .filter(|n| names.is_empty() || names.iter().any(|m| m == n))
+        .collect();
+    let total: usize = selected
+        .iter()
+        .map(|n| {
+            if *n == "kf_step" {
+                options.kf_batches
+            } else {
+                options.frames
+            }
+        })
+        .sum();
+    let bar = if options.progress {
+        ProgressBar::new(total as u64)
+    } else {
+        ProgressBar::hidden()
+    };
+    bar.set_style(
+        ProgressStyle::with_template("{msg:16} [{bar:30}] {pos}/{len} {elapsed}")
+            .unwrap_or_else(|_| ProgressStyle::default_bar())
+            .progress_chars("=> "),
+    );
+    let mut out = Vec::new();
+    for name in selected {
+        bar.set_message(name);
+        let result = match name {
+            "kf_step" => bench_kf(options.kf_batches, &bar)?,
+            "detect_sift_640" => {
+                bench_vs_bare(name, DetectorKind::Sift, 640, options.frames, &bar)?
+            }
+            "detect_sift_320" => {
+                bench_vs_bare(name, DetectorKind::Sift, 320, options.frames, &bar)?
+            }
+            "detect_orb_640" => bench_vs_bare(name, DetectorKind::Orb, 640, options.frames, &bar)?,
+            "detect_roi_640" => bench_roi(options.frames, &bar)?,
+            _ => unreachable!("names were checked above"),
+        };
+        out.push(result);
+    }
+    bar.finish_and_clear();
+    Ok(out)
+}
+
+const KF_STEPS_PER_BATCH: usize = 1000;
+
+fn bench_kf(batches: usize, bar: &ProgressBar) -> Result<BenchResult> {
+    const DT_S: f64 = 0.1;
+    let mut a = SMatrix::<f64, 10, 10>::identity();
+    for i in 0..5 {
+        a[(i, i + 5)] = DT_S;
+    }
+    let mut h = SMatrix::<f64, 5, 10>::zeros();
+    for i in 0..5 {
+        h[(i, i)] = 1.0;
+    }
+    let z0 = [320.0, 240.0, 80.0, 80.0, 10.0];
+    let x0 = SVector::<f64, 10>::from_fn(|i, _| if i < 5 { z0[i] } else { 0.0 });
+    let p0 = SMatrix::from_diagonal(&SVector::from(PAPER_P0_DIAG));
+    let q = SMatrix::from_diagonal(&SVector::from(PAPER_Q_DIAG));
+    let r = SMatrix::from_diagonal(&SVector::from(PAPER_R_DIAG));
+    let fresh = || KalmanFilter::<10, 5>::new(x0, p0, a, h, q, r);
+    let mut ours = fresh()?;
+    let mut reference = ReferenceKalman::paper(DT_S);
+    reference.initialise(&z0);
+    // A target drifting at constant speed, with a deterministic wiggle as noise.
+    let measurement = |k: usize| {
+        let t = k as f64 * DT_S;
+        let wiggle = ((k * 7919) % 13) as f64 / 13.0 - 0.5;
+        [
+            320.0 + 12.0 * t + wiggle,
+            240.0 - 7.0 * t - wiggle,
+            80.0,
+            80.0,
+            10.0 + 0.1 * wiggle,
+        ]
+    };
+    let mut k_ours = 0usize;
+    let mut k_ref = 0usize;
+    let (ns_ours, ns_ref) = interleaved(
+        batches,
+        bar,
+        || {
+            // Restart each batch so values stay in a realistic range.
+            ours = fresh()?;
+            for _ in 0..KF_STEPS_PER_BATCH {
+                k_ours += 1;
+                ours.predict()?;
+                black_box(ours.update(&SVector::from(measurement(k_ours % 1000)))?);
+            }
+            Ok(())
+        },
+        || {
+            reference = ReferenceKalman::paper(DT_S);
+            reference.initialise(&z0);
+            for _ in 0..KF_STEPS_PER_BATCH {
+                k_ref += 1;
+                reference.predict();
+                reference.update(&measurement(k_ref % 1000))?;
+                black_box(reference.state());
+            }
+            Ok(())
+        },
+    )?;
+    let per = KF_STEPS_PER_BATCH as f64;
+    let (m, b) = (ns_ours / per, ns_ref / per);
+    Ok(BenchResult {
+        name: "kf_step",
+        median_ns: m,
+        baseline: "dynamic-matrix filter (heap DMatrix, explicit inverse: the original's Eigen MatrixXd form)",
+        baseline_median_ns: b,
+        ratio: m / b,
+        samples: batches,
+        note: Some(format!(
+            "predict + update of the 10-state filter; {:.1}x faster than the baseline",
+            b / m
+        )),
+    })
+}
+
+/// The benchmark scene: the pad as the paper's camera sees it a few metres up, off centre and
+/// turned, on grass.
+fn bench_scene(width_px: u32) -> Result<Scene> {
+    let scale = width_px as f64 / 640.0;
+    let height_px = width_px * 3 / 4;
+    let pose = PadPose {
+        centre_px: [250.0 * scale, 170.0 * scale],
+        size_px: 82.0 * scale,
+        yaw_deg: -37.0,
+        tilt_deg: 5.0,
+        tilt_axis_deg: 20.0,
+    };
+    let mut spec = SceneSpec::new(width_px, height_px, Some(pose));
+    spec.seed = 7;
+    Ok(render(&spec, None)?)
+}
+
+/// The straightforward pipeline, written directly against OpenCV with the same parameters:
+/// detectAndCompute, knnMatch + ratio test, findHomography, perspectiveTransform.
+struct BareOpenCv {
+    features: Ptr<Feature2D>,
+    matcher: Ptr<BFMatcher>,
+    template_kp: Vector<KeyPoint>,
+    template_desc: Mat,
+    template_px: f64,
+    ratio: f32,
+    config: DetectorConfig,
+}
+
+impl BareOpenCv {
+    fn new(config: &DetectorConfig) -> Result<Self> {
+        let template = detect::pad::render_default_pad(config.template_px);
+        let n = config.template_px as i32;
+        let tmat = Mat::new_rows_cols_with_data(n, n, &template)?.try_clone()?;
+        let mut features: Ptr<Feature2D> = match config.kind {
+            DetectorKind::Sift => features2d::SIFT::create(
+                config.sift.max_features,
+                config.sift.octave_layers,
+                config.sift.contrast_threshold,
+                config.sift.edge_threshold,
+                config.sift.sigma,
+            )?
+            .into(),
+            DetectorKind::Orb => features2d::ORB::create(
+                config.orb.max_features,
+                config.orb.scale_factor,
+                config.orb.levels,
+                31,
+                0,
+                2,
+                features2d::ORB_ScoreType::HARRIS_SCORE,
+                31,
+                config.orb.fast_threshold,
+            )?
+            .into(),
+            other => bail!("no bare baseline for {other:?}"),
+        };
+        let mut template_kp = Vector::new();
+        let mut template_desc = Mat::default();
+        features.detect_and_compute(
+            &tmat,
+            &core::no_array(),
+            &mut template_kp,
+            &mut template_desc,
+            false,
+        )?;
+        let norm = if config.kind == DetectorKind::Sift {
+            core::NORM_L1
+        } else {
+            core::NORM_HAMMING
+        };
+        Ok(Self {
+            features,
+            matcher: BFMatcher::create(norm, false)?,
+            template_kp,
+            template_desc,
+            template_px: n as f64,
+            ratio: config.ratio as f32,
+            config: config.clone(),
+        })
+    }
+
+    fn centre(&mut self, gray: &Mat) -> Result<Option<[f64; 2]>> {
+        let mut kp = Vector::<KeyPoint>::new();
+        let mut desc = Mat::default();
+        self.features
+            .detect_and_compute(gray, &core::no_array(), &mut kp, &mut desc, false)?;
+        let mut knn = Vector::<Vector<DMatch>>::new();
+        self.matcher.knn_train_match(
+            &self.template_desc,
+            &desc,
+            &mut knn,
+            2,
+            &core::no_array(),
+            false,
+        )?;
+        let mut src = Vector::<Point2f>::new();
+        let mut dst = Vector::<Point2f>::new();
+        for pair in knn.iter() {
+            if pair.len() == 2 && pair.get(0)?.distance < self.ratio * pair.get(1)?.distance {
+                let m = pair.get(0)?;
+                src.push(self.template_kp.get(m.query_idx as usize)?.pt());
+                dst.push(kp.get(m.train_idx as usize)?.pt());
+            }
+        }
+        if src.len() < 4 {
+            return Ok(None);
+        }
+        let mut mask = Mat::default();
+        let h = calib3d::find_homography_ext(
+            &src,
+            &dst,
+            calib3d::RANSAC,
+            self.config.ransac_reproj_px,
+            &mut mask,
+            self.config.ransac_max_iters,
+            self.config.ransac_confidence,
+        )?;
+        if h.empty() {
+            return Ok(None);
+        }
+        let c = (self.template_px - 1.0) as f32 / 2.0;
+        let pts = Vector::<Point2f>::from_iter([Point2f::new(c, c)]);
+        let mut out = Vector::<Point2f>::new();
+        core::perspective_transform(&pts, &mut out, &h)?;
+        let p = out.get(0)?;
+        Ok(Some([p.x as f64, p.y as f64]))
+    }
+}
+
+fn gray_mat(scene: &Scene) -> Result<Mat> {
+    Ok(detect::scene::scene_mat(scene)?)
+}
+
+fn bench_vs_bare(
+    name: &'static str,
+    kind: DetectorKind,
+    width_px: u32,
+    frames: usize,
+    bar: &ProgressBar,
+) -> Result<BenchResult> {
+    let config = DetectorConfig {
+        kind,
+        ..DetectorConfig::default()
+    };
+    let scene = bench_scene(width_px)?;
+    let template = PadTemplate::generated(config.template_px, 0.9)?;
+    let mut ours = Detector::new(&template, config.clone())?;
+    let mut bare = BareOpenCv::new(&config)?;
+    let frame = scene.frame()?;
+    let gray = gray_mat(&scene)?;
+    let truth = scene.centre_px.context("bench scene has a pad")?;
+    let mut ours_centre = None;
+    let mut bare_centre = None;
+    let (m, b) = interleaved(
+        frames,
+        bar,
+        || {
+            ours_centre = black_box(ours.detect(&frame, 0)?)
+                .outcome
+                .ok()
+                .map(|o| o.centre_px);
+            Ok(())
+        },
+        || {
+            bare_centre = black_box(bare.centre(&gray)?);
+            Ok(())
+        },
+    )?;
+    let err = |c: Option<[f64; 2]>| {
+        c.map_or("miss".to_string(), |c| {
+            format!("{:.2} px", (c[0] - truth[0]).hypot(c[1] - truth[1]))
+        })
+    };
+    Ok(BenchResult {
+        name,
+        median_ns: m,
+        baseline: "bare OpenCV: detectAndCompute + knnMatch + ratio + findHomography + perspectiveTransform",
+        baseline_median_ns: b,
+        ratio: m / b,
+        samples: frames,
+        note: Some(format!(
+            "{width_px}x{} frame, pad {:.0} px; centre error: ours {}, bare {}; overhead {:+.1} %",
+            width_px * 3 / 4,
+            82.0 * width_px as f64 / 640.0,
+            err(ours_centre),
+            err(bare_centre),
+            (m / b - 1.0) * 100.0
+        )),
+    })
+}
+
+fn bench_roi(frames: usize, bar: &ProgressBar) -> Result<BenchResult> {
+    let config = DetectorConfig::default();
+    let scene = bench_scene(640)?;
+    let template = PadTemplate::generated(config.template_px, 0.9)?;
+    let mut det = Detector::new(&template, config.clone())?;
+    // A second, identical detector for the baseline, so both closures can borrow one each.
+    let mut det_full = Detector::new(&template, config)?;
+    let frame = scene.frame()?;
+    let full = det
+        .detect(&frame, 0)?
+        .outcome
+        .map_err(|m| anyhow::anyhow!("bench scene: full-frame detection missed: {m}"))?;
+    // The tracker's prediction is never exact: offset the hint by a few pixels.
+    let hint = RoiHint {
+        centre_px: [full.centre_px[0] + 4.0, full.centre_px[1] - 3.0],
+        size_px: full.width_px.max(full.height_px),
+    };
+    let mut roi_centre = None;
+    let mut region = None;
+    let (m, b) = interleaved(
+        frames,
+        bar,
+        || {
+            let d = black_box(det.detect_with_hint(&frame, 0, Some(hint))?);
+            region = Some(d.region);
+            roi_centre = d.outcome.ok().map(|o| o.centre_px);
+            Ok(())
+        },
+        || {
+            black_box(det_full.detect(&frame, 0)?);
+            Ok(())
+        },
+    )?;
+    let diff = roi_centre.map(|c| (c[0] - full.centre_px[0]).hypot(c[1] - full.centre_px[1]));
+    Ok(BenchResult {
+        name: "detect_roi_640",
+        median_ns: m,
+        baseline: "the same detector on the full 640x480 frame",
+        baseline_median_ns: b,
+        ratio: m / b,
+        samples: frames,
+        note: Some(format!(
+            "window {}; centre {} from the full-frame result",
+            region.map_or("none".into(), |r| format!(
+                "{}x{} at ({}, {})",
+                r.width, r.height, r.x, r.y
+            )),
+            diff.map_or("missed".into(), |d| format!("{d:.3} px"))
+        )),
+    })
+}

@@ -1,0 +1,165 @@
+//! Typed configuration, read from TOML. Unknown keys are errors, and every error names the
+//! file and the key.
+
+use std::path::{Path, PathBuf};
+
+use anyhow::{Context, Result, bail};
+use detect::{DetectorConfig, PadTemplate};
+use serde::{Deserialize, Serialize};
+use track::TrackerConfig;
+
+/// The landing pad.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct PadConfig {
+    /// An image of the pad (its edges are the image's edges). None: the built-in pad, the
+    /// one `touchdown pad` prints.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub template: Option<PathBuf>,
+    /// Side of the printed pad, metres (outer edge of the black border).
+    pub side_m: f64,
+}
+
+impl Default for PadConfig {
+    fn default() -> Self {
+        Self {
+            template: None,
+            side_m: 0.9,
+        }
+    }
+}
+
+impl PadConfig {
+    /// Loads the template this section describes. Relative paths are taken from `base_dir`
+    /// (the config file's folder), so a config and its pad image travel together.
+    pub fn load_template(&self, base_dir: &Path) -> Result<PadTemplate> {
+        match &self.template {
+            Some(path) => {
+                let path = if path.is_relative() {
+                    base_dir.join(path)
+                } else {
+                    path.clone()
+                };
+                Ok(PadTemplate::from_file(&path, self.side_m)?)
+            }
+            None => Ok(PadTemplate::generated(GENERATED_TEMPLATE_PX, self.side_m)?),
+        }
+    }
+}
+
+/// Resolution the built-in pad is rendered at for matching (the detector resizes it to its
+/// `template_px`; this is only the source).
+pub const GENERATED_TEMPLATE_PX: u32 = 1024;
+
+/// Everything a run is told. Sections missing from a file take their defaults.
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct Config {
+    pub pad: PadConfig,
+    pub detector: DetectorConfig,
+    pub tracker: TrackerConfig,
+}
+
+/// A loaded config and where it came from.
+#[derive(Debug, Clone)]
+pub struct LoadedConfig {
+    pub config: Config,
+    /// The file, or None for the built-in defaults.
+    pub path: Option<PathBuf>,
+}
+
+impl LoadedConfig {
+    /// Folder that relative paths in the config are taken from.
+    pub fn base_dir(&self) -> PathBuf {
+        self.path
+            .as_ref()
+            .and_then(|p| p.parent().map(Path::to_path_buf))
+            .unwrap_or_else(|| PathBuf::from("."))
+    }
+}
+
+impl Config {
+    /// Parses TOML text; `origin` names the source in errors.
+    pub fn from_toml(text: &str, origin: &str) -> Result<Self> {
+        let config: Config =
+            toml::from_str(text).with_context(|| format!("config {origin} is not valid"))?;
+        config
+            .validate()
+            .with_context(|| format!("config {origin} is not valid"))?;
+        Ok(config)
+    }
+
+    /// Reads a config file, or the defaults when `path` is None.
+    pub fn load(path: Option<&Path>) -> Result<LoadedConfig> {
+        let Some(path) = path else {
+            return Ok(LoadedConfig {
+                config: Config::default(),
+                path: None,
+            });
+        };
+        let text = std::fs::read_to_string(path)
+            .with_context(|| format!("cannot read config {}", path.display()))?;
+        Ok(LoadedConfig {
+            config: Self::from_toml(&text, &path.display().to_string())?,
+            path: Some(path.to_path_buf()),
+        })
+    }
+
+    /// Range checks that serde cannot express.
+    pub fn validate(&self) -> Result<()> {
+        if !(self.pad.side_m.is_finite() && self.pad.side_m > 0.0) {
+            bail!("pad.side_m = {} must be a positive length", self.pad.side_m);
+        }
+        self.detector.validate().context("in [detector]")?;
+        track::PadTracker::new(self.tracker.clone()).context("in [tracker]")?;
+        Ok(())
+    }
+
+    /// The config as TOML, for logs and `--print-config`.
+    pub fn to_toml(&self) -> Result<String> {
+        Ok(toml::to_string_pretty(self)?)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    #![allow(clippy::unwrap_used)]
+    use super::*;
+
+    #[test]
+    fn unknown_key_is_named_with_the_file() {
+        let err =
+            Config::from_toml("[detector]\nratio = 0.7\nratioo = 0.8\n", "my.toml").unwrap_err();
+        let text = format!("{err:#}");
+        assert!(
+            text.contains("my.toml") && text.contains("ratioo"),
+            "{text}"
+        );
+    }
+
+    #[test]
+    fn out_of_range_value_is_named() {
+        let err = Config::from_toml("[detector]\nratio = 1.5\n", "x.toml").unwrap_err();
+        assert!(format!("{err:#}").contains("ratio"), "{err:#}");
+        let err = Config::from_toml("[pad]\nside_m = -1\n", "x.toml").unwrap_err();
+        assert!(format!("{err:#}").contains("pad.side_m"), "{err:#}");
+        let err = Config::from_toml("[tracker]\ncoast_time_s = -1\n", "x.toml").unwrap_err();
+        assert!(format!("{err:#}").contains("coast_time_s"), "{err:#}");
+    }
+
+    #[test]
+    fn wrong_type_is_named() {
+        let err = Config::from_toml("[detector]\nkind = \"surf\"\n", "x.toml").unwrap_err();
+        let text = format!("{err:#}");
+        assert!(text.contains("surf") && text.contains("kind"), "{text}");
+    }
+
+    #[test]
+    fn defaults_round_trip() {
+        let text = Config::default().to_toml().unwrap();
+        assert_eq!(
+            Config::from_toml(&text, "round trip").unwrap(),
+            Config::default()
+        );
+    }
+}

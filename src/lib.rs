@@ -1,0 +1,7 @@
+//! The `touchdown` binary's library half: configuration and the subcommands, so that the
+//! integration tests can reach them.
+
+pub mod bench;
+pub mod config;
+pub mod detect_cmd;
+pub mod pad_cmd;

@@ -1,0 +1,29 @@
+//! `touchdown pad`: the built-in pad as a printable image.
+
+use std::path::Path;
+
+use anyhow::{Result, bail};
+use opencv::core::{self, Mat, Scalar};
+use opencv::prelude::*;
+
+use crate::detect_cmd::write_image;
+
+/// Renders the pad at `pixels` × `pixels` with a white quiet zone of `margin_px` around it and
+/// writes it to `out`.
+pub fn write_pad(out: &Path, pixels: u32, margin_px: u32) -> Result<()> {
+    if !(64..=16384).contains(&pixels) {
+        bail!("--pixels {pixels}: choose 64 to 16384");
+    }
+    let pad = detect::pad::render_default_pad(pixels);
+    let side = pixels as i32;
+    let total = side + 2 * margin_px as i32;
+    let mut canvas =
+        Mat::new_rows_cols_with_default(total, total, core::CV_8UC1, Scalar::all(255.0))?;
+    for (row, line) in pad.chunks_exact(pixels as usize).enumerate() {
+        let y = row as i32 + margin_px as i32;
+        let dst = canvas.at_row_mut::<u8>(y)?;
+        let x0 = margin_px as usize;
+        dst[x0..x0 + pixels as usize].copy_from_slice(line);
+    }
+    write_image(out, &canvas)
+}
