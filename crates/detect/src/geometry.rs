@@ -247,17 +247,17 @@ mod tests {
         ]
     }
 
+    fn context(inliers: u32) -> GeometryContext {
+        GeometryContext {
+            template_px: [100.0, 100.0],
+            frame_px: [FRAME.0, FRAME.1],
+            symmetry_deg: 90.0,
+            inliers,
+        }
+    }
+
     fn geometry(h: &Homography) -> Result<PadGeometry, Degenerate> {
-        pad_geometry(
-            h,
-            100.0,
-            100.0,
-            FRAME.0,
-            FRAME.1,
-            90.0,
-            50,
-            &SanityLimits::default(),
-        )
+        pad_geometry(h, &context(50), &SanityLimits::default())
     }
 
     #[test]
@@ -317,12 +317,7 @@ mod tests {
         );
         let few = pad_geometry(
             &similarity(1.0, 0.0, 320.0, 240.0),
-            100.0,
-            100.0,
-            640.0,
-            480.0,
-            90.0,
-            5,
+            &context(5),
             &SanityLimits::default(),
         );
         assert_eq!(
