@@ -5,7 +5,7 @@
 //! Every operation computes its result first and only stores it once it is known to be finite,
 //! so an `Err` always leaves the filter exactly as it was.
 
-use nalgebra::{Cholesky, SMatrix, SVector};
+use nalgebra::{ArrayStorage, Cholesky, SMatrix, SVector};
 
 use crate::error::KalmanError;
 
@@ -30,8 +30,10 @@ pub struct KalmanFilter<const N: usize, const M: usize> {
 }
 
 /// Innovation and the Cholesky factor of its covariance, shared by `nis` and `update`.
-struct Innovation<const M: usize> {
+struct Innovation<const N: usize, const M: usize> {
     y: SVector<f64, M>,
+    /// `H P`, reused by the update.
+    hp: SMatrix<f64, M, N>,
     s_chol: Cholesky<f64, nalgebra::Const<M>>,
     nis: f64,
 }
@@ -40,7 +42,8 @@ fn check_finite<const R: usize, const C: usize>(
     m: &SMatrix<f64, R, C>,
     what: &'static str,
 ) -> Result<(), KalmanError> {
-    if m.iter().all(|v| v.is_finite()) {
+    // Through the contiguous slice: nalgebra's element iterator costs ~10× more here.
+    if m.as_slice().iter().all(|v| v.is_finite()) {
         Ok(())
     } else {
         Err(KalmanError::NonFinite { what })
@@ -48,7 +51,84 @@ fn check_finite<const R: usize, const C: usize>(
 }
 
 fn symmetrised<const N: usize>(m: &SMatrix<f64, N, N>) -> SMatrix<f64, N, N> {
-    (m + m.transpose()) * 0.5
+    let mut out = *m;
+    for i in 0..N {
+        for j in 0..i {
+            let mean = 0.5 * (m[(i, j)] + m[(j, i)]);
+            out[(i, j)] = mean;
+            out[(j, i)] = mean;
+        }
+    }
+    out
+}
+
+// The products below work on the column-major arrays inside `SMatrix` directly: at these
+// sizes nalgebra's generic kernels spend more time on dispatch than on arithmetic, and plain
+// loops over fixed-size arrays let the compiler unroll and vectorise.
+//
+// Tracking models are mostly zeros: A = [[I, Δt·I], [0, I]] has 15 non-zeros of 100 and
+// H = [I 0] has 5 of 50. `mul_sparse_*` skip the zero entries of their sparse factor. They are
+// exact: the same sums without the terms that are zero. A dense factor costs one compare per
+// entry extra.
+
+/// `b · aᵀ`, skipping zeros of `a`.
+fn mul_sparse_rhs_t<const R: usize, const K: usize, const C: usize>(
+    b: &SMatrix<f64, R, K>,
+    a: &SMatrix<f64, C, K>,
+) -> SMatrix<f64, R, C> {
+    let (bd, ad) = (&b.data.0, &a.data.0);
+    // One output column at a time, accumulated in registers. (Plain loops: array::from_fn
+    // costs more than the arithmetic at this size.)
+    let mut out = [[0.0; R]; C];
+    for (i, acc) in out.iter_mut().enumerate() {
+        for j in 0..K {
+            let v = ad[j][i];
+            if v != 0.0 {
+                for (o, bv) in acc.iter_mut().zip(&bd[j]) {
+                    *o += v * bv;
+                }
+            }
+        }
+    }
+    SMatrix::from_data(ArrayStorage(out))
+}
+
+/// `b · a`, skipping zeros of `a` (a diagonal R, typically).
+fn mul_sparse_rhs<const R: usize, const K: usize, const C: usize>(
+    b: &SMatrix<f64, R, K>,
+    a: &SMatrix<f64, K, C>,
+) -> SMatrix<f64, R, C> {
+    let (bd, ad) = (&b.data.0, &a.data.0);
+    let mut out = [[0.0; R]; C];
+    for (c, out_col) in out.iter_mut().enumerate() {
+        for j in 0..K {
+            let v = ad[c][j];
+            if v != 0.0 {
+                for (o, bv) in out_col.iter_mut().zip(&bd[j]) {
+                    *o += v * bv;
+                }
+            }
+        }
+    }
+    SMatrix::from_data(ArrayStorage(out))
+}
+
+/// `b · aᵀ`, dense.
+fn mul_t<const R: usize, const K: usize, const C: usize>(
+    b: &SMatrix<f64, R, K>,
+    a: &SMatrix<f64, C, K>,
+) -> SMatrix<f64, R, C> {
+    let (bd, ad) = (&b.data.0, &a.data.0);
+    let mut out = [[0.0; R]; C];
+    for (i, acc) in out.iter_mut().enumerate() {
+        for j in 0..K {
+            let v = ad[j][i];
+            for (o, bv) in acc.iter_mut().zip(&bd[j]) {
+                *o += v * bv;
+            }
+        }
+    }
+    SMatrix::from_data(ArrayStorage(out))
 }
 
 impl<const N: usize, const M: usize> KalmanFilter<N, M> {
@@ -135,7 +215,9 @@ impl<const N: usize, const M: usize> KalmanFilter<N, M> {
     /// Fails with [`KalmanError::NonFinite`] (and changes nothing) if the result overflows.
     pub fn predict(&mut self) -> Result<(), KalmanError> {
         let x = self.a * self.x;
-        let p = symmetrised(&(self.a * self.p * self.a.transpose() + self.q));
+        // A P = (P Aᵀ)ᵀ because P is kept exactly symmetric; column operations are contiguous.
+        let ap = mul_sparse_rhs_t(&self.p, &self.a).transpose();
+        let p = symmetrised(&(mul_sparse_rhs_t(&ap, &self.a) + self.q));
         check_finite(&x, "state after predict")?;
         check_finite(&p, "covariance after predict")?;
         self.x = x;
@@ -143,11 +225,12 @@ impl<const N: usize, const M: usize> KalmanFilter<N, M> {
         Ok(())
     }
 
-    fn innovation(&self, z: &SVector<f64, M>) -> Result<Innovation<M>, KalmanError> {
+    fn innovation(&self, z: &SVector<f64, M>) -> Result<Innovation<N, M>, KalmanError> {
         check_finite(z, "measurement")?;
         let y = z - self.h * self.x;
         check_finite(&y, "innovation")?;
-        let s = symmetrised(&(self.h * self.p * self.h.transpose() + self.r));
+        let hp = mul_sparse_rhs_t(&self.p, &self.h).transpose();
+        let s = symmetrised(&(mul_sparse_rhs_t(&hp, &self.h) + self.r));
         check_finite(&s, "innovation covariance")?;
         let s_chol = Cholesky::new(s).ok_or(KalmanError::NotPositiveDefinite)?;
         // yᵀ S⁻¹ y = |L⁻¹ y|², one triangular solve instead of an inverse.
@@ -159,7 +242,7 @@ impl<const N: usize, const M: usize> KalmanFilter<N, M> {
         if !nis.is_finite() {
             return Err(KalmanError::NonFinite { what: "NIS" });
         }
-        Ok(Innovation { y, s_chol, nis })
+        Ok(Innovation { y, hp, s_chol, nis })
     }
 
     /// Normalised innovation squared `yᵀ S⁻¹ y` that `z` would have, without applying it.
@@ -173,12 +256,16 @@ impl<const N: usize, const M: usize> KalmanFilter<N, M> {
     /// `P = (I − K H) P (I − K H)ᵀ + K R Kᵀ`, which stays symmetric positive semi-definite under
     /// rounding, unlike `P = (I − K H) P`.
     pub fn update(&mut self, z: &SVector<f64, M>) -> Result<UpdateInfo<M>, KalmanError> {
-        let Innovation { y, s_chol, nis } = self.innovation(z)?;
+        let Innovation { y, hp, s_chol, nis } = self.innovation(z)?;
         // K = P Hᵀ S⁻¹, so Kᵀ = S⁻¹ H P (S and P symmetric): a Cholesky solve, no inverse.
-        let k: SMatrix<f64, N, M> = s_chol.solve(&(self.h * self.p)).transpose();
+        let k: SMatrix<f64, N, M> = s_chol.solve(&hp).transpose();
         let x = self.x + k * y;
-        let i_kh = SMatrix::<f64, N, N>::identity() - k * self.h;
-        let p = symmetrised(&(i_kh * self.p * i_kh.transpose() + k * self.r * k.transpose()));
+        // Joseph form L P Lᵀ + K R Kᵀ with L = I − K H, associated so that no N × N × N
+        // product is needed: L P = P − K (H P); (L P) Lᵀ = L P − (L P) Hᵀ Kᵀ; so
+        // P⁺ = L P + (K R − (L P) Hᵀ) Kᵀ. Valid for any K, not only the optimal one.
+        let lp = self.p - mul_t(&k, &hp.transpose());
+        let g = mul_sparse_rhs(&k, &self.r) - mul_sparse_rhs_t(&lp, &self.h);
+        let p = symmetrised(&(lp + mul_t(&g, &k)));
         check_finite(&x, "state after update")?;
         check_finite(&p, "covariance after update")?;
         self.x = x;
