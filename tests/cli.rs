@@ -8,7 +8,10 @@ use detect::scene::{PadPose, SceneSpec, render, scene_mat};
 use serde_json::Value;
 
 fn touchdown(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_touchdown")).args(args).output().unwrap()
+    Command::new(env!("CARGO_BIN_EXE_touchdown"))
+        .args(args)
+        .output()
+        .unwrap()
 }
 
 fn json_lines(out: &Output) -> Vec<Value> {
@@ -43,7 +46,14 @@ fn demo_finds_every_pad_and_rejects_the_rest() {
         if expect_found {
             assert!(l["centre_error_px"].as_f64().unwrap() < 1.0, "{l}");
             assert_eq!(l["corners_px"].as_array().unwrap().len(), 4);
-            for key in ["centre_px", "width_px", "height_px", "theta_deg", "inliers", "ms"] {
+            for key in [
+                "centre_px",
+                "width_px",
+                "height_px",
+                "theta_deg",
+                "inliers",
+                "ms",
+            ] {
                 assert!(!l[key].is_null(), "{key} missing in {l}");
             }
         } else {
@@ -61,9 +71,19 @@ fn printed_pad_is_the_detector_template() {
     let pad = dir.path().join("pad.png");
     let out = touchdown(&["pad", "--out", pad.to_str().unwrap(), "--pixels", "800"]);
     assert!(out.status.success(), "{}", stderr(&out));
-    let pose = PadPose { yaw_deg: 63.0, ..PadPose::centred(640, 480, 120.0) };
+    let pose = PadPose {
+        yaw_deg: 63.0,
+        ..PadPose::centred(640, 480, 120.0)
+    };
     let (image, truth) = write_scene(dir.path(), "scene.png", Some(pose));
-    let out = touchdown(&["detect", "--template", pad.to_str().unwrap(), "--pad-size-m", "0.5", image.to_str().unwrap()]);
+    let out = touchdown(&[
+        "detect",
+        "--template",
+        pad.to_str().unwrap(),
+        "--pad-size-m",
+        "0.5",
+        image.to_str().unwrap(),
+    ]);
     assert!(out.status.success(), "{}", stderr(&out));
     let l = &json_lines(&out)[0];
     assert_eq!(l["found"], true, "{l}");
@@ -76,14 +96,26 @@ fn printed_pad_is_the_detector_template() {
 #[test]
 fn unreadable_images_are_named_and_the_rest_still_run() {
     let dir = tempfile::tempdir().unwrap();
-    let (good, _) = write_scene(dir.path(), "good.png", Some(PadPose::centred(640, 480, 100.0)));
+    let (good, _) = write_scene(
+        dir.path(),
+        "good.png",
+        Some(PadPose::centred(640, 480, 100.0)),
+    );
     let garbage = dir.path().join("garbage.png");
     std::fs::write(&garbage, b"\x89PNG\r\n\x1a\nthis is not really a png").unwrap();
     let missing = dir.path().join("missing.jpg");
-    let out = touchdown(&["detect", garbage.to_str().unwrap(), good.to_str().unwrap(), missing.to_str().unwrap()]);
+    let out = touchdown(&[
+        "detect",
+        garbage.to_str().unwrap(),
+        good.to_str().unwrap(),
+        missing.to_str().unwrap(),
+    ]);
     assert!(!out.status.success());
     let err = stderr(&out);
-    assert!(err.contains("garbage.png") && err.contains("missing.jpg"), "{err}");
+    assert!(
+        err.contains("garbage.png") && err.contains("missing.jpg"),
+        "{err}"
+    );
     let lines = json_lines(&out);
     assert_eq!(lines.len(), 1, "the good image is still reported");
     assert_eq!(lines[0]["found"], true);
@@ -104,13 +136,27 @@ fn a_miss_is_exit_zero_with_a_reason() {
 fn bad_template_and_bad_config_are_clear_errors() {
     let dir = tempfile::tempdir().unwrap();
     let (img, _) = write_scene(dir.path(), "x.png", None);
-    let out = touchdown(&["detect", "--template", "/nonexistent/pad.png", img.to_str().unwrap()]);
+    let out = touchdown(&[
+        "detect",
+        "--template",
+        "/nonexistent/pad.png",
+        img.to_str().unwrap(),
+    ]);
     assert!(!out.status.success());
-    assert!(stderr(&out).contains("/nonexistent/pad.png"), "{}", stderr(&out));
+    assert!(
+        stderr(&out).contains("/nonexistent/pad.png"),
+        "{}",
+        stderr(&out)
+    );
 
     let cfg = dir.path().join("bad.toml");
     std::fs::write(&cfg, "[detector]\nkind = \"sift\"\nratoi = 0.7\n").unwrap();
-    let out = touchdown(&["detect", "--config", cfg.to_str().unwrap(), img.to_str().unwrap()]);
+    let out = touchdown(&[
+        "detect",
+        "--config",
+        cfg.to_str().unwrap(),
+        img.to_str().unwrap(),
+    ]);
     assert!(!out.status.success());
     let err = stderr(&out);
     assert!(err.contains("bad.toml") && err.contains("ratoi"), "{err}");
@@ -134,18 +180,31 @@ fn bench_json_has_the_documented_fields() {
     assert!(r["baseline"].is_string());
     let out = touchdown(&["bench", "no_such_bench"]);
     assert!(!out.status.success());
-    assert!(stderr(&out).contains("kf_step"), "the error lists the benchmarks");
+    assert!(
+        stderr(&out).contains("kf_step"),
+        "the error lists the benchmarks"
+    );
 }
 
 #[test]
 fn the_papers_gazebo_frame_through_the_cli() {
     let fixtures = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../shared/fixtures");
-    let (pad, frame) = (fixtures.join("pad_conejo.png"), fixtures.join("gazebo_frame_640x478.png"));
+    let (pad, frame) = (
+        fixtures.join("pad_conejo.png"),
+        fixtures.join("gazebo_frame_640x478.png"),
+    );
     if !pad.is_file() || !frame.is_file() {
         eprintln!("SKIPPED: {} is absent", fixtures.display());
         return;
     }
-    let out = touchdown(&["detect", "--template", pad.to_str().unwrap(), "--pad-size-m", "0.9", frame.to_str().unwrap()]);
+    let out = touchdown(&[
+        "detect",
+        "--template",
+        pad.to_str().unwrap(),
+        "--pad-size-m",
+        "0.9",
+        frame.to_str().unwrap(),
+    ]);
     assert!(out.status.success(), "{}", stderr(&out));
     let l = &json_lines(&out)[0];
     let c = l["centre_px"].as_array().unwrap();

@@ -15,9 +15,14 @@ fn every_file_under_configs_loads() {
     for entry in std::fs::read_dir(configs_dir()).unwrap() {
         let path = entry.unwrap().path();
         if path.extension().is_some_and(|e| e == "toml") {
-            let loaded = Config::load(Some(&path)).unwrap_or_else(|e| panic!("{}: {e:#}", path.display()));
+            let loaded =
+                Config::load(Some(&path)).unwrap_or_else(|e| panic!("{}: {e:#}", path.display()));
             // The pad template it names (if any) must exist and load.
-            loaded.config.pad.load_template(&loaded.base_dir()).unwrap_or_else(|e| panic!("{}: {e:#}", path.display()));
+            loaded
+                .config
+                .pad
+                .load_template(&loaded.base_dir())
+                .unwrap_or_else(|e| panic!("{}: {e:#}", path.display()));
             n += 1;
         }
     }
