@@ -124,3 +124,164 @@ pub struct TrackState {
     /// Normalised innovation squared of the last update (None if there was no detection).
     pub nis: Option<f64>,
 }
+
+/// A pinhole camera looking along body +z (down), as the config describes it.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct CameraModel {
+    pub width_px: u32,
+    pub height_px: u32,
+    /// Horizontal field of view, radians. `fx = (W/2) / tan(hfov/2)`; square pixels.
+    pub hfov_rad: f64,
+    /// Frame rate the pipeline is tuned for, Hz.
+    pub rate_hz: f64,
+    /// Rotation of the camera about its optical axis relative to the body, degrees: 0 means
+    /// image up is body forward and image right is body right.
+    pub mount_yaw_deg: f64,
+    /// Where the camera sits relative to the vehicle's centre, body frame (forward, right), m.
+    pub mount_offset_m: [f64; 2],
+}
+
+impl Default for CameraModel {
+    /// The paper's camera: 640 × 480, hfov 2.0 rad, 10 Hz, centred, image up = forward.
+    fn default() -> Self {
+        Self {
+            width_px: 640,
+            height_px: 480,
+            hfov_rad: 2.0,
+            rate_hz: 10.0,
+            mount_yaw_deg: 0.0,
+            mount_offset_m: [0.0, 0.0],
+        }
+    }
+}
+
+impl CameraModel {
+    /// Focal length in pixels (fx = fy).
+    pub fn focal_px(&self) -> f64 {
+        (self.width_px as f64 / 2.0) / (self.hfov_rad / 2.0).tan()
+    }
+    /// Principal point: the image centre in the pixel-centre convention.
+    pub fn principal_point_px(&self) -> PointPx {
+        [
+            (self.width_px as f64 - 1.0) / 2.0,
+            (self.height_px as f64 - 1.0) / 2.0,
+        ]
+    }
+}
+
+/// PX4's / MAVLink's landed state (EXTENDED_SYS_STATE).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum LandedState {
+    Unknown,
+    OnGround,
+    InAir,
+    Takeoff,
+    Landing,
+}
+
+/// What the flight controller tells the pipeline, with the time it was received.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct Telemetry {
+    pub t_ns: u64,
+    /// A heartbeat arrived recently enough.
+    pub link_ok: bool,
+    pub armed: bool,
+    /// The FCU is in the mode that accepts our setpoints (PX4 OFFBOARD, ArduPilot GUIDED).
+    pub offboard: bool,
+    pub landed: LandedState,
+    /// Height above the ground from the FCU (rangefinder or local position), None when the
+    /// FCU has no usable height.
+    pub height_m: Option<f64>,
+    pub roll_rad: f64,
+    pub pitch_rad: f64,
+    pub yaw_rad: f64,
+}
+
+impl Default for Telemetry {
+    fn default() -> Self {
+        Self {
+            t_ns: 0,
+            link_ok: false,
+            armed: false,
+            offboard: false,
+            landed: LandedState::Unknown,
+            height_m: None,
+            roll_rad: 0.0,
+            pitch_rad: 0.0,
+            yaw_rad: 0.0,
+        }
+    }
+}
+
+/// Velocities in the body frame (FRD): forward, right, down, and yaw rate (positive turns
+/// clockwise seen from above). MAVLink's MAV_FRAME_BODY_NED as PX4 ≥ 1.12 and ArduPilot read it.
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+pub struct VelocityCommand {
+    pub vx_mps: f64,
+    pub vy_mps: f64,
+    pub vz_mps: f64,
+    pub yaw_rate_radps: f64,
+}
+
+/// What the pipeline asks of the flight controller after one step.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "kind", rename_all = "snake_case")]
+pub enum Command {
+    /// Send nothing: the pilot or the FCU has control.
+    None,
+    /// Stream this velocity setpoint.
+    Velocity(VelocityCommand),
+    /// Switch the FCU to its own landing (MAV_CMD_NAV_LAND).
+    Land,
+    /// Switch the FCU to hold position (PX4 AUTO.LOITER, ArduPilot LOITER/BRAKE).
+    Hold,
+    /// Switch the FCU to return to launch.
+    ReturnToLaunch,
+}
+
+impl Command {
+    /// Zero velocity: hold position through the offboard stream.
+    pub const STOP: Command = Command::Velocity(VelocityCommand {
+        vx_mps: 0.0,
+        vy_mps: 0.0,
+        vz_mps: 0.0,
+        yaw_rate_radps: 0.0,
+    });
+}
+
+/// The phases of a landing.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Phase {
+    /// Engaged, waiting for a steady track of the pad.
+    Idle,
+    /// Centring over the pad at constant height.
+    Acquire,
+    /// Centred and aligned: holding until it is steady.
+    Align,
+    /// Descending while keeping centred.
+    Descend,
+    /// Below the final height: committed to touch down without needing the pad.
+    Final,
+    /// On the ground.
+    Landed,
+    /// The track is coasting: holding position, waiting for the pad to come back.
+    Hold,
+    /// The pad is lost: climbing to the search height to find it again.
+    Search,
+    /// Gave up: the configured abort action was sent.
+    Aborted,
+    /// The link is lost or the pilot took over: commanding nothing.
+    Yielded,
+}
+
+/// A phase change, with why and when.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct PhaseEvent {
+    pub t_ns: u64,
+    pub from: Phase,
+    pub to: Phase,
+    pub reason: String,
+}

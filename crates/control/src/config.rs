@@ -1,0 +1,332 @@
+use msgs::CameraModel;
+use serde::{Deserialize, Serialize};
+
+use crate::error::ControlError;
+use crate::pid::PidConfig;
+
+/// How the descent speed is chosen.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum DescentMode {
+    /// The paper's ON/OFF gate: step down `paper_step_m` per frame while the pad looks square
+    /// (|w − h| < `paper_square_tol_px`), hold height otherwise.
+    Paper,
+    /// Descent speed falls with the alignment error and with height.
+    Smooth,
+}
+
+/// Where the height above the pad comes from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum AltitudeSource {
+    /// The FCU's height when it has one, the pad's apparent size otherwise.
+    Auto,
+    /// Only the FCU (rangefinder or local position).
+    Fcu,
+    /// Only the pad's apparent size (no rangefinder indoors).
+    Vision,
+}
+
+/// What to do below the final height.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum FinalAction {
+    /// Hand over to the FCU's own landing (MAV_CMD_NAV_LAND).
+    Land,
+    /// Keep streaming a slow vertical descent until the FCU reports touchdown.
+    Descend,
+}
+
+/// What to do when the landing cannot go on.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum AbortAction {
+    Land,
+    Hold,
+    ReturnToLaunch,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct DescentConfig {
+    pub mode: DescentMode,
+    /// Paper mode: height step per frame, m (0.025 in the paper).
+    pub paper_step_m: f64,
+    /// Paper mode: the pad counts as square below this |w − h|, px.
+    pub paper_square_tol_px: f64,
+    /// Smooth mode: top descent speed, m/s. Keep it under PX4's MPC_Z_VEL_MAX_DN (1 m/s).
+    pub max_speed_mps: f64,
+    /// Smooth mode: the speed falls linearly to 0 at this centre error, px.
+    pub zero_speed_centre_error_px: f64,
+    /// Smooth mode: ... and at this heading error, degrees.
+    pub zero_speed_heading_error_deg: f64,
+    /// Smooth mode: within this height above the final height the speed falls towards
+    /// `min_speed_fraction`, m.
+    pub slow_band_m: f64,
+    pub min_speed_fraction: f64,
+}
+
+impl Default for DescentConfig {
+    fn default() -> Self {
+        Self {
+            mode: DescentMode::Smooth,
+            paper_step_m: 0.025,
+            paper_square_tol_px: 5.0,
+            max_speed_mps: 0.8,
+            zero_speed_centre_error_px: 60.0,
+            zero_speed_heading_error_deg: 20.0,
+            slow_band_m: 1.5,
+            min_speed_fraction: 0.3,
+        }
+    }
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct PhaseConfig {
+    /// Idle → Acquire after this many consecutive Locked frames.
+    pub acquire_locked_frames: u32,
+    /// Acquire → Align when the centre error is below this, px ...
+    pub align_centre_tol_px: f64,
+    /// ... and the heading error below this, degrees.
+    pub align_heading_tol_deg: f64,
+    /// Align → Descend after being aligned this long, s.
+    pub align_dwell_s: f64,
+    /// Errors this many times the tolerances send Align back to Acquire and Descend back to
+    /// Align (hysteresis, so that noise at the edge does not flip phases).
+    pub realign_factor: f64,
+    /// Descend → Final below this height, m (0.2–0.5 m in the paper) ...
+    pub final_height_m: f64,
+    /// ... with the centre error under this, px (20 px in the paper).
+    pub final_max_centre_error_px: f64,
+    pub final_action: FinalAction,
+    /// Final with `descend`: vertical speed, m/s.
+    pub final_descent_mps: f64,
+    /// Without an FCU landed state: the height at which touchdown is assumed, m.
+    pub contact_height_m: f64,
+}
+
+impl Default for PhaseConfig {
+    fn default() -> Self {
+        Self {
+            acquire_locked_frames: 5,
+            align_centre_tol_px: 15.0,
+            align_heading_tol_deg: 5.0,
+            align_dwell_s: 0.5,
+            realign_factor: 2.0,
+            final_height_m: 0.4,
+            final_max_centre_error_px: 20.0,
+            final_action: FinalAction::Descend,
+            final_descent_mps: 0.3,
+            contact_height_m: 0.05,
+        }
+    }
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct FailsafeConfig {
+    /// Track coasting: hold position this long before searching, s.
+    pub hold_time_s: f64,
+    /// Search: climb to this height to see more ground, m.
+    pub search_height_m: f64,
+    /// Search: climb rate, m/s.
+    pub search_climb_mps: f64,
+    /// Give up after this many searches in one landing.
+    pub max_search_retries: u32,
+    /// Give up when a search has not found the pad in this long, s.
+    pub search_timeout_s: f64,
+    pub abort_action: AbortAction,
+    /// No camera frame for this long: hold, s.
+    pub frame_timeout_s: f64,
+    /// No camera frame for this long: abort, s.
+    pub frame_abort_s: f64,
+    /// Losing the pad below this height does not climb: the camera is too close to see it
+    /// and climbing blind is worse than finishing the landing, m.
+    pub blind_commit_height_m: f64,
+}
+
+impl Default for FailsafeConfig {
+    fn default() -> Self {
+        Self {
+            hold_time_s: 1.5,
+            search_height_m: 5.0,
+            search_climb_mps: 0.5,
+            max_search_retries: 2,
+            search_timeout_s: 15.0,
+            abort_action: AbortAction::Land,
+            frame_timeout_s: 0.5,
+            frame_abort_s: 3.0,
+            blind_commit_height_m: 0.8,
+        }
+    }
+}
+
+/// The controller's configuration, `[control]` in a config file. The defaults are the
+/// paper's PD gains with smooth descent.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ControlConfig {
+    /// Image x error (px) → lateral velocity (m/s).
+    pub pid_x: PidConfig,
+    /// Image y error (px) → forward velocity (m/s).
+    pub pid_y: PidConfig,
+    /// Heading error (deg) → yaw rate (rad/s).
+    pub pid_yaw: PidConfig,
+    /// Scale the lateral commands by height / this, so the same metric offset gets the same
+    /// speed at any height (pixels shrink with height). 0 turns it off (the paper's fixed gains).
+    pub gain_reference_height_m: f64,
+    /// Remove the image shift caused by the vehicle's own roll and pitch.
+    pub attitude_compensation: bool,
+    pub altitude_source: AltitudeSource,
+    /// Largest climb speed ever commanded, m/s.
+    pub max_climb_mps: f64,
+    pub descent: DescentConfig,
+    pub phases: PhaseConfig,
+    pub failsafe: FailsafeConfig,
+}
+
+/// The paper's gains (kp, kd, ki; limit): x 0.005, 0.0008, 0.00005, ±0.75 m/s;
+/// y 0.006, 0.00085, 0.00006, ±0.75 m/s; yaw 0.004, 0.0005, 0.00001, ±0.35 rad/s.
+pub fn paper_pid(axis: PaperAxis, terms: PaperTerms) -> PidConfig {
+    let (kp, kd, ki, limit) = match axis {
+        PaperAxis::X => (0.005, 0.0008, 0.00005, 0.75),
+        PaperAxis::Y => (0.006, 0.00085, 0.00006, 0.75),
+        PaperAxis::Yaw => (0.004, 0.0005, 0.00001, 0.35),
+    };
+    let (use_d, use_i) = match terms {
+        PaperTerms::P => (false, false),
+        PaperTerms::Pd => (true, false),
+        PaperTerms::Pid => (true, true),
+    };
+    PidConfig {
+        kp,
+        ki: if use_i { ki } else { 0.0 },
+        kd: if use_d { kd } else { 0.0 },
+        output_limit: limit,
+        integrator_limit: limit * 0.5,
+        ..PidConfig::default()
+    }
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum PaperAxis {
+    X,
+    Y,
+    Yaw,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum PaperTerms {
+    P,
+    Pd,
+    Pid,
+}
+
+impl ControlConfig {
+    /// The paper's gains with the given terms, everything else default.
+    pub fn paper(terms: PaperTerms) -> Self {
+        Self {
+            pid_x: paper_pid(PaperAxis::X, terms),
+            pid_y: paper_pid(PaperAxis::Y, terms),
+            pid_yaw: paper_pid(PaperAxis::Yaw, terms),
+            ..Self::default()
+        }
+    }
+
+    pub fn validate(&self) -> Result<(), ControlError> {
+        self.pid_x.validate("pid_x")?;
+        self.pid_y.validate("pid_y")?;
+        self.pid_yaw.validate("pid_yaw")?;
+        let positive = |name: &str, v: f64| {
+            if v.is_finite() && v > 0.0 {
+                Ok(())
+            } else {
+                Err(ControlError::Config(format!(
+                    "{name} = {v} must be positive"
+                )))
+            }
+        };
+        let non_negative = |name: &str, v: f64| {
+            if v.is_finite() && v >= 0.0 {
+                Ok(())
+            } else {
+                Err(ControlError::Config(format!(
+                    "{name} = {v} must not be negative"
+                )))
+            }
+        };
+        non_negative("gain_reference_height_m", self.gain_reference_height_m)?;
+        positive("max_climb_mps", self.max_climb_mps)?;
+        let d = &self.descent;
+        positive("descent.paper_step_m", d.paper_step_m)?;
+        positive("descent.paper_square_tol_px", d.paper_square_tol_px)?;
+        positive("descent.max_speed_mps", d.max_speed_mps)?;
+        positive(
+            "descent.zero_speed_centre_error_px",
+            d.zero_speed_centre_error_px,
+        )?;
+        positive(
+            "descent.zero_speed_heading_error_deg",
+            d.zero_speed_heading_error_deg,
+        )?;
+        non_negative("descent.slow_band_m", d.slow_band_m)?;
+        if !(0.0..=1.0).contains(&d.min_speed_fraction) {
+            return Err(ControlError::Config(format!(
+                "descent.min_speed_fraction = {} must be within 0..=1",
+                d.min_speed_fraction
+            )));
+        }
+        let p = &self.phases;
+        positive("phases.align_centre_tol_px", p.align_centre_tol_px)?;
+        positive("phases.align_heading_tol_deg", p.align_heading_tol_deg)?;
+        non_negative("phases.align_dwell_s", p.align_dwell_s)?;
+        if !(p.realign_factor >= 1.0) {
+            return Err(ControlError::Config(format!(
+                "phases.realign_factor = {} must be at least 1",
+                p.realign_factor
+            )));
+        }
+        positive("phases.final_height_m", p.final_height_m)?;
+        positive(
+            "phases.final_max_centre_error_px",
+            p.final_max_centre_error_px,
+        )?;
+        positive("phases.final_descent_mps", p.final_descent_mps)?;
+        non_negative("phases.contact_height_m", p.contact_height_m)?;
+        let f = &self.failsafe;
+        non_negative("failsafe.hold_time_s", f.hold_time_s)?;
+        positive("failsafe.search_height_m", f.search_height_m)?;
+        positive("failsafe.search_climb_mps", f.search_climb_mps)?;
+        positive("failsafe.search_timeout_s", f.search_timeout_s)?;
+        positive("failsafe.frame_timeout_s", f.frame_timeout_s)?;
+        if !(f.frame_abort_s >= f.frame_timeout_s) {
+            return Err(ControlError::Config(format!(
+                "failsafe.frame_abort_s = {} must be at least frame_timeout_s = {}",
+                f.frame_abort_s, f.frame_timeout_s
+            )));
+        }
+        non_negative("failsafe.blind_commit_height_m", f.blind_commit_height_m)?;
+        Ok(())
+    }
+}
+
+impl Default for ControlConfig {
+    fn default() -> Self {
+        Self {
+            pid_x: paper_pid(PaperAxis::X, PaperTerms::Pd),
+            pid_y: paper_pid(PaperAxis::Y, PaperTerms::Pd),
+            pid_yaw: paper_pid(PaperAxis::Yaw, PaperTerms::Pd),
+            gain_reference_height_m: 3.5,
+            attitude_compensation: true,
+            altitude_source: AltitudeSource::Auto,
+            max_climb_mps: 1.0,
+            descent: DescentConfig::default(),
+            phases: PhaseConfig::default(),
+            failsafe: FailsafeConfig::default(),
+        }
+    }
+}
+
+/// The camera as the controller needs it (re-exported for configs).
+pub type Camera = CameraModel;

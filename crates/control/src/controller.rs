@@ -1,0 +1,683 @@
+//! The landing state machine: from the tracker's estimate and the FCU's telemetry to one
+//! command per step, with every phase change an event that says why.
+
+use msgs::{
+    CameraModel, Command, LandedState, Phase, PhaseEvent, Telemetry, TrackState, TrackStatus,
+    VelocityCommand,
+};
+use serde::{Deserialize, Serialize};
+
+use crate::config::{AbortAction, AltitudeSource, ControlConfig, DescentMode, FinalAction};
+use crate::error::ControlError;
+use crate::mapping::{centre_setpoint_px, image_to_body, level_image_point, vision_height_m};
+use crate::pid::Pid;
+
+/// Everything one step looks at.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ControlInput {
+    /// Now (monotonic; sim time in simulation).
+    pub t_ns: u64,
+    /// The tracker's latest estimate.
+    pub track: TrackState,
+    /// Capture time of the newest camera frame, None if none has arrived.
+    pub last_frame_t_ns: Option<u64>,
+    pub telemetry: Telemetry,
+}
+
+/// What the step measured on the way, for logs and tuning.
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+pub struct Diagnostics {
+    /// Pad centre minus its setpoint (after attitude compensation), px.
+    pub centre_error_px: Option<[f64; 2]>,
+    pub heading_error_deg: Option<f64>,
+    /// Height from the pad's apparent size.
+    pub height_vision_m: Option<f64>,
+    /// Height from the FCU.
+    pub height_fcu_m: Option<f64>,
+    /// Height the controller used (per `altitude_source`, or dead-reckoned).
+    pub height_used_m: Option<f64>,
+}
+
+/// One step's result.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ControlOutput {
+    pub t_ns: u64,
+    pub command: Command,
+    /// The phase after this step.
+    pub phase: Phase,
+    /// The phase change this step made, if any.
+    pub event: Option<PhaseEvent>,
+    pub diagnostics: Diagnostics,
+}
+
+/// The pad as the servo sees it this step.
+#[derive(Debug, Clone, Copy)]
+struct View {
+    centre_px: [f64; 2],
+    width_px: f64,
+    height_px: f64,
+    theta_deg: f64,
+}
+
+/// The visual-servoing controller and landing state machine.
+#[derive(Debug, Clone)]
+pub struct Controller {
+    config: ControlConfig,
+    camera: CameraModel,
+    pad_side_m: f64,
+    pid_x: Pid,
+    pid_y: Pid,
+    pid_yaw: Pid,
+    phase: Phase,
+    phase_since_ns: u64,
+    locked_frames: u32,
+    aligned_since_ns: Option<u64>,
+    searches: u32,
+    last_t_ns: Option<u64>,
+    height_estimate_m: Option<f64>,
+    last_vz_mps: f64,
+    /// The phase before Hold, so that a short dropout near the ground can commit.
+    held_from: Option<Phase>,
+}
+
+type Step = (Command, Option<(Phase, String)>);
+
+impl Controller {
+    pub fn new(
+        config: ControlConfig,
+        camera: CameraModel,
+        pad_side_m: f64,
+    ) -> Result<Self, ControlError> {
+        config.validate()?;
+        if !(pad_side_m.is_finite() && pad_side_m > 0.0) {
+            return Err(ControlError::Config(format!(
+                "pad side {pad_side_m} m must be positive"
+            )));
+        }
+        if !(camera.focal_px().is_finite() && camera.focal_px() > 0.0) {
+            return Err(ControlError::Config(format!(
+                "camera hfov {} rad gives no usable focal length",
+                camera.hfov_rad
+            )));
+        }
+        Ok(Self {
+            pid_x: Pid::new(config.pid_x),
+            pid_y: Pid::new(config.pid_y),
+            pid_yaw: Pid::new(config.pid_yaw),
+            config,
+            camera,
+            pad_side_m,
+            phase: Phase::Idle,
+            phase_since_ns: 0,
+            locked_frames: 0,
+            aligned_since_ns: None,
+            searches: 0,
+            last_t_ns: None,
+            height_estimate_m: None,
+            last_vz_mps: 0.0,
+            held_from: None,
+        })
+    }
+
+    pub fn phase(&self) -> Phase {
+        self.phase
+    }
+
+    pub fn config(&self) -> &ControlConfig {
+        &self.config
+    }
+
+    /// Starts a new landing attempt from Idle (after Landed, Aborted or Yielded).
+    pub fn reset(&mut self) {
+        let (config, camera, side) = (self.config.clone(), self.camera, self.pad_side_m);
+        if let Ok(fresh) = Self::new(config, camera, side) {
+            *self = fresh;
+        }
+    }
+
+    /// Puts the machine in `phase` at `t_ns`: for tests of single transitions.
+    #[doc(hidden)]
+    pub fn force_phase(&mut self, phase: Phase, t_ns: u64, height_m: Option<f64>) {
+        self.phase = phase;
+        self.phase_since_ns = t_ns;
+        self.last_t_ns = Some(t_ns);
+        self.height_estimate_m = height_m;
+        if phase == Phase::Align {
+            self.aligned_since_ns = Some(t_ns);
+        }
+    }
+
+    /// One control step. Never fails, never panics: whatever the input, the command is finite
+    /// and within the configured limits.
+    pub fn step(&mut self, input: &ControlInput) -> ControlOutput {
+        let t = input.t_ns;
+        let dt_s = self
+            .last_t_ns
+            .map_or(0.0, |last| t.saturating_sub(last) as f64 * 1e-9);
+        self.last_t_ns = Some(self.last_t_ns.map_or(t, |last| last.max(t)));
+        let tel = sanitised(&input.telemetry);
+        let view = self.view(&input.track, &tel);
+        let height_fcu_m = tel.height_m;
+        let height_vision_m = finite_track(&input.track)
+            .and_then(|tr| vision_height_m(&self.camera, self.pad_side_m, tr.width_px));
+        let measured = match self.config.altitude_source {
+            AltitudeSource::Fcu => height_fcu_m,
+            AltitudeSource::Vision => height_vision_m,
+            AltitudeSource::Auto => height_fcu_m.or(height_vision_m),
+        };
+        self.height_estimate_m = match measured {
+            Some(h) => Some(h),
+            // Dead-reckon from the last command while nothing measures the height.
+            None => self
+                .height_estimate_m
+                .map(|h| (h - self.last_vz_mps * dt_s).max(0.0)),
+        };
+        let mut diagnostics = Diagnostics {
+            height_vision_m,
+            height_fcu_m,
+            height_used_m: self.height_estimate_m,
+            ..Diagnostics::default()
+        };
+        if input.track.status == TrackStatus::Locked {
+            self.locked_frames = self.locked_frames.saturating_add(u32::from(view.is_some()));
+        }
+        if view.is_none() {
+            self.locked_frames = 0;
+        }
+
+        let (command, transition) = self
+            .guards(input, &tel)
+            .map(|next| (Command::None, Some(next)))
+            .unwrap_or_else(|| self.phase_step(t, &tel, &input.track, view, &mut diagnostics));
+        let command = self.clamp(command);
+        self.last_vz_mps = match command {
+            Command::Velocity(v) => v.vz_mps,
+            _ => 0.0,
+        };
+        let event = transition.map(|(to, reason)| self.enter(to, t, reason));
+        // A guard's transition decides the command of its new phase at once.
+        let command = match (&event, command) {
+            (Some(e), Command::None) if e.to != Phase::Yielded => self.entry_command(e.to),
+            (_, c) => c,
+        };
+        ControlOutput {
+            t_ns: t,
+            command,
+            phase: self.phase,
+            event,
+            diagnostics,
+        }
+    }
+
+    /// Conditions that override every phase: the link, the pilot, the camera.
+    fn guards(&self, input: &ControlInput, tel: &Telemetry) -> Option<(Phase, String)> {
+        let active = !matches!(
+            self.phase,
+            Phase::Idle | Phase::Landed | Phase::Aborted | Phase::Yielded
+        );
+        if !active {
+            return None;
+        }
+        if !tel.link_ok {
+            return Some((Phase::Yielded, "FCU link lost: stopped commanding".into()));
+        }
+        if !tel.offboard {
+            return Some((
+                Phase::Yielded,
+                "the FCU left offboard mode (pilot took over): stopped commanding".into(),
+            ));
+        }
+        if self.phase == Phase::Final {
+            // Committed: the camera no longer matters.
+            return None;
+        }
+        let fs = &self.config.failsafe;
+        let age_s = match input.last_frame_t_ns {
+            Some(f) => input.t_ns.saturating_sub(f) as f64 * 1e-9,
+            None => f64::INFINITY,
+        };
+        if age_s > fs.frame_abort_s {
+            return Some((Phase::Aborted, format!("no camera frame for {age_s:.1} s")));
+        }
+        if age_s > fs.frame_timeout_s && self.phase != Phase::Hold {
+            return Some((
+                Phase::Hold,
+                format!("camera frames stopped ({age_s:.2} s since the last)"),
+            ));
+        }
+        None
+    }
+
+    fn phase_step(
+        &mut self,
+        t: u64,
+        tel: &Telemetry,
+        track: &TrackState,
+        view: Option<View>,
+        diagnostics: &mut Diagnostics,
+    ) -> Step {
+        let p = self.config.phases;
+        let fs = self.config.failsafe;
+        let in_phase_s = t.saturating_sub(self.phase_since_ns) as f64 * 1e-9;
+        let height = self.height_estimate_m;
+        match self.phase {
+            Phase::Idle => {
+                let command = if tel.link_ok {
+                    Command::STOP
+                } else {
+                    Command::None
+                };
+                let engaged =
+                    tel.link_ok && tel.offboard && tel.armed && tel.landed != LandedState::OnGround;
+                if engaged && self.locked_frames >= p.acquire_locked_frames {
+                    let reason = format!("pad locked for {} frames", self.locked_frames);
+                    return (command, Some((Phase::Acquire, reason)));
+                }
+                (command, None)
+            }
+            Phase::Acquire | Phase::Align | Phase::Descend => {
+                let Some(view) = view else {
+                    return self.lost_while_servoing(track, height);
+                };
+                let (lateral, yaw_rate, centre_err, heading_err) = self.servo(t, view, height);
+                diagnostics.centre_error_px = Some(centre_err);
+                diagnostics.heading_error_deg = Some(heading_err);
+                let e = centre_err[0].hypot(centre_err[1]);
+                let eh = heading_err.abs();
+                let aligned = e < p.align_centre_tol_px && eh < p.align_heading_tol_deg;
+                let misaligned = e > p.align_centre_tol_px * p.realign_factor
+                    || eh > p.align_heading_tol_deg * p.realign_factor;
+                let velocity = |vz: f64| {
+                    Command::Velocity(VelocityCommand {
+                        vx_mps: lateral[0],
+                        vy_mps: lateral[1],
+                        vz_mps: vz,
+                        yaw_rate_radps: yaw_rate,
+                    })
+                };
+                match self.phase {
+                    Phase::Acquire => {
+                        let next = aligned.then(|| {
+                            (
+                                Phase::Align,
+                                format!("centred within {e:.1} px and {eh:.1}°"),
+                            )
+                        });
+                        (velocity(0.0), next)
+                    }
+                    Phase::Align => {
+                        let since = *self.aligned_since_ns.get_or_insert(t);
+                        if misaligned {
+                            self.aligned_since_ns = None;
+                            let reason = format!("drifted off: {e:.1} px, {eh:.1}°");
+                            (velocity(0.0), Some((Phase::Acquire, reason)))
+                        } else if t.saturating_sub(since) as f64 * 1e-9 >= p.align_dwell_s {
+                            (
+                                velocity(0.0),
+                                Some((
+                                    Phase::Descend,
+                                    format!("aligned for {:.1} s", p.align_dwell_s),
+                                )),
+                            )
+                        } else {
+                            (velocity(0.0), None)
+                        }
+                    }
+                    _ => {
+                        if tel.landed == LandedState::OnGround {
+                            return (
+                                Command::Land,
+                                Some((
+                                    Phase::Landed,
+                                    "touchdown reported by the FCU while descending".into(),
+                                )),
+                            );
+                        }
+                        if let Some(h) = height.filter(|h| *h <= p.final_height_m) {
+                            if e <= p.final_max_centre_error_px {
+                                let reason =
+                                    format!("below the final height ({h:.2} m) within {e:.1} px");
+                                return (
+                                    self.final_command(Some(lateral)),
+                                    Some((Phase::Final, reason)),
+                                );
+                            }
+                            // Too low to descend further off centre: hold height, correct.
+                            return (velocity(0.0), None);
+                        }
+                        if misaligned {
+                            let reason =
+                                format!("alignment lost while descending: {e:.1} px, {eh:.1}°");
+                            return (velocity(0.0), Some((Phase::Align, reason)));
+                        }
+                        (velocity(self.descent_speed(view, e, eh, height)), None)
+                    }
+                }
+            }
+            Phase::Final => {
+                let contact = tel.landed == LandedState::OnGround
+                    || tel.height_m.is_some_and(|h| h <= p.contact_height_m);
+                if contact {
+                    return (
+                        Command::Land,
+                        Some((Phase::Landed, "touchdown reported by the FCU".into())),
+                    );
+                }
+                let lateral = view.map(|v| {
+                    let (lateral, _, c, h) = self.servo(t, v, height);
+                    diagnostics.centre_error_px = Some(c);
+                    diagnostics.heading_error_deg = Some(h);
+                    lateral
+                });
+                (self.final_command(lateral), None)
+            }
+            Phase::Landed => (Command::Land, None),
+            Phase::Hold => {
+                if view.is_some() {
+                    self.reset_pids();
+                    return (
+                        Command::STOP,
+                        Some((Phase::Acquire, "pad back in view".into())),
+                    );
+                }
+                let near_ground = height.is_some_and(|h| h <= fs.blind_commit_height_m);
+                if near_ground && self.held_from == Some(Phase::Descend) {
+                    return self.commit_blind(height);
+                }
+                let lost = matches!(track.status, TrackStatus::Lost | TrackStatus::Uninitialised);
+                if lost || in_phase_s >= fs.hold_time_s {
+                    let why = if lost { "track lost" } else { "pad not back" };
+                    return self.start_search(format!("{why} after {in_phase_s:.1} s of hold"));
+                }
+                (Command::STOP, None)
+            }
+            Phase::Search => {
+                if view.is_some() && self.locked_frames >= p.acquire_locked_frames {
+                    self.reset_pids();
+                    return (
+                        Command::STOP,
+                        Some((
+                            Phase::Acquire,
+                            format!("pad found again after {in_phase_s:.1} s"),
+                        )),
+                    );
+                }
+                if in_phase_s >= fs.search_timeout_s {
+                    let reason = format!("pad not found in {:.0} s of search", fs.search_timeout_s);
+                    return (self.abort_command(), Some((Phase::Aborted, reason)));
+                }
+                (self.search_command(height), None)
+            }
+            Phase::Aborted => (self.abort_command(), None),
+            Phase::Yielded => (Command::None, None),
+        }
+    }
+
+    /// The pad went out of view during Acquire, Align or Descend.
+    fn lost_while_servoing(&mut self, track: &TrackState, height: Option<f64>) -> Step {
+        let near_ground = height.is_some_and(|h| h <= self.config.failsafe.blind_commit_height_m);
+        if near_ground && self.phase == Phase::Descend {
+            return self.commit_blind(height);
+        }
+        self.held_from = Some(self.phase);
+        let reason = match track.status {
+            TrackStatus::Coasting => "track coasting: holding position".to_string(),
+            TrackStatus::Lost | TrackStatus::Uninitialised => {
+                "track lost: holding position".to_string()
+            }
+            // A Locked status with unusable numbers.
+            TrackStatus::Locked => {
+                "track estimate not usable (non-finite): holding position".to_string()
+            }
+        };
+        (Command::STOP, Some((Phase::Hold, reason)))
+    }
+
+    /// Too close to see the pad: finishing the landing beats climbing blind.
+    fn commit_blind(&mut self, height: Option<f64>) -> Step {
+        let reason = format!(
+            "pad out of view at {:.2} m, below the blind-commit height: finishing the landing",
+            height.unwrap_or(f64::NAN)
+        );
+        (self.final_command(None), Some((Phase::Final, reason)))
+    }
+
+    fn start_search(&mut self, why: String) -> Step {
+        let fs = self.config.failsafe;
+        if self.searches >= fs.max_search_retries {
+            let reason = format!("{why}; out of searches ({} used)", self.searches);
+            return (self.abort_command(), Some((Phase::Aborted, reason)));
+        }
+        self.searches += 1;
+        let reason = format!(
+            "{why}: climbing to {:.1} m to search ({}/{})",
+            fs.search_height_m, self.searches, fs.max_search_retries
+        );
+        (
+            self.search_command(self.height_estimate_m),
+            Some((Phase::Search, reason)),
+        )
+    }
+
+    fn search_command(&self, height: Option<f64>) -> Command {
+        let fs = self.config.failsafe;
+        let vz = match height {
+            Some(h) if h < fs.search_height_m => {
+                -fs.search_climb_mps.min(self.config.max_climb_mps)
+            }
+            _ => 0.0,
+        };
+        Command::Velocity(VelocityCommand {
+            vz_mps: vz,
+            ..VelocityCommand::default()
+        })
+    }
+
+    fn final_command(&self, lateral: Option<[f64; 2]>) -> Command {
+        match self.config.phases.final_action {
+            FinalAction::Land => Command::Land,
+            FinalAction::Descend => {
+                let [vx, vy] = lateral.unwrap_or([0.0, 0.0]);
+                Command::Velocity(VelocityCommand {
+                    vx_mps: vx,
+                    vy_mps: vy,
+                    vz_mps: self.config.phases.final_descent_mps,
+                    yaw_rate_radps: 0.0,
+                })
+            }
+        }
+    }
+
+    fn abort_command(&self) -> Command {
+        match self.config.failsafe.abort_action {
+            AbortAction::Land => Command::Land,
+            AbortAction::Hold => Command::Hold,
+            AbortAction::ReturnToLaunch => Command::ReturnToLaunch,
+        }
+    }
+
+    /// The command a phase starts with when a guard moved the machine into it.
+    fn entry_command(&self, phase: Phase) -> Command {
+        match phase {
+            Phase::Hold => Command::STOP,
+            Phase::Aborted => self.abort_command(),
+            _ => Command::None,
+        }
+    }
+
+    fn enter(&mut self, to: Phase, t: u64, reason: String) -> PhaseEvent {
+        let from = self.phase;
+        self.phase = to;
+        self.phase_since_ns = t;
+        if to == Phase::Align {
+            self.aligned_since_ns = Some(t);
+        }
+        if to != Phase::Hold && from != Phase::Hold {
+            self.held_from = None;
+        }
+        PhaseEvent {
+            t_ns: t,
+            from,
+            to,
+            reason,
+        }
+    }
+
+    fn reset_pids(&mut self) {
+        self.pid_x.reset();
+        self.pid_y.reset();
+        self.pid_yaw.reset();
+    }
+
+    /// The tracked pad, levelled for attitude if configured; None unless Locked and finite.
+    fn view(&self, track: &TrackState, tel: &Telemetry) -> Option<View> {
+        if track.status != TrackStatus::Locked {
+            return None;
+        }
+        let tr = finite_track(track)?;
+        let centre = if self.config.attitude_compensation {
+            level_image_point(&self.camera, tr.centre_px, tel.roll_rad, tel.pitch_rad)?
+        } else {
+            tr.centre_px
+        };
+        Some(View {
+            centre_px: centre,
+            width_px: tr.width_px,
+            height_px: tr.height_px,
+            theta_deg: tr.theta_deg,
+        })
+    }
+
+    /// Image errors → body velocities. Returns (vx, vy), yaw rate, centre error (px, image
+    /// axes) and heading error (deg).
+    fn servo(&mut self, t: u64, view: View, height: Option<f64>) -> ([f64; 2], f64, [f64; 2], f64) {
+        let setpoint = centre_setpoint_px(&self.camera, height);
+        // Each PID drives its image coordinate to the setpoint: u = k·(setpoint − measured).
+        let ux = self.pid_x.update(t, setpoint[0], view.centre_px[0]);
+        let uy = self.pid_y.update(t, setpoint[1], view.centre_px[1]);
+        let uyaw = self.pid_yaw.update(t, 0.0, view.theta_deg);
+        // Move towards the pad: along +image x when it sits right of the setpoint (ux < 0).
+        let toward_pad_img = [-ux, -uy];
+        let mut lateral = image_to_body(&self.camera, toward_pad_img);
+        let reference = self.config.gain_reference_height_m;
+        if reference > 0.0 {
+            // Pixels shrink with height: scale so a metric offset gets the same speed.
+            let scale = height.map_or(1.0, |h| (h / reference).clamp(0.1, 2.0));
+            lateral = lateral.map(|v| v * scale);
+        }
+        // A pad turned clockwise in the image (θ > 0) needs a clockwise yaw (positive rate).
+        let yaw_rate = -uyaw;
+        let err = [
+            view.centre_px[0] - setpoint[0],
+            view.centre_px[1] - setpoint[1],
+        ];
+        (lateral, yaw_rate, err, view.theta_deg)
+    }
+
+    /// Descent speed (down positive) while in Descend.
+    fn descent_speed(&self, view: View, e_px: f64, e_deg: f64, height: Option<f64>) -> f64 {
+        let d = self.config.descent;
+        match d.mode {
+            DescentMode::Paper => {
+                // One step of `paper_step_m` per frame while the pad looks square.
+                if (view.width_px - view.height_px).abs() < d.paper_square_tol_px {
+                    d.paper_step_m * self.camera.rate_hz
+                } else {
+                    0.0
+                }
+            }
+            DescentMode::Smooth => {
+                let err = (e_px / d.zero_speed_centre_error_px)
+                    .max(e_deg / d.zero_speed_heading_error_deg);
+                let f_err = (1.0 - err).clamp(0.0, 1.0);
+                let f_height = match height {
+                    Some(h) if d.slow_band_m > 0.0 => ((h - self.config.phases.final_height_m)
+                        / d.slow_band_m)
+                        .clamp(d.min_speed_fraction, 1.0),
+                    Some(_) => 1.0,
+                    None => d.min_speed_fraction,
+                };
+                d.max_speed_mps * f_err * f_height
+            }
+        }
+    }
+
+    /// Every command leaves here finite and within limits.
+    fn clamp(&self, command: Command) -> Command {
+        let Command::Velocity(v) = command else {
+            return command;
+        };
+        let c = &self.config;
+        let max_down = match c.phases.final_action {
+            FinalAction::Descend => c.descent.max_speed_mps.max(c.phases.final_descent_mps),
+            FinalAction::Land => c.descent.max_speed_mps,
+        }
+        .max(c.descent.paper_step_m * self.camera.rate_hz);
+        let lim = |v: f64, lo: f64, hi: f64| if v.is_finite() { v.clamp(lo, hi) } else { 0.0 };
+        Command::Velocity(VelocityCommand {
+            vx_mps: lim(v.vx_mps, -c.pid_y.output_limit, c.pid_y.output_limit),
+            vy_mps: lim(v.vy_mps, -c.pid_x.output_limit, c.pid_x.output_limit),
+            vz_mps: lim(v.vz_mps, -c.max_climb_mps, max_down),
+            yaw_rate_radps: lim(
+                v.yaw_rate_radps,
+                -c.pid_yaw.output_limit,
+                c.pid_yaw.output_limit,
+            ),
+        })
+    }
+
+    /// The largest |vx|, |vy|, climb, descent and |yaw rate| this controller can command.
+    pub fn limits(&self) -> CommandLimits {
+        let c = &self.config;
+        let lateral = c.pid_x.output_limit.max(c.pid_y.output_limit);
+        CommandLimits {
+            lateral_mps: lateral,
+            climb_mps: c.max_climb_mps,
+            descent_mps: c
+                .descent
+                .max_speed_mps
+                .max(c.phases.final_descent_mps)
+                .max(c.descent.paper_step_m * self.camera.rate_hz),
+            yaw_rate_radps: c.pid_yaw.output_limit,
+        }
+    }
+}
+
+/// Bounds on what the controller commands.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct CommandLimits {
+    pub lateral_mps: f64,
+    pub climb_mps: f64,
+    pub descent_mps: f64,
+    pub yaw_rate_radps: f64,
+}
+
+/// The track's numbers, if they are all finite and the size is positive.
+fn finite_track(track: &TrackState) -> Option<&TrackState> {
+    let ok = track.centre_px.iter().all(|v| v.is_finite())
+        && track.width_px.is_finite()
+        && track.height_px.is_finite()
+        && track.theta_deg.is_finite()
+        && track.width_px > 0.0
+        && track.height_px > 0.0;
+    ok.then_some(track)
+}
+
+/// Telemetry with unusable numbers replaced by what is safe: a non-finite or negative height
+/// is no height; a non-finite attitude is level (and compensation does nothing).
+fn sanitised(tel: &Telemetry) -> Telemetry {
+    let angle = |a: f64| {
+        if a.is_finite() && a.abs() < 1.5 {
+            a
+        } else {
+            0.0
+        }
+    };
+    Telemetry {
+        height_m: tel.height_m.filter(|h| h.is_finite() && *h >= 0.0),
+        roll_rad: angle(tel.roll_rad),
+        pitch_rad: angle(tel.pitch_rad),
+        yaw_rad: angle(tel.yaw_rad),
+        ..*tel
+    }
+}

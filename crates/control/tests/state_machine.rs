@@ -1,0 +1,304 @@
+//! The landing state machine, one row per (phase, situation) → (phase, command).
+#![allow(clippy::unwrap_used, clippy::expect_used)]
+
+use control::{AbortAction, ControlConfig, ControlInput, Controller, FinalAction};
+use msgs::{CameraModel, Command, LandedState, Phase, Telemetry, TrackState, TrackStatus};
+
+const S: u64 = 1_000_000_000;
+const T0: u64 = 100 * S;
+
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum Pad {
+    Centred,
+    /// Centre 100 px right, 60 px below the image centre.
+    OffCentre,
+    /// Centred, turned 30°.
+    Turned,
+    Coasting,
+    Lost,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum Fcu {
+    Flying,
+    LinkLost,
+    PilotTookOver,
+    OnGround,
+}
+
+/// What kind of command came out.
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum Cmd {
+    /// Zero velocity.
+    Stop,
+    /// Moving sideways (towards the pad), no vertical motion.
+    Servo,
+    /// Descending (vz > 0, down).
+    Down,
+    /// Climbing (vz < 0).
+    Climb,
+    Land,
+    FcuHold,
+    Rtl,
+    Nothing,
+}
+
+fn kind(c: &Command) -> Cmd {
+    match c {
+        Command::None => Cmd::Nothing,
+        Command::Land => Cmd::Land,
+        Command::Hold => Cmd::FcuHold,
+        Command::ReturnToLaunch => Cmd::Rtl,
+        Command::Velocity(v) if v.vz_mps > 1e-9 => Cmd::Down,
+        Command::Velocity(v) if v.vz_mps < -1e-9 => Cmd::Climb,
+        Command::Velocity(v) if v.vx_mps.abs() + v.vy_mps.abs() + v.yaw_rate_radps.abs() > 1e-9 => {
+            Cmd::Servo
+        }
+        Command::Velocity(_) => Cmd::Stop,
+    }
+}
+
+fn track(pad: Pad, t_ns: u64) -> TrackState {
+    let cam = CameraModel::default();
+    let [cx, cy] = cam.principal_point_px();
+    let (centre, theta, status) = match pad {
+        Pad::Centred => ([cx, cy], 0.0, TrackStatus::Locked),
+        Pad::OffCentre => ([cx + 100.0, cy + 60.0], 0.0, TrackStatus::Locked),
+        Pad::Turned => ([cx, cy], 30.0, TrackStatus::Locked),
+        Pad::Coasting => ([cx, cy], 0.0, TrackStatus::Coasting),
+        Pad::Lost => ([cx, cy], 0.0, TrackStatus::Lost),
+    };
+    TrackState {
+        t_ns,
+        status,
+        centre_px: centre,
+        width_px: 80.0,
+        height_px: 80.0,
+        theta_deg: theta,
+        velocity: [0.0; 5],
+        covariance_diag: [1.0; 10],
+        since_detection_ns: 0,
+        nis: None,
+    }
+}
+
+fn telemetry(fcu: Fcu, height_m: f64, t_ns: u64) -> Telemetry {
+    Telemetry {
+        t_ns,
+        link_ok: fcu != Fcu::LinkLost,
+        armed: true,
+        offboard: fcu != Fcu::PilotTookOver,
+        landed: if fcu == Fcu::OnGround {
+            LandedState::OnGround
+        } else {
+            LandedState::InAir
+        },
+        height_m: Some(height_m),
+        roll_rad: 0.0,
+        pitch_rad: 0.0,
+        yaw_rad: 0.0,
+    }
+}
+
+struct Row {
+    from: Phase,
+    /// Seconds already spent in `from`.
+    in_phase_s: f64,
+    height_m: f64,
+    pad: Pad,
+    fcu: Fcu,
+    /// Age of the newest camera frame, s.
+    frame_age_s: f64,
+    /// Steps (at 10 Hz) with this input.
+    steps: u32,
+    config: fn(&mut ControlConfig),
+    to: Phase,
+    cmd: Cmd,
+}
+
+fn default_config(_: &mut ControlConfig) {}
+fn no_search(c: &mut ControlConfig) {
+    c.failsafe.max_search_retries = 0;
+}
+fn abort_rtl(c: &mut ControlConfig) {
+    c.failsafe.abort_action = AbortAction::ReturnToLaunch;
+    c.failsafe.max_search_retries = 0;
+}
+fn abort_hold(c: &mut ControlConfig) {
+    c.failsafe.abort_action = AbortAction::Hold;
+}
+fn final_land(c: &mut ControlConfig) {
+    c.phases.final_action = FinalAction::Land;
+}
+
+#[rustfmt::skip]
+fn rows() -> Vec<Row> {
+    use Cmd::*;
+    use Fcu::*;
+    use Pad::*;
+    use Phase::*;
+    let r = |from, in_phase_s, height_m, pad, fcu, frame_age_s, steps, config: fn(&mut ControlConfig), to, cmd| Row {
+        from, in_phase_s, height_m, pad, fcu, frame_age_s, steps, config, to, cmd,
+    };
+    let d = default_config;
+    vec![
+        //  from      in s  h m  pad        fcu            frame s steps config       →  to        command
+        r(Idle,       0.0, 3.5, Centred,   Flying,        0.0,  5,  d,           Acquire,  Stop),
+        r(Idle,       0.0, 3.5, Centred,   Flying,        0.0,  3,  d,           Idle,     Stop),
+        r(Idle,       0.0, 3.5, Centred,   PilotTookOver, 0.0,  9,  d,           Idle,     Stop),
+        r(Idle,       0.0, 3.5, Centred,   LinkLost,      0.0,  9,  d,           Idle,     Nothing),
+        r(Idle,       0.0, 0.0, Centred,   OnGround,      0.0,  9,  d,           Idle,     Stop),
+        r(Idle,       0.0, 3.5, Coasting,  Flying,        0.0,  9,  d,           Idle,     Stop),
+        r(Acquire,    0.0, 3.5, Centred,   Flying,        0.0,  1,  d,           Align,    Stop),
+        r(Acquire,    0.0, 3.5, OffCentre, Flying,        0.0,  1,  d,           Acquire,  Servo),
+        r(Acquire,    0.0, 3.5, Turned,    Flying,        0.0,  1,  d,           Acquire,  Servo),
+        r(Align,      0.0, 3.5, Centred,   Flying,        0.0,  5,  d,           Descend,  Stop),
+        r(Align,      0.0, 3.5, Centred,   Flying,        0.0,  2,  d,           Align,    Stop),
+        r(Align,      0.0, 3.5, OffCentre, Flying,        0.0,  1,  d,           Acquire,  Servo),
+        r(Descend,    0.0, 2.0, Centred,   Flying,        0.0,  1,  d,           Descend,  Down),
+        r(Descend,    0.0, 0.3, Centred,   Flying,        0.0,  1,  d,           Final,    Down),
+        r(Descend,    0.0, 0.3, Centred,   Flying,        0.0,  1,  final_land,  Final,    Land),
+        r(Descend,    0.0, 2.0, OffCentre, Flying,        0.0,  1,  d,           Align,    Servo),
+        r(Descend,    0.0, 2.0, Coasting,  Flying,        0.0,  1,  d,           Hold,     Stop),
+        r(Descend,    0.0, 2.0, Lost,      Flying,        0.0,  1,  d,           Hold,     Stop),
+        r(Descend,    0.0, 0.6, Coasting,  Flying,        0.0,  1,  d,           Final,    Down),
+        r(Descend,    0.0, 1.0, Centred,   OnGround,      0.0,  1,  d,           Landed,   Land),
+        r(Descend,    0.0, 2.0, Centred,   LinkLost,      0.0,  1,  d,           Yielded,  Nothing),
+        r(Descend,    0.0, 2.0, Centred,   PilotTookOver, 0.0,  1,  d,           Yielded,  Nothing),
+        r(Descend,    0.0, 2.0, Centred,   Flying,        0.8,  1,  d,           Hold,     Stop),
+        r(Acquire,    0.0, 2.0, Centred,   Flying,        4.0,  1,  d,           Aborted,  Land),
+        r(Acquire,    0.0, 2.0, Centred,   Flying,        4.0,  1,  abort_hold,  Aborted,  FcuHold),
+        r(Hold,       0.0, 2.0, Coasting,  Flying,        0.0,  1,  d,           Hold,     Stop),
+        r(Hold,       2.0, 2.0, Coasting,  Flying,        0.0,  1,  d,           Search,   Climb),
+        r(Hold,       0.0, 2.0, Lost,      Flying,        0.0,  1,  d,           Search,   Climb),
+        r(Hold,       0.0, 2.0, Centred,   Flying,        0.0,  1,  d,           Acquire,  Stop),
+        r(Hold,       2.0, 2.0, Coasting,  Flying,        0.0,  1,  no_search,   Aborted,  Land),
+        r(Hold,       2.0, 2.0, Coasting,  Flying,        0.0,  1,  abort_rtl,   Aborted,  Rtl),
+        r(Hold,       0.0, 2.0, Coasting,  Flying,        1.0,  1,  d,           Hold,     Stop),
+        r(Hold,       0.0, 2.0, Coasting,  Flying,        3.5,  1,  d,           Aborted,  Land),
+        r(Search,     0.0, 2.0, Lost,      Flying,        0.0,  1,  d,           Search,   Climb),
+        r(Search,     0.0, 5.0, Lost,      Flying,        0.0,  1,  d,           Search,   Stop),
+        r(Search,     0.0, 4.0, Centred,   Flying,        0.0,  5,  d,           Acquire,  Stop),
+        r(Search,    16.0, 5.0, Lost,      Flying,        0.0,  1,  d,           Aborted,  Land),
+        r(Search,     0.0, 4.0, Centred,   PilotTookOver, 0.0,  1,  d,           Yielded,  Nothing),
+        r(Final,      0.0, 0.3, Lost,      Flying,        0.0,  1,  d,           Final,    Down),
+        r(Final,      0.0, 0.3, Lost,      Flying,        9.0,  1,  d,           Final,    Down),
+        r(Final,      0.0, 0.3, Centred,   Flying,        0.0,  1,  final_land,  Final,    Land),
+        r(Final,      0.0, 0.0, Lost,      OnGround,      0.0,  1,  d,           Landed,   Land),
+        r(Final,      0.0, 0.3, Lost,      LinkLost,      0.0,  1,  d,           Yielded,  Nothing),
+        r(Landed,     0.0, 0.0, Lost,      OnGround,      0.0,  1,  d,           Landed,   Land),
+        r(Aborted,    0.0, 2.0, Centred,   Flying,        0.0,  5,  d,           Aborted,  Land),
+        r(Yielded,    0.0, 2.0, Centred,   Flying,        0.0,  5,  d,           Yielded,  Nothing),
+    ]
+}
+
+#[test]
+fn transitions_follow_the_table() {
+    let mut failures = Vec::new();
+    for (i, row) in rows().iter().enumerate() {
+        let mut config = ControlConfig::default();
+        (row.config)(&mut config);
+        let mut c = Controller::new(config, CameraModel::default(), 0.9).unwrap();
+        let entered = T0 - (row.in_phase_s * 1e9) as u64;
+        c.force_phase(row.from, entered, Some(row.height_m));
+        let mut t = T0;
+        let mut out = None;
+        let mut last_event = None;
+        for _ in 0..row.steps {
+            t += S / 10;
+            let frame = t.saturating_sub((row.frame_age_s * 1e9) as u64);
+            let input = ControlInput {
+                t_ns: t,
+                track: track(row.pad, frame),
+                last_frame_t_ns: Some(frame),
+                telemetry: telemetry(row.fcu, row.height_m, t),
+            };
+            let o = c.step(&input);
+            if o.event.is_some() {
+                last_event = o.event.clone().map(|e| (e, t));
+            }
+            out = Some(o);
+        }
+        let out = out.unwrap();
+        let got = (out.phase, kind(&out.command));
+        if got != (row.to, row.cmd) {
+            failures.push(format!(
+                "row {i}: {:?} + {:?}/{:?} at {} m, frame {} s old, {} steps: expected {:?}/{:?}, got {:?}/{:?} ({:?})",
+                row.from, row.pad, row.fcu, row.height_m, row.frame_age_s, row.steps, row.to, row.cmd, got.0, got.1, out.command
+            ));
+        }
+        if row.to != row.from {
+            // Every transition is an event with a reason and the time (in the last step).
+            let e = last_event;
+            let ok = e.as_ref().is_some_and(|(e, at)| {
+                e.to == row.to && e.t_ns == *at && e.from == row.from && !e.reason.is_empty()
+            });
+            if !ok && got.0 == row.to {
+                failures.push(format!(
+                    "row {i}: transition to {:?} without a proper event: {e:?}",
+                    row.to
+                ));
+            }
+        }
+    }
+    assert!(failures.is_empty(), "\n{}", failures.join("\n"));
+}
+
+#[test]
+fn servo_signs_point_at_the_pad() {
+    // Pad right of and below the image centre: it lies to the right and behind.
+    let mut c = Controller::new(ControlConfig::default(), CameraModel::default(), 0.9).unwrap();
+    c.force_phase(Phase::Acquire, T0, Some(3.5));
+    let out = c.step(&ControlInput {
+        t_ns: T0 + S / 10,
+        track: track(Pad::OffCentre, T0 + S / 10),
+        last_frame_t_ns: Some(T0 + S / 10),
+        telemetry: telemetry(Fcu::Flying, 3.5, T0 + S / 10),
+    });
+    let Command::Velocity(v) = out.command else {
+        panic!("{:?}", out.command)
+    };
+    assert!(v.vy_mps > 0.0, "move right: {v:?}");
+    assert!(v.vx_mps < 0.0, "move back: {v:?}");
+    // Pad turned clockwise in the image: yaw clockwise.
+    let out = c.step(&ControlInput {
+        t_ns: T0 + 2 * S / 10,
+        track: track(Pad::Turned, T0 + 2 * S / 10),
+        last_frame_t_ns: Some(T0 + 2 * S / 10),
+        telemetry: telemetry(Fcu::Flying, 3.5, T0 + 2 * S / 10),
+    });
+    let Command::Velocity(v) = out.command else {
+        panic!("{:?}", out.command)
+    };
+    assert!(v.yaw_rate_radps > 0.0, "{v:?}");
+}
+
+#[test]
+fn searches_are_bounded() {
+    // Lose the pad again and again: after max_search_retries searches the landing aborts.
+    let mut config = ControlConfig::default();
+    config.failsafe.max_search_retries = 2;
+    let mut c = Controller::new(config, CameraModel::default(), 0.9).unwrap();
+    c.force_phase(Phase::Acquire, T0, Some(3.0));
+    let mut t = T0;
+    let mut phases = vec![];
+    for round in 0..3 {
+        for k in 0..40 {
+            t += S / 10;
+            // Each round: pad visible 0.5 s, then lost.
+            let pad = if k < 5 { Pad::Centred } else { Pad::Lost };
+            let out = c.step(&ControlInput {
+                t_ns: t,
+                track: track(pad, t),
+                last_frame_t_ns: Some(t),
+                telemetry: telemetry(Fcu::Flying, 3.0, t),
+            });
+            if let Some(e) = out.event {
+                phases.push((round, e.to));
+            }
+        }
+    }
+    let searches = phases.iter().filter(|(_, p)| *p == Phase::Search).count();
+    assert_eq!(searches, 2, "{phases:?}");
+    assert_eq!(c.phase(), Phase::Aborted, "{phases:?}");
+}
