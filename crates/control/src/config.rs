@@ -72,11 +72,11 @@ impl Default for DescentConfig {
             mode: DescentMode::Smooth,
             paper_step_m: 0.025,
             paper_square_tol_px: 5.0,
-            max_speed_mps: 0.8,
-            zero_speed_centre_error_px: 60.0,
-            zero_speed_heading_error_deg: 20.0,
-            slow_band_m: 1.5,
-            min_speed_fraction: 0.3,
+            max_speed_mps: 1.0,
+            zero_speed_centre_error_px: 90.0,
+            zero_speed_heading_error_deg: 25.0,
+            slow_band_m: 1.0,
+            min_speed_fraction: 0.25,
         }
     }
 }
@@ -97,8 +97,10 @@ pub struct PhaseConfig {
     pub realign_factor: f64,
     /// Descend → Final below this height, m (0.2–0.5 m in the paper) ...
     pub final_height_m: f64,
-    /// ... with the centre error under this, px (20 px in the paper).
+    /// ... with the centre error under this, px (20 px in the paper) ...
     pub final_max_centre_error_px: f64,
+    /// ... and the heading error under this, degrees. Otherwise hold the height and correct.
+    pub final_max_heading_error_deg: f64,
     pub final_action: FinalAction,
     /// Final with `descend`: vertical speed, m/s.
     pub final_descent_mps: f64,
@@ -110,14 +112,15 @@ impl Default for PhaseConfig {
     fn default() -> Self {
         Self {
             acquire_locked_frames: 5,
-            align_centre_tol_px: 15.0,
-            align_heading_tol_deg: 5.0,
-            align_dwell_s: 0.5,
+            align_centre_tol_px: 50.0,
+            align_heading_tol_deg: 15.0,
+            align_dwell_s: 0.2,
             realign_factor: 2.0,
-            final_height_m: 0.4,
+            final_height_m: 0.6,
             final_max_centre_error_px: 20.0,
+            final_max_heading_error_deg: 2.0,
             final_action: FinalAction::Descend,
-            final_descent_mps: 0.3,
+            final_descent_mps: 0.5,
             contact_height_m: 0.05,
         }
     }
@@ -163,7 +166,8 @@ impl Default for FailsafeConfig {
 }
 
 /// The controller's configuration, `[control]` in a config file. The defaults are the
-/// paper's PD gains with smooth descent.
+/// paper's PD gains (three times its yaw gains) with smooth descent, which starts descending
+/// (slowly) while still aligning; [`ControlConfig::paper`] is the paper's own system.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct ControlConfig {
@@ -173,9 +177,6 @@ pub struct ControlConfig {
     pub pid_y: PidConfig,
     /// Heading error (deg) → yaw rate (rad/s).
     pub pid_yaw: PidConfig,
-    /// Scale the lateral commands by height / this, so the same metric offset gets the same
-    /// speed at any height (pixels shrink with height). 0 turns it off (the paper's fixed gains).
-    pub gain_reference_height_m: f64,
     /// Remove the image shift caused by the vehicle's own roll and pitch.
     pub attitude_compensation: bool,
     pub altitude_source: AltitudeSource,
@@ -224,14 +225,20 @@ pub enum PaperTerms {
 }
 
 impl ControlConfig {
-    /// The paper's gains with the given terms, everything else default.
+    /// The paper's system: its gains with the given terms, its ON/OFF descent gate, and
+    /// tight alignment before descending (the gate itself does not look at the centre).
     pub fn paper(terms: PaperTerms) -> Self {
-        Self {
+        let mut c = Self {
             pid_x: paper_pid(PaperAxis::X, terms),
             pid_y: paper_pid(PaperAxis::Y, terms),
             pid_yaw: paper_pid(PaperAxis::Yaw, terms),
             ..Self::default()
-        }
+        };
+        c.descent.mode = DescentMode::Paper;
+        c.phases.align_centre_tol_px = 15.0;
+        c.phases.align_heading_tol_deg = 5.0;
+        c.phases.align_dwell_s = 0.5;
+        c
     }
 
     pub fn validate(&self) -> Result<(), ControlError> {
@@ -256,7 +263,6 @@ impl ControlConfig {
                 )))
             }
         };
-        non_negative("gain_reference_height_m", self.gain_reference_height_m)?;
         positive("max_climb_mps", self.max_climb_mps)?;
         let d = &self.descent;
         positive("descent.paper_step_m", d.paper_step_m)?;
@@ -313,11 +319,18 @@ impl ControlConfig {
 
 impl Default for ControlConfig {
     fn default() -> Self {
+        let yaw = paper_pid(PaperAxis::Yaw, PaperTerms::Pd);
         Self {
             pid_x: paper_pid(PaperAxis::X, PaperTerms::Pd),
             pid_y: paper_pid(PaperAxis::Y, PaperTerms::Pd),
-            pid_yaw: paper_pid(PaperAxis::Yaw, PaperTerms::Pd),
-            gain_reference_height_m: 3.5,
+            // Three times the paper's yaw gains: with its kp = 0.004 (rad/s)/° the heading
+            // converges with a 4.4 s time constant, which alone takes ~17 s from 45° to 1°
+            // and sets the landing time. Measured on the kinematic plant (tests/closed_loop.rs).
+            pid_yaw: PidConfig {
+                kp: 3.0 * yaw.kp,
+                kd: 3.0 * yaw.kd,
+                ..yaw
+            },
             attitude_compensation: true,
             altitude_source: AltitudeSource::Auto,
             max_climb_mps: 1.0,

@@ -334,9 +334,12 @@ impl Controller {
                             );
                         }
                         if let Some(h) = height.filter(|h| *h <= p.final_height_m) {
-                            if e <= p.final_max_centre_error_px {
-                                let reason =
-                                    format!("below the final height ({h:.2} m) within {e:.1} px");
+                            if e <= p.final_max_centre_error_px
+                                && eh <= p.final_max_heading_error_deg
+                            {
+                                let reason = format!(
+                                    "below the final height ({h:.2} m) within {e:.1} px and {eh:.1}°"
+                                );
                                 return (
                                     self.final_command(Some(lateral)),
                                     Some((Phase::Final, reason)),
@@ -558,13 +561,7 @@ impl Controller {
         let uyaw = self.pid_yaw.update(t, 0.0, view.theta_deg);
         // Move towards the pad: along +image x when it sits right of the setpoint (ux < 0).
         let toward_pad_img = [-ux, -uy];
-        let mut lateral = image_to_body(&self.camera, toward_pad_img);
-        let reference = self.config.gain_reference_height_m;
-        if reference > 0.0 {
-            // Pixels shrink with height: scale so a metric offset gets the same speed.
-            let scale = height.map_or(1.0, |h| (h / reference).clamp(0.1, 2.0));
-            lateral = lateral.map(|v| v * scale);
-        }
+        let lateral = image_to_body(&self.camera, toward_pad_img);
         // A pad turned clockwise in the image (θ > 0) needs a clockwise yaw (positive rate).
         let yaw_rate = -uyaw;
         let err = [
@@ -587,16 +584,29 @@ impl Controller {
                 }
             }
             DescentMode::Smooth => {
-                let err = (e_px / d.zero_speed_centre_error_px)
-                    .max(e_deg / d.zero_speed_heading_error_deg);
-                let f_err = (1.0 - err).clamp(0.0, 1.0);
-                let f_height = match height {
-                    Some(h) if d.slow_band_m > 0.0 => ((h - self.config.phases.final_height_m)
-                        / d.slow_band_m)
-                        .clamp(d.min_speed_fraction, 1.0),
+                let p = self.config.phases;
+                // 1 far above the final height, 0 at it.
+                let k = match height {
+                    Some(h) if d.slow_band_m > 0.0 => {
+                        ((h - p.final_height_m) / d.slow_band_m).clamp(0.0, 1.0)
+                    }
                     Some(_) => 1.0,
-                    None => d.min_speed_fraction,
+                    None => 0.0,
                 };
+                // Errors that stop the descent: loose high up, tightening towards twice the
+                // final tolerances at the final height, so the vehicle arrives aligned instead of
+                // arriving fast and committing blind.
+                let lerp = |low: f64, high: f64| low + (high - low) * k;
+                let zero_centre = lerp(
+                    2.0 * p.final_max_centre_error_px,
+                    d.zero_speed_centre_error_px,
+                );
+                let zero_heading = lerp(
+                    2.0 * p.final_max_heading_error_deg,
+                    d.zero_speed_heading_error_deg,
+                );
+                let f_err = (1.0 - (e_px / zero_centre).max(e_deg / zero_heading)).clamp(0.0, 1.0);
+                let f_height = d.min_speed_fraction + (1.0 - d.min_speed_fraction) * k;
                 d.max_speed_mps * f_err * f_height
             }
         }
