@@ -32,8 +32,9 @@ pub struct BenchResult {
 }
 
 /// The benchmarks, in the order they run.
-pub const NAMES: [&str; 5] = [
+pub const NAMES: [&str; 6] = [
     "kf_step",
+    "control_step",
     "detect_sift_640",
     "detect_sift_320",
     "detect_orb_640",
@@ -136,6 +137,7 @@ pub fn run(names: &[String], options: &BenchOptions) -> Result<Vec<BenchResult>>
         bar.set_message(name);
         let result = match name {
             "kf_step" => bench_kf(options.kf_batches, &bar)?,
+            "control_step" => bench_control(options.kf_batches, &bar)?,
             "detect_sift_640" => {
                 bench_vs_bare(name, DetectorKind::Sift, 640, options.frames, &bar)?
             }
@@ -225,6 +227,97 @@ fn bench_kf(batches: usize, bar: &ProgressBar) -> Result<BenchResult> {
             "predict + update of the 10-state filter; {:.1}x faster than the baseline",
             b / m
         )),
+    })
+}
+
+fn bench_control(batches: usize, bar: &ProgressBar) -> Result<BenchResult> {
+    use control::{ControlConfig, ControlInput, Controller};
+    use msgs::{CameraModel, LandedState, PadObservation, Phase, Telemetry};
+    use track::{PadTracker, TrackerConfig};
+
+    let camera = CameraModel::default();
+    let mut controller = Controller::new(ControlConfig::default(), camera, 0.9)?;
+    let mut tracker = PadTracker::new(TrackerConfig::default())?;
+    const FRAME_NS: u64 = 100_000_000;
+    // A pad wandering a little around the centre, as in a descent.
+    let observation = |k: u64| {
+        let w = ((k * 7919) % 17) as f64 / 17.0 - 0.5;
+        let (cx, cy) = (320.0 + 6.0 * w, 240.0 - 4.0 * w);
+        PadObservation {
+            t_ns: k * FRAME_NS,
+            centre_px: [cx, cy],
+            corners_px: [
+                [cx - 40.0, cy - 40.0],
+                [cx + 40.0, cy - 40.0],
+                [cx + 40.0, cy + 40.0],
+                [cx - 40.0, cy + 40.0],
+            ],
+            width_px: 80.0,
+            height_px: 80.0,
+            theta_deg: 2.0 * w,
+            inliers: 40,
+        }
+    };
+    let telemetry = |t_ns: u64| Telemetry {
+        t_ns,
+        link_ok: true,
+        armed: true,
+        offboard: true,
+        landed: LandedState::InAir,
+        height_m: Some(2.3),
+        roll_rad: 0.01,
+        pitch_rad: -0.02,
+        yaw_rad: 0.0,
+    };
+    let mut k_ctl = 1u64;
+    let mut k_trk = 1u64;
+    let first = tracker.step(0, Some(&observation(0)));
+    let mut baseline_tracker = PadTracker::new(TrackerConfig::default())?;
+    baseline_tracker.step(0, Some(&observation(0)));
+    controller.force_phase(Phase::Descend, 0, Some(2.3));
+    let mut track = first;
+    let (m, b) = interleaved(
+        batches,
+        bar,
+        || {
+            for _ in 0..KF_STEPS_PER_BATCH {
+                k_ctl += 1;
+                let t_ns = k_ctl * FRAME_NS;
+                track.t_ns = t_ns;
+                let out = controller.step(&ControlInput {
+                    t_ns,
+                    track,
+                    last_frame_t_ns: Some(t_ns),
+                    telemetry: telemetry(t_ns),
+                });
+                black_box(out);
+                // Stay in Descend: the bench measures the servo path, not a landing.
+                if controller.phase() != Phase::Descend {
+                    controller.force_phase(Phase::Descend, t_ns, Some(2.3));
+                }
+            }
+            Ok(())
+        },
+        || {
+            for _ in 0..KF_STEPS_PER_BATCH {
+                k_trk += 1;
+                black_box(baseline_tracker.step(k_trk * FRAME_NS, Some(&observation(k_trk))));
+            }
+            Ok(())
+        },
+    )?;
+    let per = KF_STEPS_PER_BATCH as f64;
+    Ok(BenchResult {
+        name: "control_step",
+        median_ns: m / per,
+        baseline: "the tracker's step (PadTracker::step) on the same frames",
+        baseline_median_ns: b / per,
+        ratio: m / b,
+        samples: batches,
+        note: Some(
+            "one controller step in Descend: attitude compensation, three PIDs, descent logic"
+                .into(),
+        ),
     })
 }
 

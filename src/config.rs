@@ -4,7 +4,9 @@
 use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result, bail};
+use control::ControlConfig;
 use detect::{DetectorConfig, PadTemplate};
+use msgs::CameraModel;
 use serde::{Deserialize, Serialize};
 use track::TrackerConfig;
 
@@ -56,8 +58,10 @@ pub const GENERATED_TEMPLATE_PX: u32 = 1024;
 #[serde(deny_unknown_fields, default)]
 pub struct Config {
     pub pad: PadConfig,
+    pub camera: CameraModel,
     pub detector: DetectorConfig,
     pub tracker: TrackerConfig,
+    pub control: ControlConfig,
 }
 
 /// A loaded config and where it came from.
@@ -110,8 +114,30 @@ impl Config {
         if !(self.pad.side_m.is_finite() && self.pad.side_m > 0.0) {
             bail!("pad.side_m = {} must be a positive length", self.pad.side_m);
         }
+        let cam = &self.camera;
+        if cam.width_px < 16 || cam.height_px < 16 || cam.width_px > 16384 || cam.height_px > 16384
+        {
+            bail!(
+                "camera.width_px × height_px = {} × {} is not a usable image size",
+                cam.width_px,
+                cam.height_px
+            );
+        }
+        if !(cam.hfov_rad > 0.0 && cam.hfov_rad < 3.1) {
+            bail!(
+                "camera.hfov_rad = {} must be within (0, 3.1) rad",
+                cam.hfov_rad
+            );
+        }
+        if !(cam.rate_hz > 0.0 && cam.rate_hz <= 1000.0) {
+            bail!("camera.rate_hz = {} must be within (0, 1000]", cam.rate_hz);
+        }
+        if !(cam.mount_yaw_deg.is_finite() && cam.mount_offset_m.iter().all(|v| v.is_finite())) {
+            bail!("camera mount values must be finite");
+        }
         self.detector.validate().context("in [detector]")?;
         track::PadTracker::new(self.tracker.clone()).context("in [tracker]")?;
+        self.control.validate().context("in [control]")?;
         Ok(())
     }
 
@@ -152,6 +178,16 @@ mod tests {
         let err = Config::from_toml("[detector]\nkind = \"surf\"\n", "x.toml").unwrap_err();
         let text = format!("{err:#}");
         assert!(text.contains("surf") && text.contains("kind"), "{text}");
+    }
+
+    #[test]
+    fn control_and_camera_errors_are_named() {
+        let err = Config::from_toml("[control.pid_x]\nkp = -1\n", "x.toml").unwrap_err();
+        assert!(format!("{err:#}").contains("pid_x.kp"), "{err:#}");
+        let err = Config::from_toml("[camera]\nhfov_rad = 4\n", "x.toml").unwrap_err();
+        assert!(format!("{err:#}").contains("hfov_rad"), "{err:#}");
+        let err = Config::from_toml("[control.descent]\nmode = \"fast\"\n", "x.toml").unwrap_err();
+        assert!(format!("{err:#}").contains("fast"), "{err:#}");
     }
 
     #[test]

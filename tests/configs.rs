@@ -3,6 +3,7 @@
 
 use std::path::PathBuf;
 
+use control::{ControlConfig, PaperTerms};
 use touchdown::config::Config;
 
 fn configs_dir() -> PathBuf {
@@ -33,4 +34,16 @@ fn every_file_under_configs_loads() {
 fn default_toml_is_the_built_in_default() {
     let loaded = Config::load(Some(&configs_dir().join("default.toml"))).unwrap();
     assert_eq!(loaded.config, Config::default());
+}
+
+#[test]
+fn paper_presets_are_the_papers_gains() {
+    for (file, terms) in [
+        ("paper-p.toml", PaperTerms::P),
+        ("paper-pd.toml", PaperTerms::Pd),
+        ("paper-pid.toml", PaperTerms::Pid),
+    ] {
+        let loaded = Config::load(Some(&configs_dir().join(file))).unwrap();
+        assert_eq!(loaded.config.control, ControlConfig::paper(terms), "{file}");
+    }
 }

@@ -287,7 +287,7 @@ impl ControlConfig {
         positive("phases.align_centre_tol_px", p.align_centre_tol_px)?;
         positive("phases.align_heading_tol_deg", p.align_heading_tol_deg)?;
         non_negative("phases.align_dwell_s", p.align_dwell_s)?;
-        if !(p.realign_factor >= 1.0) {
+        if !p.realign_factor.is_finite() || p.realign_factor < 1.0 {
             return Err(ControlError::Config(format!(
                 "phases.realign_factor = {} must be at least 1",
                 p.realign_factor
@@ -306,7 +306,7 @@ impl ControlConfig {
         positive("failsafe.search_climb_mps", f.search_climb_mps)?;
         positive("failsafe.search_timeout_s", f.search_timeout_s)?;
         positive("failsafe.frame_timeout_s", f.frame_timeout_s)?;
-        if !(f.frame_abort_s >= f.frame_timeout_s) {
+        if !f.frame_abort_s.is_finite() || f.frame_abort_s < f.frame_timeout_s {
             return Err(ControlError::Config(format!(
                 "failsafe.frame_abort_s = {} must be at least frame_timeout_s = {}",
                 f.frame_abort_s, f.frame_timeout_s
