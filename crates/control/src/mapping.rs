@@ -23,12 +23,9 @@ fn matmul(a: &Mat3, b: &Mat3) -> Mat3 {
     std::array::from_fn(|i| std::array::from_fn(|j| (0..3).map(|k| a[i][k] * b[k][j]).sum()))
 }
 
-/// Camera → body rotation for this mount.
+/// Camera → body rotation for this mount (see [`CameraModel::camera_to_body`]).
 pub fn camera_to_body(camera: &CameraModel) -> Mat3 {
-    let (s, c) = camera.mount_yaw_deg.to_radians().sin_cos();
-    let yaw = [[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]];
-    let base = [[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]];
-    matmul(&yaw, &base)
+    camera.camera_to_body()
 }
 
 /// Body → level rotation for roll and pitch (yaw left out: the level frame turns with the

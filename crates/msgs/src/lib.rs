@@ -161,6 +161,16 @@ impl CameraModel {
     pub fn focal_px(&self) -> f64 {
         (self.width_px as f64 / 2.0) / (self.hfov_rad / 2.0).tan()
     }
+    /// Camera → body rotation (row major). Camera frame: x right in the image, y down, z along
+    /// the optical axis; the camera looks along body +z (down). With `mount_yaw_deg = 0` image
+    /// right is body right and image up is body forward: camera x = body y, camera y = −body
+    /// x, camera z = body z. The mount yaw turns that about body z.
+    pub fn camera_to_body(&self) -> [[f64; 3]; 3] {
+        let (s, c) = self.mount_yaw_deg.to_radians().sin_cos();
+        // Rz(ψ) · [[0, −1, 0], [1, 0, 0], [0, 0, 1]]
+        [[-s, -c, 0.0], [c, -s, 0.0], [0.0, 0.0, 1.0]]
+    }
+
     /// Principal point: the image centre in the pixel-centre convention.
     pub fn principal_point_px(&self) -> PointPx {
         [
