@@ -32,9 +32,11 @@ pub struct BenchResult {
 }
 
 /// The benchmarks, in the order they run.
-pub const NAMES: [&str; 6] = [
+pub const NAMES: [&str; 8] = [
     "kf_step",
     "control_step",
+    "render_640",
+    "sim_step",
     "detect_sift_640",
     "detect_sift_320",
     "detect_orb_640",
@@ -138,6 +140,8 @@ pub fn run(names: &[String], options: &BenchOptions) -> Result<Vec<BenchResult>>
         let result = match name {
             "kf_step" => bench_kf(options.kf_batches, &bar)?,
             "control_step" => bench_control(options.kf_batches, &bar)?,
+            "render_640" => bench_render(options.frames, &bar)?,
+            "sim_step" => bench_sim(options.frames, &bar)?,
             "detect_sift_640" => {
                 bench_vs_bare(name, DetectorKind::Sift, 640, options.frames, &bar)?
             }
@@ -318,6 +322,109 @@ fn bench_control(batches: usize, bar: &ProgressBar) -> Result<BenchResult> {
             "one controller step in Descend: attitude compensation, three PIDs, descent logic"
                 .into(),
         ),
+    })
+}
+
+fn bench_render(frames: usize, bar: &ProgressBar) -> Result<BenchResult> {
+    use msgs::CameraModel;
+    use render::{GrayImage, RenderConfig, Renderer, View};
+    let camera = CameraModel::default();
+    let side = 1024;
+    let pad = GrayImage {
+        width_px: side,
+        height_px: side,
+        pixels: detect::pad::render_default_pad(side),
+    };
+    let mut with_mips = Renderer::new(camera, &pad, 0.9, RenderConfig::default())?;
+    let mut plain = Renderer::new(
+        camera,
+        &pad,
+        0.9,
+        RenderConfig {
+            mipmapping: false,
+            noise_sigma: 0.0,
+            shot_noise: 0.0,
+            vignetting: 0.0,
+            ..RenderConfig::default()
+        },
+    )?;
+    let (s, c) = 0.3f64.sin_cos();
+    let view = View {
+        camera_position_ned_m: [0.8, -0.5, -3.5],
+        body_to_ned: [[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]],
+        pad_centre_ned_m: [0.0, 0.0],
+        pad_yaw_rad: 0.0,
+        velocity_ned_mps: [0.0; 3],
+        angular_rate_body_radps: [0.0; 3],
+    };
+    let (mut buf_a, mut buf_b) = (vec![0u8; 640 * 480], vec![0u8; 640 * 480]);
+    let (mut ka, mut kb) = (0u64, 0u64);
+    let (m, b) = interleaved(
+        frames,
+        bar,
+        || {
+            ka += 1;
+            black_box(with_mips.render(&view, ka, &mut buf_a, 640)?);
+            Ok(())
+        },
+        || {
+            kb += 1;
+            black_box(plain.render(&view, kb, &mut buf_b, 640)?);
+            Ok(())
+        },
+    )?;
+    Ok(BenchResult {
+        name: "render_640",
+        median_ns: m,
+        baseline: "the same renderer without mip-mapping and sensor noise (bilinear from the full-size textures)",
+        baseline_median_ns: b,
+        ratio: m / b,
+        samples: frames,
+        note: Some("640x480 gray frame from 3.5 m: trilinear mip-mapping, vignetting, shot and read noise, one thread".into()),
+    })
+}
+
+fn bench_sim(frames: usize, bar: &ProgressBar) -> Result<BenchResult> {
+    use msgs::VelocityCommand;
+    use sim::{FlightMode, SimConfig, Simulator};
+    let mut sim = Simulator::new_hovering(SimConfig::default(), [0.0, 0.0, -3.5], 0.0, 1)?;
+    let mut calm = Simulator::new_hovering(SimConfig::default(), [0.0, 0.0, -3.5], 0.0, 1)?;
+    let sp = VelocityCommand {
+        vx_mps: 0.3,
+        vy_mps: -0.2,
+        vz_mps: 0.0,
+        yaw_rate_radps: 0.1,
+    };
+    sim.set_velocity_setpoint(&sp);
+    sim.request_mode(FlightMode::Offboard)?;
+    let frame_s = 0.1;
+    let (m, b) = interleaved(
+        frames,
+        bar,
+        || {
+            sim.set_velocity_setpoint(&sp);
+            sim.step(frame_s);
+            black_box(sim.state());
+            Ok(())
+        },
+        || {
+            calm.step(frame_s);
+            black_box(calm.state());
+            Ok(())
+        },
+    )?;
+    Ok(BenchResult {
+        name: "sim_step",
+        median_ns: m,
+        baseline: "the same simulator holding position (Hold mode, no setpoints)",
+        baseline_median_ns: b,
+        ratio: m / b,
+        samples: frames,
+        note: Some(format!(
+            "0.1 s of simulated flight (one camera frame) per sample: {:.1} µs, i.e. {:.4} × real time",
+            m / 1e3,
+            m / 1e9 / frame_s
+        )),
     })
 }
 

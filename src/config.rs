@@ -62,6 +62,9 @@ pub struct Config {
     pub detector: DetectorConfig,
     pub tracker: TrackerConfig,
     pub control: ControlConfig,
+    pub render: render::RenderConfig,
+    pub sim: sim::SimConfig,
+    pub scenario: crate::scenario::ScenarioConfig,
 }
 
 /// A loaded config and where it came from.
@@ -138,6 +141,7 @@ impl Config {
         self.detector.validate().context("in [detector]")?;
         track::PadTracker::new(self.tracker.clone()).context("in [tracker]")?;
         self.control.validate().context("in [control]")?;
+        self.scenario.validate()?;
         Ok(())
     }
 

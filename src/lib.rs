@@ -4,4 +4,7 @@
 pub mod bench;
 pub mod config;
 pub mod detect_cmd;
+pub mod episode;
 pub mod pad_cmd;
+pub mod scenario;
+pub mod sim_cmd;

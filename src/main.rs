@@ -50,6 +50,18 @@ enum Command {
     /// on the same frame (our overhead). detect_roi_640: searching a window around the
     /// tracked pad vs the full frame.
     Bench(BenchArgs),
+    /// Fly one simulated landing with the full pipeline in lockstep (deterministic for a seed).
+    ///
+    /// Prints a live progress line and a summary: landed or not (and why), time, touchdown
+    /// error (north, east, total), heading error, tracking error against the ground truth,
+    /// detection rate. With --json the summary is the last line, one JSON object.
+    Sim(SimArgs),
+    /// Monte Carlo: many landings over the scenario's distributions, on all cores.
+    ///
+    /// Prints a table like the paper's Table III, writes a CSV of every episode and a PNG
+    /// (touchdown points over the pad, the error histogram), and lists failed episodes with
+    /// their seeds (rerun one with `touchdown sim --seed N`). Episode i uses seed S + i.
+    Campaign(CampaignArgs),
     /// Print the effective configuration (defaults merged with a file) as TOML.
     Config {
         #[arg(long)]
@@ -99,6 +111,40 @@ struct PadArgs {
 }
 
 #[derive(Args, Debug)]
+struct SimArgs {
+    /// Config file (TOML); see configs/default.toml.
+    #[arg(long)]
+    config: Option<PathBuf>,
+    /// Episode seed: start pose, wind, noise.
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
+    /// End with the summary as one JSON object.
+    #[arg(long)]
+    json: bool,
+}
+
+#[derive(Args, Debug)]
+struct CampaignArgs {
+    #[arg(long)]
+    config: Option<PathBuf>,
+    /// Number of landings.
+    #[arg(long, default_value_t = 100)]
+    episodes: usize,
+    /// Seed of the first episode.
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
+    /// Worker threads (default: all cores).
+    #[arg(long)]
+    workers: Option<usize>,
+    /// Folder for the CSV and PNG.
+    #[arg(long, default_value = "runs")]
+    out: PathBuf,
+    /// End with the statistics as one JSON object.
+    #[arg(long)]
+    json: bool,
+}
+
+#[derive(Args, Debug)]
 struct BenchArgs {
     /// One JSON object per benchmark instead of a table.
     #[arg(long)]
@@ -144,6 +190,47 @@ fn run(command: Command) -> Result<std::process::ExitCode> {
             Ok(std::process::ExitCode::SUCCESS)
         }
         Command::Bench(args) => run_bench(args),
+        Command::Sim(args) => {
+            let loaded = Config::load(args.config.as_deref())?;
+            let summary = touchdown::sim_cmd::run_one(&loaded, args.seed, !args.json)?;
+            let stdout = std::io::stdout();
+            let mut out = stdout.lock();
+            if args.json {
+                writeln!(out, "{}", serde_json::to_string(&summary)?)?;
+            } else {
+                touchdown::sim_cmd::print_summary(&mut out, &summary)?;
+            }
+            Ok(if summary.landed {
+                std::process::ExitCode::SUCCESS
+            } else {
+                std::process::ExitCode::FAILURE
+            })
+        }
+        Command::Campaign(args) => {
+            let loaded = Config::load(args.config.as_deref())?;
+            if args.episodes == 0 {
+                bail!("--episodes must be at least 1");
+            }
+            let workers = args
+                .workers
+                .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()));
+            let (summaries, stats) = touchdown::sim_cmd::campaign(
+                &loaded,
+                args.episodes,
+                args.seed,
+                workers,
+                &args.out,
+                !args.json,
+            )?;
+            let stdout = std::io::stdout();
+            let mut out = stdout.lock();
+            if args.json {
+                writeln!(out, "{}", serde_json::to_string(&stats)?)?;
+            } else {
+                touchdown::sim_cmd::print_campaign(&mut out, &summaries, &stats)?;
+            }
+            Ok(std::process::ExitCode::SUCCESS)
+        }
         Command::Config { config } => {
             let loaded = Config::load(config.as_deref())?;
             print!("{}", loaded.config.to_toml()?);

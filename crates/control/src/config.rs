@@ -120,7 +120,7 @@ impl Default for PhaseConfig {
             final_max_centre_error_px: 20.0,
             final_max_heading_error_deg: 2.0,
             final_action: FinalAction::Descend,
-            final_descent_mps: 0.5,
+            final_descent_mps: 0.7,
             contact_height_m: 0.05,
         }
     }

@@ -162,6 +162,10 @@ pub struct RoiConfig {
     pub min_window_px: u32,
     /// Search the full frame when the window misses.
     pub fallback_full_frame: bool,
+    /// When the tracked pad is larger than this, the window is searched at a reduced
+    /// resolution (halved until the pad fits), px: a pad filling the frame close to the ground
+    /// then costs what a small one does. 0 never reduces.
+    pub max_pad_px: f64,
 }
 impl Default for RoiConfig {
     fn default() -> Self {
@@ -170,6 +174,7 @@ impl Default for RoiConfig {
             half_window_pad_sizes: 1.1,
             min_window_px: 96,
             fallback_full_frame: true,
+            max_pad_px: 80.0,
         }
     }
 }
@@ -255,6 +260,11 @@ impl DetectorConfig {
         }
         if !(self.roi.half_window_pad_sizes >= 0.5 && self.roi.half_window_pad_sizes.is_finite()) {
             return bad("roi.half_window_pad_sizes must be at least 0.5");
+        }
+        if !(self.roi.max_pad_px == 0.0
+            || (self.roi.max_pad_px >= 24.0 && self.roi.max_pad_px.is_finite()))
+        {
+            return bad("roi.max_pad_px must be 0 (off) or at least 24");
         }
         Ok(())
     }
@@ -420,6 +430,8 @@ pub struct Detection {
     pub homography: Option<Homography>,
     /// The appearance check's correlation, when it ran.
     pub correlation: Option<f64>,
+    /// The last search ran on the region reduced by this factor (1: full resolution).
+    pub scale: u32,
 }
 
 /// Finds one known pad in frames. Holds OpenCV objects and scratch buffers reused frame to
@@ -440,6 +452,8 @@ pub struct Detector {
     patch: Mat,
     correlation: Mat,
     gray: Mat,
+    /// The search window reduced for a large pad.
+    reduced: Mat,
     keypoints: Vector<KeyPoint>,
     descriptors: Mat,
     knn: Vector<Vector<DMatch>>,
@@ -502,6 +516,7 @@ impl Detector {
             template_keypoints,
             template_descriptors,
             gray: Mat::default(),
+            reduced: Mat::default(),
             keypoints: Vector::new(),
             descriptors: Mat::default(),
             knn: Vector::new(),
@@ -564,8 +579,8 @@ impl Detector {
             .filter(|_| self.config.roi.enabled)
             .and_then(|h| self.window(h, full));
         let result = match window {
-            Some(region) => {
-                let found = self.search(gray, region, full, t_ns)?;
+            Some((region, scale)) => {
+                let found = self.search(gray, region, full, t_ns, scale)?;
                 if found.outcome.is_ok() || !self.config.roi.fallback_full_frame {
                     Detection {
                         used_roi: true,
@@ -575,11 +590,11 @@ impl Detector {
                     Detection {
                         used_roi: true,
                         fell_back: true,
-                        ..self.search(gray, full, full, t_ns)?
+                        ..self.search(gray, full, full, t_ns, 1)?
                     }
                 }
             }
-            None => self.search(gray, full, full, t_ns)?,
+            None => self.search(gray, full, full, t_ns, 1)?,
         };
         if let Some(buffer) = converted {
             self.gray = buffer;
@@ -587,8 +602,9 @@ impl Detector {
         Ok(result)
     }
 
-    /// The window for a hint, or None when it would not save anything or the hint is unusable.
-    fn window(&self, hint: RoiHint, full: Region) -> Option<Region> {
+    /// The window for a hint and the factor to reduce it by, or None when it would not save
+    /// anything or the hint is unusable.
+    fn window(&self, hint: RoiHint, full: Region) -> Option<(Region, u32)> {
         let [cx, cy] = hint.centre_px;
         if !(cx.is_finite() && cy.is_finite() && hint.size_px.is_finite() && hint.size_px > 0.0) {
             return None;
@@ -608,8 +624,14 @@ impl Detector {
             width: (x1 - x0) as u32,
             height: (y1 - y0) as u32,
         };
-        // A window of most of the frame costs as much as the frame and sees less.
-        (region.area() * 10 < full.area() * 6).then_some(region)
+        let mut scale = 1u32;
+        let max_pad = self.config.roi.max_pad_px;
+        while max_pad > 0.0 && hint.size_px / scale as f64 > max_pad && scale < 8 {
+            scale *= 2;
+        }
+        // A window of most of the frame at full resolution costs as much as the frame and
+        // sees less; reduced, it is cheap whatever its size.
+        (scale > 1 || region.area() * 10 < full.area() * 6).then_some((region, scale))
     }
 
     fn search(
@@ -618,6 +640,7 @@ impl Detector {
         region: Region,
         full: Region,
         t_ns: u64,
+        scale: u32,
     ) -> Result<Detection, DetectError> {
         let mut result = Detection {
             outcome: Err(Miss::NoFeatures { keypoints: 0 }),
@@ -628,6 +651,7 @@ impl Detector {
             matches: 0,
             homography: None,
             correlation: None,
+            scale,
         };
         let rect = Rect::new(
             region.x as i32,
@@ -636,16 +660,32 @@ impl Detector {
             region.height as i32,
         );
         let view = Mat::roi(gray, rect).cv("taking the search window")?;
-        self.keypoints.clear();
-        self.features
-            .detect_and_compute(
+        if scale > 1 {
+            let size = core::Size::new(
+                (region.width / scale).max(1) as i32,
+                (region.height / scale).max(1) as i32,
+            );
+            imgproc::resize(
                 &view,
-                &core::no_array(),
-                &mut self.keypoints,
-                &mut self.descriptors,
-                false,
+                &mut self.reduced,
+                size,
+                0.0,
+                0.0,
+                imgproc::INTER_AREA,
             )
-            .cv("taking features from the frame")?;
+            .cv("reducing the search window")?;
+        }
+        self.keypoints.clear();
+        let (kp, desc) = (&mut self.keypoints, &mut self.descriptors);
+        let none = core::no_array();
+        if scale > 1 {
+            self.features
+                .detect_and_compute(&self.reduced, &none, kp, desc, false)
+        } else {
+            self.features
+                .detect_and_compute(&view, &none, kp, desc, false)
+        }
+        .cv("taking features from the frame")?;
         let keypoints = self.keypoints.len() as u32;
         result.keypoints = keypoints;
         if keypoints < 4 || self.descriptors.empty() {
@@ -668,7 +708,13 @@ impl Detector {
         self.src.clear();
         self.dst.clear();
         let k = self.config.kind.keypoint_offset_px();
-        let (ox, oy) = (region.x as f32 + k, region.y as f32 + k);
+        // Reduced-window pixel centre i covers full pixels i·s .. i·s + s − 1: its centre is at
+        // (i + ½)·s − ½ in the window.
+        let s = scale as f32;
+        let (ox, oy) = (
+            region.x as f32 + 0.5 * s - 0.5,
+            region.y as f32 + 0.5 * s - 0.5,
+        );
         for pair in self.knn.iter() {
             if pair.len() < 2 {
                 continue;
@@ -691,7 +737,8 @@ impl Detector {
             let tp = t.pt();
             self.src.push(Point2f::new(tp.x + k, tp.y + k));
             let p = f.pt();
-            self.dst.push(Point2f::new(p.x + ox, p.y + oy));
+            self.dst
+                .push(Point2f::new((p.x + k) * s + ox, (p.y + k) * s + oy));
         }
         let matches = self.src.len() as u32;
         result.matches = matches;

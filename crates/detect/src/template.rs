@@ -105,6 +105,16 @@ impl PadTemplate {
     pub fn gray(&self) -> &Mat {
         &self.gray
     }
+
+    /// The template's pixels, row major, packed (width × height bytes).
+    pub fn gray_bytes(&self) -> Result<Vec<u8>, DetectError> {
+        let m = if self.gray.is_continuous() {
+            self.gray.clone()
+        } else {
+            self.gray.try_clone().cv("copying the template")?
+        };
+        Ok(m.data_bytes().cv("reading the template")?.to_vec())
+    }
 }
 
 fn check_side(side_m: f64, path: &Path) -> Result<(), DetectError> {
