@@ -78,12 +78,12 @@ pub fn run(
     let template = config.pad.load_template(base_dir)?;
     let mut detector = Detector::new(&template, config.detector.clone())?;
     let pad_image = pad_image(&template)?;
-    let mut renderer = Renderer::new(camera, &pad_image, config.pad.side_m, config.render.clone())
+    let mut renderer = Renderer::new(camera, &pad_image, config.pad.side_m, config.render)
         .context("setting up the camera renderer")?;
     let mut tracker = PadTracker::new(config.tracker.clone())?;
     let mut controller = Controller::new(config.control.clone(), camera, config.pad.side_m)?;
     let mut sim_config = config.sim.clone();
-    sim_config.wind = episode.wind.clone();
+    sim_config.wind = episode.wind;
     let mut vehicle = Simulator::new_hovering(
         sim_config,
         episode.start_position_ned_m,
@@ -216,7 +216,7 @@ pub fn run(
         times.detect += (t2 - t1).as_secs_f64();
         times.rest += t2.elapsed().as_secs_f64();
     }
-    let end = touchdown_at.clone().unwrap_or_else(|| vehicle.state());
+    let end = touchdown_at.unwrap_or_else(|| vehicle.state());
     let pad = episode.pad_at(end.t_ns as f64 * 1e-9);
     let (ex, ey, e) = horizontal_error(&end.position_ned_m, pad.centre_ned_m);
     let heading = wrap_angle_deg(
