@@ -87,7 +87,9 @@ fn one_seed_one_landing_bit_for_bit() {
         "--json",
     ]));
     let strip = |mut v: Value| {
+        // Wall-clock measurements are the only fields allowed to differ.
         v.as_object_mut().unwrap().remove("wall_s");
+        v.as_object_mut().unwrap().remove("frame_ms");
         v
     };
     assert_eq!(strip(a.clone()), strip(b), "same seed, different landing");

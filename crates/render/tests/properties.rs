@@ -88,6 +88,14 @@ proptest! {
             angular_rate_body_radps: [0.0; 3],
         };
         let gt = r.ground_truth(&view);
+        // Corners behind the camera have no image position to check.
+        let camera = *r.camera();
+        let in_front = render::pad_corners_ned_m([0.0, 0.0], pad_yaw, r.pad_side_m())
+            .iter()
+            .all(|c| render::project_point_px(&camera, &view, [c[0], c[1], 0.0]).is_some());
+        if !in_front {
+            return Ok(());
+        }
         let [tl, tr, br, bl] = gt.corners_px;
         let cross = diagonals_cross(tl, tr, br, bl);
         let scale = gt.width_px.max(1.0);
