@@ -51,7 +51,7 @@ impl PadConfig {
 
 /// Resolution the built-in pad is rendered at for matching (the detector resizes it to its
 /// `template_px`; this is only the source).
-pub const GENERATED_TEMPLATE_PX: u32 = 1024;
+pub const GENERATED_TEMPLATE_PX: u32 = 512;
 
 /// Everything a run is told. Sections missing from a file take their defaults.
 #[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]

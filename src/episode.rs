@@ -155,7 +155,8 @@ pub fn run(
         let t2 = Instant::now();
         let track = tracker.step(t_ns, observation.as_ref());
         last_track = Some(track);
-        if truth.in_view {
+        // Frames not searched (committed to the touchdown) are neither hits nor misses.
+        if truth.in_view && !committed {
             in_view_frames += 1;
             if let Some(o) = &observation {
                 detected_in_view += 1;

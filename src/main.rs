@@ -17,8 +17,9 @@ use tracing_subscriber::EnvFilter;
     version,
     about = "Vision-based precision landing for multicopters",
     long_about = "touchdown finds a known landing pad in a downward camera's frames, tracks it, \
-                  and (in later releases) flies the vehicle onto it. Every subcommand is \
-                  deterministic: the same input gives the same output."
+                  and flies the vehicle onto it: today in its simulator (sim, campaign); the \
+                  flight daemon comes next. Every subcommand is deterministic: the same input \
+                  gives the same output."
 )]
 struct Cli {
     /// Diagnostics level (error, warn, info, debug, trace); RUST_LOG overrides it.

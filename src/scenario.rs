@@ -86,13 +86,9 @@ impl ScenarioConfig {
     /// The episode for `seed`: the same seed always gives the same episode.
     pub fn sample(&self, seed: u64) -> Episode {
         let mut rng = SplitMix64::new(seed ^ 0x5eed_5eed_5eed_5eed);
-        let mut pick = |r: [f64; 2]| {
-            if r[0] == r[1] {
-                r[0]
-            } else {
-                rng.range(r[0], r[1])
-            }
-        };
+        // Every range takes one draw, fixed or not, so that widening one range leaves the
+        // others' values for a seed unchanged.
+        let mut pick = |r: [f64; 2]| rng.range(r[0], r[1]);
         let height = pick(self.start_height_m);
         let offset = pick(self.start_offset_m);
         let bearing = pick([0.0, std::f64::consts::TAU]);

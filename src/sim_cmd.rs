@@ -164,7 +164,8 @@ pub fn campaign(
                     if i >= episodes {
                         break;
                     }
-                    let r = run_one(loaded, seed + i as u64, false).map_err(|e| format!("{e:#}"));
+                    let r = run_one(loaded, seed.wrapping_add(i as u64), false)
+                        .map_err(|e| format!("{e:#}"));
                     if !matches!(&r, Ok(s) if s.landed) {
                         failures.fetch_add(1, Ordering::Relaxed);
                     }
@@ -187,7 +188,7 @@ pub fn campaign(
         match r {
             Some(Ok(s)) => summaries.push(s),
             Some(Err(e)) => summaries.push(Summary {
-                seed: seed + i as u64,
+                seed: seed.wrapping_add(i as u64),
                 landed: false,
                 reason: format!("error: {e}"),
                 time_s: f64::NAN,
@@ -340,7 +341,7 @@ fn write_png(loaded: &LoadedConfig, path: &Path, summaries: &[Summary]) -> Resul
         .filter(|s| s.landed)
         .map(|s| s.error_m)
         .fold(0.0, f64::max);
-    let half_view_m = (spread * 1.2).clamp(0.1, side_m);
+    let half_view_m = (spread * 1.2).clamp(0.1, side_m.max(0.1));
     let px_per_m = SIDE as f64 / (2.0 * half_view_m);
     let mut canvas = Mat::new_rows_cols_with_default(
         SIDE + 40,

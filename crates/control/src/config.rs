@@ -1,4 +1,3 @@
-use msgs::CameraModel;
 use serde::{Deserialize, Serialize};
 
 use crate::error::ControlError;
@@ -298,6 +297,10 @@ impl ControlConfig {
             "phases.final_max_centre_error_px",
             p.final_max_centre_error_px,
         )?;
+        positive(
+            "phases.final_max_heading_error_deg",
+            p.final_max_heading_error_deg,
+        )?;
         positive("phases.final_descent_mps", p.final_descent_mps)?;
         non_negative("phases.contact_height_m", p.contact_height_m)?;
         let f = &self.failsafe;
@@ -340,6 +343,3 @@ impl Default for ControlConfig {
         }
     }
 }
-
-/// The camera as the controller needs it (re-exported for configs).
-pub type Camera = CameraModel;

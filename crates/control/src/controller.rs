@@ -158,8 +158,9 @@ impl Controller {
         let tel = sanitised(&input.telemetry);
         let view = self.view(&input.track, &tel);
         let height_fcu_m = tel.height_m;
-        let height_vision_m = finite_track(&input.track)
-            .and_then(|tr| vision_height_m(&self.camera, self.pad_side_m, tr.width_px));
+        // Only a Locked track measures the height: a coasting one extrapolates the width.
+        let height_vision_m =
+            view.and_then(|v| vision_height_m(&self.camera, self.pad_side_m, v.width_px));
         let measured = match self.config.altitude_source {
             AltitudeSource::Fcu => height_fcu_m,
             AltitudeSource::Vision => height_vision_m,
@@ -185,10 +186,15 @@ impl Controller {
             self.locked_frames = 0;
         }
 
+        let frames_stale = input.last_frame_t_ns.is_none_or(|f| {
+            t.saturating_sub(f) as f64 * 1e-9 > self.config.failsafe.frame_timeout_s
+        });
         let (command, transition) = self
             .guards(input, &tel)
             .map(|next| (Command::None, Some(next)))
-            .unwrap_or_else(|| self.phase_step(t, &tel, &input.track, view, &mut diagnostics));
+            .unwrap_or_else(|| {
+                self.phase_step(t, &tel, &input.track, view, frames_stale, &mut diagnostics)
+            });
         let command = self.clamp(command);
         self.last_vz_mps = match command {
             Command::Velocity(v) => v.vz_mps,
@@ -221,7 +227,10 @@ impl Controller {
         if !tel.link_ok {
             return Some((Phase::Yielded, "FCU link lost: stopped commanding".into()));
         }
-        if !tel.offboard {
+        // In Final with `land` the FCU is in its Land mode because we asked: not a takeover.
+        let our_land =
+            self.phase == Phase::Final && self.config.phases.final_action == FinalAction::Land;
+        if !tel.offboard && !our_land {
             return Some((
                 Phase::Yielded,
                 "the FCU left offboard mode (pilot took over): stopped commanding".into(),
@@ -254,6 +263,7 @@ impl Controller {
         tel: &Telemetry,
         track: &TrackState,
         view: Option<View>,
+        frames_stale: bool,
         diagnostics: &mut Diagnostics,
     ) -> Step {
         let p = self.config.phases;
@@ -376,6 +386,11 @@ impl Controller {
             }
             Phase::Landed => (Command::Land, None),
             Phase::Hold => {
+                // Without fresh frames the track says nothing new: hold until they come back
+                // (or the frame guard aborts), rather than resuming or searching on stale data.
+                if frames_stale {
+                    return (Command::STOP, None);
+                }
                 if view.is_some() {
                     self.reset_pids();
                     return (
@@ -515,7 +530,11 @@ impl Controller {
         if to == Phase::Align {
             self.aligned_since_ns = Some(t);
         }
-        if to != Phase::Hold && from != Phase::Hold {
+        if to == Phase::Hold {
+            if matches!(from, Phase::Acquire | Phase::Align | Phase::Descend) {
+                self.held_from = Some(from);
+            }
+        } else if from != Phase::Hold {
             self.held_from = None;
         }
         PhaseEvent {
@@ -617,22 +636,13 @@ impl Controller {
         let Command::Velocity(v) = command else {
             return command;
         };
-        let c = &self.config;
-        let max_down = match c.phases.final_action {
-            FinalAction::Descend => c.descent.max_speed_mps.max(c.phases.final_descent_mps),
-            FinalAction::Land => c.descent.max_speed_mps,
-        }
-        .max(c.descent.paper_step_m * self.camera.rate_hz);
+        let l = self.limits();
         let lim = |v: f64, lo: f64, hi: f64| if v.is_finite() { v.clamp(lo, hi) } else { 0.0 };
         Command::Velocity(VelocityCommand {
-            vx_mps: lim(v.vx_mps, -c.pid_y.output_limit, c.pid_y.output_limit),
-            vy_mps: lim(v.vy_mps, -c.pid_x.output_limit, c.pid_x.output_limit),
-            vz_mps: lim(v.vz_mps, -c.max_climb_mps, max_down),
-            yaw_rate_radps: lim(
-                v.yaw_rate_radps,
-                -c.pid_yaw.output_limit,
-                c.pid_yaw.output_limit,
-            ),
+            vx_mps: lim(v.vx_mps, -l.lateral_mps, l.lateral_mps),
+            vy_mps: lim(v.vy_mps, -l.lateral_mps, l.lateral_mps),
+            vz_mps: lim(v.vz_mps, -l.climb_mps, l.descent_mps),
+            yaw_rate_radps: lim(v.yaw_rate_radps, -l.yaw_rate_radps, l.yaw_rate_radps),
         })
     }
 

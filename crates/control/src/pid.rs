@@ -226,9 +226,10 @@ mod tests {
         // P alone saturates: the integral must not have grown while saturated.
         assert_eq!(p.integral(), 0.0);
         // Error reverses: the output follows at once instead of unwinding a huge integral.
-        // (Without anti-windup the integral would sit at its clamp, 5, and hold the output up.)
+        // P −10 plus one fresh trapezoid 10·½·(100 − 10)·0.01 = 4.5 on an empty integral: −5.5.
+        // (A wound-up integral at its clamp of 5 would give −0.5.)
         let out = p.update(t + 10 * MS, 0.0, 10.0);
-        assert!(out < 0.0, "{out}");
+        assert!((out + 5.5).abs() < 1e-9, "{out}");
     }
 
     #[test]

@@ -184,6 +184,11 @@ fn rows() -> Vec<Row> {
         r(Final,      0.0, 0.3, Lost,      Flying,        0.0,  1,  d,           Final,    Down),
         r(Final,      0.0, 0.3, Lost,      Flying,        9.0,  1,  d,           Final,    Down),
         r(Final,      0.0, 0.3, Centred,   Flying,        0.0,  1,  final_land,  Final,    Land),
+        // The FCU left offboard because we asked it to land: not a takeover.
+        r(Final,      0.0, 0.3, Lost,      PilotTookOver, 0.0,  3,  final_land,  Final,    Land),
+        r(Final,      0.0, 0.3, Lost,      PilotTookOver, 0.0,  1,  d,           Yielded,  Nothing),
+        // Frames stopped while holding: keep holding, do not search on stale data.
+        r(Hold,       2.0, 2.0, Lost,      Flying,        1.0,  5,  d,           Hold,     Stop),
         r(Final,      0.0, 0.0, Lost,      OnGround,      0.0,  1,  d,           Landed,   Land),
         r(Final,      0.0, 0.3, Lost,      LinkLost,      0.0,  1,  d,           Yielded,  Nothing),
         r(Landed,     0.0, 0.0, Lost,      OnGround,      0.0,  1,  d,           Landed,   Land),
@@ -301,4 +306,35 @@ fn searches_are_bounded() {
     let searches = phases.iter().filter(|(_, p)| *p == Phase::Search).count();
     assert_eq!(searches, 2, "{phases:?}");
     assert_eq!(c.phase(), Phase::Aborted, "{phases:?}");
+}
+
+#[test]
+fn search_climb_stops_at_the_search_height_without_a_height_sensor() {
+    // No FCU height and no pad: the height is dead-reckoned from the commanded climb, so the
+    // climb from 2 m to the 5 m search height at 0.5 m/s takes 6 s and then stops.
+    let mut c = Controller::new(ControlConfig::default(), CameraModel::default(), 0.9).unwrap();
+    c.force_phase(Phase::Search, T0, Some(2.0));
+    let mut climbing_steps = 0;
+    let mut last = Cmd::Climb;
+    for k in 1..=140 {
+        let t = T0 + k * S / 10;
+        let mut tel = telemetry(Fcu::Flying, 0.0, t);
+        tel.height_m = None;
+        let out = c.step(&ControlInput {
+            t_ns: t,
+            track: track(Pad::Lost, t),
+            last_frame_t_ns: Some(t),
+            telemetry: tel,
+        });
+        assert_eq!(out.phase, Phase::Search, "step {k}: {:?}", out.event);
+        last = kind(&out.command);
+        if last == Cmd::Climb {
+            climbing_steps += 1;
+        }
+    }
+    assert!(
+        (59..=61).contains(&climbing_steps),
+        "climbed for {climbing_steps} steps"
+    );
+    assert_eq!(last, Cmd::Stop);
 }

@@ -708,12 +708,20 @@ impl Detector {
         self.src.clear();
         self.dst.clear();
         let k = self.config.kind.keypoint_offset_px();
-        // Reduced-window pixel centre i covers full pixels i·s .. i·s + s − 1: its centre is at
-        // (i + ½)·s − ½ in the window.
-        let s = scale as f32;
+        // A reduced pixel i covers window pixels [i·s, (i + 1)·s): its centre sits at
+        // (i + ½)·s − ½. The factor per axis is the exact ratio of the sizes (the reduced size
+        // was rounded down), not the nominal `scale`.
+        let (sx, sy) = if scale > 1 {
+            (
+                region.width as f32 / self.reduced.cols().max(1) as f32,
+                region.height as f32 / self.reduced.rows().max(1) as f32,
+            )
+        } else {
+            (1.0, 1.0)
+        };
         let (ox, oy) = (
-            region.x as f32 + 0.5 * s - 0.5,
-            region.y as f32 + 0.5 * s - 0.5,
+            region.x as f32 + 0.5 * sx - 0.5,
+            region.y as f32 + 0.5 * sy - 0.5,
         );
         for pair in self.knn.iter() {
             if pair.len() < 2 {
@@ -738,7 +746,7 @@ impl Detector {
             self.src.push(Point2f::new(tp.x + k, tp.y + k));
             let p = f.pt();
             self.dst
-                .push(Point2f::new((p.x + k) * s + ox, (p.y + k) * s + oy));
+                .push(Point2f::new((p.x + k) * sx + ox, (p.y + k) * sy + oy));
         }
         let matches = self.src.len() as u32;
         result.matches = matches;

@@ -44,7 +44,14 @@ impl<'a> Frame<'a> {
                 "stride {stride_bytes} B is shorter than a row of {width_px} {format:?} pixels ({row_bytes} B)"
             )));
         }
-        let needed = stride_bytes * (height_px as usize - 1) + row_bytes;
+        let needed = stride_bytes
+            .checked_mul(height_px as usize - 1)
+            .and_then(|n| n.checked_add(row_bytes))
+            .ok_or_else(|| {
+                DetectError::InvalidFrame(format!(
+                    "stride {stride_bytes} B × {height_px} rows does not fit in memory"
+                ))
+            })?;
         if data.len() < needed {
             return Err(DetectError::InvalidFrame(format!(
                 "{} B given, {width_px}x{height_px} {format:?} with stride {stride_bytes} needs {needed} B",

@@ -95,7 +95,7 @@ impl std::fmt::Display for Degenerate {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         match self {
             Degenerate::NonFinite => write!(f, "homography is not finite"),
-            Degenerate::Mirrored => write!(f, "quad is mirrored (det <= 0)"),
+            Degenerate::Mirrored => write!(f, "quad is mirrored (its corners turn the wrong way)"),
             Degenerate::NonConvex => write!(f, "quad is not convex"),
             Degenerate::TooSmall { side_px } => write!(f, "side of {side_px:.1} px is too small"),
             Degenerate::TooLarge { area_fraction } => {

@@ -260,3 +260,45 @@ fn same_frame_same_answer() {
     let b = det.detect(&scene.frame().unwrap(), 1).unwrap();
     assert_eq!(a, b);
 }
+
+#[test]
+fn a_large_pad_is_found_in_a_reduced_window_to_a_pixel() {
+    let mut det = sift();
+    for (size, centre, seed) in [
+        (150.0, [331.0, 241.0], 41),
+        (230.0, [305.3, 250.7], 42),
+        (300.0, [318.0, 236.0], 43),
+    ] {
+        let mut pose = PadPose::centred(640, 480, size);
+        pose.centre_px = centre;
+        pose.yaw_deg = 17.0;
+        let mut spec = SceneSpec::new(640, 480, Some(pose));
+        spec.seed = seed;
+        let scene = render(&spec, None).unwrap();
+        // An odd-sized window: the reduction does not divide it evenly.
+        let hint = RoiHint {
+            centre_px: [centre[0] + 3.3, centre[1] - 2.1],
+            size_px: size + 1.7,
+        };
+        let d = det
+            .detect_with_hint(&scene.frame().unwrap(), 0, Some(hint))
+            .unwrap();
+        assert!(
+            d.used_roi && !d.fell_back && d.scale > 1,
+            "size {size}: {d:?}"
+        );
+        let obs = d.outcome.unwrap();
+        let err = dist(obs.centre_px, scene.centre_px.unwrap());
+        assert!(
+            err < 1.0,
+            "size {size} at scale {}: centre off by {err:.2} px",
+            d.scale
+        );
+    }
+}
+
+#[test]
+fn absurd_strides_are_errors_not_overflows() {
+    let data = [0u8; 16];
+    assert!(detect::Frame::new(&data, 4, 4, usize::MAX / 2, msgs::PixelFormat::Gray8).is_err());
+}
