@@ -98,8 +98,10 @@ pub struct PhaseConfig {
     pub final_height_m: f64,
     /// ... with the centre error under this, px (20 px in the paper) ...
     pub final_max_centre_error_px: f64,
-    /// ... and the heading error under this, degrees. Otherwise hold the height and correct.
+    /// ... and the heading error under this, degrees. Otherwise hold the height and correct ...
     pub final_max_heading_error_deg: f64,
+    /// ... for at most this long, then land where it is, s.
+    pub final_align_timeout_s: f64,
     pub final_action: FinalAction,
     /// Final with `descend`: vertical speed, m/s.
     pub final_descent_mps: f64,
@@ -118,6 +120,7 @@ impl Default for PhaseConfig {
             final_height_m: 0.6,
             final_max_centre_error_px: 20.0,
             final_max_heading_error_deg: 2.0,
+            final_align_timeout_s: 8.0,
             final_action: FinalAction::Descend,
             final_descent_mps: 0.7,
             contact_height_m: 0.05,
@@ -301,6 +304,7 @@ impl ControlConfig {
             "phases.final_max_heading_error_deg",
             p.final_max_heading_error_deg,
         )?;
+        positive("phases.final_align_timeout_s", p.final_align_timeout_s)?;
         positive("phases.final_descent_mps", p.final_descent_mps)?;
         non_negative("phases.contact_height_m", p.contact_height_m)?;
         let f = &self.failsafe;

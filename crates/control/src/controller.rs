@@ -78,6 +78,8 @@ pub struct Controller {
     last_vz_mps: f64,
     /// The phase before Hold, so that a short dropout near the ground can commit.
     held_from: Option<Phase>,
+    /// When the vehicle reached the final height without being centred.
+    final_wait_since_ns: Option<u64>,
 }
 
 type Step = (Command, Option<(Phase, String)>);
@@ -116,6 +118,7 @@ impl Controller {
             height_estimate_m: None,
             last_vz_mps: 0.0,
             held_from: None,
+            final_wait_since_ns: None,
         })
     }
 
@@ -355,9 +358,23 @@ impl Controller {
                                     Some((Phase::Final, reason)),
                                 );
                             }
-                            // Too low to descend further off centre: hold height, correct.
+                            // Too low to descend further off centre: hold height, correct, but
+                            // not forever (a moving pad or steady wind can keep it off centre).
+                            let since = *self.final_wait_since_ns.get_or_insert(t);
+                            let waited_s = t.saturating_sub(since) as f64 * 1e-9;
+                            if waited_s >= p.final_align_timeout_s {
+                                let reason = format!(
+                                    "not centred within {:.0} px and {:.0}° after {waited_s:.1} s at the final height ({e:.1} px, {eh:.1}°): landing here",
+                                    p.final_max_centre_error_px, p.final_max_heading_error_deg
+                                );
+                                return (
+                                    self.final_command(Some(lateral)),
+                                    Some((Phase::Final, reason)),
+                                );
+                            }
                             return (velocity(0.0), None);
                         }
+                        self.final_wait_since_ns = None;
                         if misaligned {
                             let reason =
                                 format!("alignment lost while descending: {e:.1} px, {eh:.1}°");

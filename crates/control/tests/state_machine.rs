@@ -14,6 +14,8 @@ enum Pad {
     OffCentre,
     /// Centred, turned 30°.
     Turned,
+    /// 25 px right of the centre: within the align tolerance, outside the final one.
+    Nudged,
     Coasting,
     Lost,
 }
@@ -65,6 +67,7 @@ fn track(pad: Pad, t_ns: u64) -> TrackState {
         Pad::Centred => ([cx, cy], 0.0, TrackStatus::Locked),
         Pad::OffCentre => ([cx + 100.0, cy + 60.0], 0.0, TrackStatus::Locked),
         Pad::Turned => ([cx, cy], 30.0, TrackStatus::Locked),
+        Pad::Nudged => ([cx + 25.0, cy], 0.0, TrackStatus::Locked),
         Pad::Coasting => ([cx, cy], 0.0, TrackStatus::Coasting),
         Pad::Lost => ([cx, cy], 0.0, TrackStatus::Lost),
     };
@@ -159,6 +162,10 @@ fn rows() -> Vec<Row> {
         r(Descend,    0.0, 0.3, Centred,   Flying,        0.0,  1,  d,           Final,    Down),
         r(Descend,    0.0, 0.3, Centred,   Flying,        0.0,  1,  final_land,  Final,    Land),
         r(Descend,    0.0, 2.0, OffCentre, Flying,        0.0,  1,  d,           Align,    Servo),
+        // At the final height but 25 px off: correct without descending, then after
+        // final_align_timeout_s land where it is.
+        r(Descend,    0.0, 0.5, Nudged,    Flying,        0.0,  10, d,           Descend,  Servo),
+        r(Descend,    0.0, 0.5, Nudged,    Flying,        0.0,  81, d,           Final,    Down),
         r(Descend,    0.0, 2.0, Coasting,  Flying,        0.0,  1,  d,           Hold,     Stop),
         r(Descend,    0.0, 2.0, Lost,      Flying,        0.0,  1,  d,           Hold,     Stop),
         r(Descend,    0.0, 0.6, Coasting,  Flying,        0.0,  1,  d,           Final,    Down),
