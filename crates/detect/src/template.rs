@@ -108,12 +108,11 @@ impl PadTemplate {
 
     /// The template's pixels, row major, packed (width × height bytes).
     pub fn gray_bytes(&self) -> Result<Vec<u8>, DetectError> {
-        let m = if self.gray.is_continuous() {
-            self.gray.clone()
-        } else {
-            self.gray.try_clone().cv("copying the template")?
-        };
-        Ok(m.data_bytes().cv("reading the template")?.to_vec())
+        if self.gray.is_continuous() {
+            return Ok(self.gray.data_bytes().cv("reading the template")?.to_vec());
+        }
+        let packed = self.gray.try_clone().cv("copying the template")?;
+        Ok(packed.data_bytes().cv("reading the template")?.to_vec())
     }
 }
 

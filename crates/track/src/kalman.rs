@@ -67,9 +67,9 @@ fn symmetrised<const N: usize>(m: &SMatrix<f64, N, N>) -> SMatrix<f64, N, N> {
 // loops over fixed-size arrays let the compiler unroll and vectorise.
 //
 // Tracking models are mostly zeros: A = [[I, Δt·I], [0, I]] has 15 non-zeros of 100 and
-// H = [I 0] has 5 of 50. `mul_sparse_*` skip the zero entries of their sparse factor. They are
-// exact: the same sums without the terms that are zero. A dense factor costs one compare per
-// entry extra.
+// H = [I 0] has 5 of 50. `mul_sparse_rhs_t` skips the zero entries of its second factor: exact
+// (the same sums without the terms that are zero), and a dense factor costs only one compare
+// per entry extra, so it serves the dense products too.
 
 /// `b · aᵀ`, skipping zeros of `a`.
 fn mul_sparse_rhs_t<const R: usize, const K: usize, const C: usize>(
@@ -87,44 +87,6 @@ fn mul_sparse_rhs_t<const R: usize, const K: usize, const C: usize>(
                 for (o, bv) in acc.iter_mut().zip(&bd[j]) {
                     *o += v * bv;
                 }
-            }
-        }
-    }
-    SMatrix::from_data(ArrayStorage(out))
-}
-
-/// `b · a`, skipping zeros of `a` (a diagonal R, typically).
-fn mul_sparse_rhs<const R: usize, const K: usize, const C: usize>(
-    b: &SMatrix<f64, R, K>,
-    a: &SMatrix<f64, K, C>,
-) -> SMatrix<f64, R, C> {
-    let (bd, ad) = (&b.data.0, &a.data.0);
-    let mut out = [[0.0; R]; C];
-    for (c, out_col) in out.iter_mut().enumerate() {
-        for j in 0..K {
-            let v = ad[c][j];
-            if v != 0.0 {
-                for (o, bv) in out_col.iter_mut().zip(&bd[j]) {
-                    *o += v * bv;
-                }
-            }
-        }
-    }
-    SMatrix::from_data(ArrayStorage(out))
-}
-
-/// `b · aᵀ`, dense.
-fn mul_t<const R: usize, const K: usize, const C: usize>(
-    b: &SMatrix<f64, R, K>,
-    a: &SMatrix<f64, C, K>,
-) -> SMatrix<f64, R, C> {
-    let (bd, ad) = (&b.data.0, &a.data.0);
-    let mut out = [[0.0; R]; C];
-    for (i, acc) in out.iter_mut().enumerate() {
-        for j in 0..K {
-            let v = ad[j][i];
-            for (o, bv) in acc.iter_mut().zip(&bd[j]) {
-                *o += v * bv;
             }
         }
     }
@@ -263,9 +225,9 @@ impl<const N: usize, const M: usize> KalmanFilter<N, M> {
         // Joseph form L P Lᵀ + K R Kᵀ with L = I − K H, associated so that no N × N × N
         // product is needed: L P = P − K (H P); (L P) Lᵀ = L P − (L P) Hᵀ Kᵀ; so
         // P⁺ = L P + (K R − (L P) Hᵀ) Kᵀ. Valid for any K, not only the optimal one.
-        let lp = self.p - mul_t(&k, &hp.transpose());
-        let g = mul_sparse_rhs(&k, &self.r) - mul_sparse_rhs_t(&lp, &self.h);
-        let p = symmetrised(&(lp + mul_t(&g, &k)));
+        let lp = self.p - mul_sparse_rhs_t(&k, &hp.transpose());
+        let g = mul_sparse_rhs_t(&k, &self.r.transpose()) - mul_sparse_rhs_t(&lp, &self.h);
+        let p = symmetrised(&(lp + mul_sparse_rhs_t(&g, &k)));
         check_finite(&x, "state after update")?;
         check_finite(&p, "covariance after update")?;
         self.x = x;
