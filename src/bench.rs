@@ -272,6 +272,7 @@ fn bench_control(batches: usize, bar: &ProgressBar) -> Result<BenchResult> {
         roll_rad: 0.01,
         pitch_rad: -0.02,
         yaw_rad: 0.0,
+        velocity_body_mps: None,
     };
     let mut k_ctl = 1u64;
     let mut k_trk = 1u64;

@@ -171,6 +171,14 @@ fn main() -> std::process::ExitCode {
         .init();
     match run(cli.command) {
         Ok(code) => code,
+        // A reader that stops early (`touchdown detect ... | head`) is not an error.
+        Err(err)
+            if err
+                .downcast_ref::<std::io::Error>()
+                .is_some_and(|e| e.kind() == std::io::ErrorKind::BrokenPipe) =>
+        {
+            std::process::ExitCode::SUCCESS
+        }
         Err(err) => {
             eprintln!("error: {err:#}");
             std::process::ExitCode::from(2)
@@ -234,7 +242,7 @@ fn run(command: Command) -> Result<std::process::ExitCode> {
         }
         Command::Config { config } => {
             let loaded = Config::load(config.as_deref())?;
-            print!("{}", loaded.config.to_toml()?);
+            write!(std::io::stdout().lock(), "{}", loaded.config.to_toml()?)?;
             Ok(std::process::ExitCode::SUCCESS)
         }
     }

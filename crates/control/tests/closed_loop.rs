@@ -176,6 +176,7 @@ fn fly(config: ControlConfig, start: (f64, f64, f64), pad_yaw_deg: f64) -> Landi
                 roll_rad: 0.0,
                 pitch_rad: 0.0,
                 yaw_rad: plant.yaw,
+                velocity_body_mps: None,
             };
             let out = controller.step(&ControlInput {
                 t_ns,

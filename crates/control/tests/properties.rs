@@ -145,6 +145,7 @@ proptest! {
                     roll_rad: s.attitude[0],
                     pitch_rad: s.attitude[1],
                     yaw_rad: 0.0,
+                    velocity_body_mps: None,
                 },
             };
             let out = c.step(&input);

@@ -100,6 +100,7 @@ fn telemetry(fcu: Fcu, height_m: f64, t_ns: u64) -> Telemetry {
         roll_rad: 0.0,
         pitch_rad: 0.0,
         yaw_rad: 0.0,
+        velocity_body_mps: None,
     }
 }
 

@@ -207,6 +207,9 @@ pub struct Telemetry {
     pub roll_rad: f64,
     pub pitch_rad: f64,
     pub yaw_rad: f64,
+    /// The vehicle's velocity in the body frame (FRD), m/s, when the FCU reports it
+    /// (LOCAL_POSITION_NED rotated by the attitude).
+    pub velocity_body_mps: Option<[f64; 3]>,
 }
 
 impl Default for Telemetry {
@@ -221,6 +224,7 @@ impl Default for Telemetry {
             roll_rad: 0.0,
             pitch_rad: 0.0,
             yaw_rad: 0.0,
+            velocity_body_mps: None,
         }
     }
 }

@@ -601,6 +601,7 @@ impl Simulator {
             roll_rad: roll,
             pitch_rad: pitch,
             yaw_rad: yaw,
+            velocity_body_mps: Some(est.q.inv_rotate(est.vel)),
         }
     }
 
