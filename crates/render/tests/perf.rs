@@ -1,5 +1,7 @@
-//! Render time of a 640 × 480 frame, printed (never asserted: the machine is shared).
-//! `cargo test --release -p render --test perf -- --nocapture`
+//! Render time of a 640 × 480 frame at several views, printed (never asserted: the machine is
+//! shared). A measurement, not a test, so it runs only when asked:
+//! `cargo test --release -p render --test perf -- --ignored --nocapture`
+//! (`touchdown bench render_640` measures the same beside a baseline).
 
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
@@ -25,6 +27,7 @@ fn median_ms(renderer: &mut Renderer, view: &View) -> f64 {
 }
 
 #[test]
+#[ignore]
 fn render_time_640x480() {
     let pad = GrayImage::new(1024, 1024, detect::pad::render_default_pad(1024)).unwrap();
     let camera = CameraModel::default();
