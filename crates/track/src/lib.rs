@@ -17,5 +17,6 @@ pub use kalman::{KalmanFilter, UpdateInfo};
 pub use reference::ReferenceKalman;
 pub use tracker::{
     CHI2_5DOF_999, MEAS_DIM, PAPER_P0_DIAG, PAPER_Q_DIAG, PAPER_R_DIAG, PadFilter, PadTracker,
-    Preset, STATE_DIM, TrackerConfig, TrackerStats, wrap_angle_deg,
+    Preset, RESPONSIVE_P0_DIAG, RESPONSIVE_Q_DIAG, RESPONSIVE_R_DIAG, STATE_DIM, TrackerConfig,
+    TrackerStats, wrap_angle_deg,
 };

@@ -603,3 +603,44 @@ fn defaults_are_as_documented() {
     assert_eq!(track::PAPER_Q_DIAG, [1e-4; 10]);
     assert_eq!(track::PAPER_R_DIAG, [1e-4, 1e-4, 1e-2, 1e-2, 1e-2]);
 }
+
+#[test]
+fn the_responsive_preset_follows_an_accelerating_pad_with_less_lag() {
+    use track::{PadTracker, Preset, TrackerConfig};
+    // The pad's image velocity ramps up as in a descent: x accelerates at 20 px/s², measured
+    // with 0.3 px noise at 10 Hz.
+    let run = |preset: Preset| {
+        let mut t = PadTracker::new(TrackerConfig {
+            preset,
+            ..TrackerConfig::default()
+        })
+        .unwrap();
+        let mut rng = common::Rng::new(7);
+        let mut sq = 0.0;
+        let mut n = 0;
+        for k in 0..80u64 {
+            let ts = k as f64 * 0.1;
+            let x = 320.0 + 10.0 * ts * ts;
+            let z = [
+                x + 0.3 * rng.gauss(),
+                240.0 + 0.3 * rng.gauss(),
+                80.0,
+                80.0,
+                0.0,
+            ];
+            let s = t.step(k * 100_000_000, Some(&common::obs(k * 100_000_000, z)));
+            if k >= 20 {
+                sq += (s.centre_px[0] - x).powi(2);
+                n += 1;
+            }
+        }
+        (sq / n as f64).sqrt()
+    };
+    let paper = run(Preset::Paper);
+    let responsive = run(Preset::Responsive);
+    assert!(
+        responsive < 0.5 * paper,
+        "responsive {responsive:.2} px vs paper {paper:.2} px"
+    );
+    assert!(responsive < 1.0, "responsive {responsive:.2} px");
+}
