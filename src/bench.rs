@@ -11,7 +11,7 @@ use indicatif::{ProgressBar, ProgressStyle};
 use nalgebra::{SMatrix, SVector};
 use opencv::calib3d;
 use opencv::core::{self, DMatch, KeyPoint, Mat, Point2f, Ptr, Vector};
-use opencv::features2d::{self, BFMatcher, Feature2D};
+use opencv::features2d::{BFMatcher, Feature2D};
 use opencv::prelude::*;
 use serde::Serialize;
 use track::{KalmanFilter, PAPER_P0_DIAG, PAPER_Q_DIAG, PAPER_R_DIAG, ReferenceKalman};
@@ -463,29 +463,8 @@ impl BareOpenCv {
         let template = detect::pad::render_default_pad(config.template_px);
         let n = config.template_px as i32;
         let tmat = Mat::new_rows_cols_with_data(n, n, &template)?.try_clone()?;
-        let mut features: Ptr<Feature2D> = match config.kind {
-            DetectorKind::Sift => features2d::SIFT::create(
-                config.sift.max_features,
-                config.sift.octave_layers,
-                config.sift.contrast_threshold,
-                config.sift.edge_threshold,
-                config.sift.sigma,
-            )?
-            .into(),
-            DetectorKind::Orb => features2d::ORB::create(
-                config.orb.max_features,
-                config.orb.scale_factor,
-                config.orb.levels,
-                31,
-                0,
-                2,
-                features2d::ORB_ScoreType::HARRIS_SCORE,
-                31,
-                config.orb.fast_threshold,
-            )?
-            .into(),
-            other => bail!("no bare baseline for {other:?}"),
-        };
+        // The same OpenCV objects our detector builds; everything after this is bare OpenCV.
+        let mut features: Ptr<Feature2D> = config.feature2d()?;
         let mut template_kp = Vector::new();
         let mut template_desc = Mat::default();
         features.detect_and_compute(

@@ -192,10 +192,13 @@ pub fn run(
             error_m: error.2,
         });
         match out.phase {
-            Phase::Landed if !vehicle.state().armed || vehicle.state().landed => {
-                touchdown_at = Some(vehicle.state());
-                reason = "landed".into();
-                break;
+            Phase::Landed => {
+                let now = vehicle.state();
+                if !now.armed || now.landed {
+                    touchdown_at = Some(now);
+                    reason = "landed".into();
+                    break;
+                }
             }
             Phase::Aborted => {
                 reason = format!("aborted: {}", last_reason(&phases));

@@ -23,11 +23,6 @@ fn matmul(a: &Mat3, b: &Mat3) -> Mat3 {
     std::array::from_fn(|i| std::array::from_fn(|j| (0..3).map(|k| a[i][k] * b[k][j]).sum()))
 }
 
-/// Camera → body rotation for this mount (see [`CameraModel::camera_to_body`]).
-pub fn camera_to_body(camera: &CameraModel) -> Mat3 {
-    camera.camera_to_body()
-}
-
 /// Body → level rotation for roll and pitch (yaw left out: the level frame turns with the
 /// vehicle's heading). FRD: roll about x (right wing down positive), then pitch about y.
 pub fn body_to_level(roll_rad: f64, pitch_rad: f64) -> Mat3 {
@@ -56,7 +51,7 @@ pub fn level_image_point(
     let f = camera.focal_px();
     let [cx, cy] = camera.principal_point_px();
     let ray_cam = [(p_px[0] - cx) / f, (p_px[1] - cy) / f, 1.0];
-    let r_bc = camera_to_body(camera);
+    let r_bc = camera.camera_to_body();
     let ray_level = mul(&body_to_level(roll_rad, pitch_rad), mul(&r_bc, ray_cam));
     let ray_cam_level = mul(&transpose(&r_bc), ray_level);
     let z = ray_cam_level[2];
@@ -66,14 +61,14 @@ pub fn level_image_point(
 /// A vector along the image axes (x right, y down) expressed in the body frame
 /// (forward, right).
 pub fn image_to_body(camera: &CameraModel, v_img: [f64; 2]) -> [f64; 2] {
-    let b = mul(&camera_to_body(camera), [v_img[0], v_img[1], 0.0]);
+    let b = mul(&camera.camera_to_body(), [v_img[0], v_img[1], 0.0]);
     [b[0], b[1]]
 }
 
 /// A body-frame (forward, right) vector expressed along the image axes.
 pub fn body_to_image(camera: &CameraModel, v_body: [f64; 2]) -> [f64; 2] {
     let c = mul(
-        &transpose(&camera_to_body(camera)),
+        &transpose(&camera.camera_to_body()),
         [v_body[0], v_body[1], 0.0],
     );
     [c[0], c[1]]

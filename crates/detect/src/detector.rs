@@ -269,7 +269,8 @@ impl DetectorConfig {
         Ok(())
     }
 
-    fn feature2d(&self) -> Result<Ptr<Feature2D>, DetectError> {
+    /// The OpenCV feature detector and descriptor this config describes.
+    pub fn feature2d(&self) -> Result<Ptr<Feature2D>, DetectError> {
         let ctx = "creating the feature detector";
         Ok(match self.kind {
             DetectorKind::Sift => {

@@ -18,6 +18,17 @@ pub struct UpdateInfo<const M: usize> {
     pub nis: f64,
 }
 
+/// What [`KalmanFilter::update_gated`] did.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Gated<const M: usize> {
+    /// The gate accepted and the filter was corrected.
+    Applied(UpdateInfo<M>),
+    /// The gate refused this NIS; the filter is unchanged.
+    Rejected { nis: f64 },
+    /// The gate accepted but the correction failed (e.g. overflow); the filter is unchanged.
+    Failed { nis: f64, error: KalmanError },
+}
+
 /// Linear Kalman filter `x' = A x + w`, `z = H x + v`, `w ~ N(0, Q)`, `v ~ N(0, R)`.
 #[derive(Debug, Clone, PartialEq)]
 pub struct KalmanFilter<const N: usize, const M: usize> {
@@ -218,7 +229,31 @@ impl<const N: usize, const M: usize> KalmanFilter<N, M> {
     /// `P = (I − K H) P (I − K H)ᵀ + K R Kᵀ`, which stays symmetric positive semi-definite under
     /// rounding, unlike `P = (I − K H) P`.
     pub fn update(&mut self, z: &SVector<f64, M>) -> Result<UpdateInfo<M>, KalmanError> {
-        let Innovation { y, hp, s_chol, nis } = self.innovation(z)?;
+        let innovation = self.innovation(z)?;
+        self.apply(innovation)
+    }
+
+    /// Measurement update that a gate may refuse: the innovation is computed once, `accept`
+    /// sees its NIS, and the filter is corrected only if it says yes. An `Err` means the
+    /// innovation itself could not be formed; nothing changes in any case but `Applied`.
+    pub fn update_gated(
+        &mut self,
+        z: &SVector<f64, M>,
+        accept: impl FnOnce(f64) -> bool,
+    ) -> Result<Gated<M>, KalmanError> {
+        let innovation = self.innovation(z)?;
+        let nis = innovation.nis;
+        if !accept(nis) {
+            return Ok(Gated::Rejected { nis });
+        }
+        Ok(match self.apply(innovation) {
+            Ok(info) => Gated::Applied(info),
+            Err(error) => Gated::Failed { nis, error },
+        })
+    }
+
+    fn apply(&mut self, innovation: Innovation<N, M>) -> Result<UpdateInfo<M>, KalmanError> {
+        let Innovation { y, hp, s_chol, nis } = innovation;
         // K = P Hᵀ S⁻¹, so Kᵀ = S⁻¹ H P (S and P symmetric): a Cholesky solve, no inverse.
         let k: SMatrix<f64, N, M> = s_chol.solve(&hp).transpose();
         let x = self.x + k * y;

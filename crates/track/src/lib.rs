@@ -13,7 +13,7 @@ pub mod reference;
 pub mod tracker;
 
 pub use error::{KalmanError, TrackError};
-pub use kalman::{KalmanFilter, UpdateInfo};
+pub use kalman::{Gated, KalmanFilter, UpdateInfo};
 pub use reference::ReferenceKalman;
 pub use tracker::{
     CHI2_5DOF_999, MEAS_DIM, PAPER_P0_DIAG, PAPER_Q_DIAG, PAPER_R_DIAG, PadFilter, PadTracker,

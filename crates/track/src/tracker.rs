@@ -8,7 +8,7 @@ use nalgebra::{SMatrix, SVector};
 use serde::{Deserialize, Serialize};
 
 use crate::error::{KalmanError, TrackError};
-use crate::kalman::KalmanFilter;
+use crate::kalman::{Gated, KalmanFilter};
 
 /// Dimension of the tracker state.
 pub const STATE_DIM: usize = 10;
@@ -333,29 +333,30 @@ impl PadTracker {
         z_near[THETA] += wrap_angle_deg(d_theta, self.config.theta_symmetry_deg) - d_theta;
         let z_near = SVector::from(z_near);
 
-        let nis = match self.filter.nis(&z_near) {
-            Ok(nis) => nis,
-            Err(_) => return self.refuse(t_ns, None),
-        };
-        let gate_on = self.config.gate_nis > 0.0;
-        if gate_on && nis > self.config.gate_nis {
-            if self.consecutive_rejections >= self.config.max_gate_rejections {
-                self.initialise(&z);
-                return self.output(t_ns, TrackStatus::Locked, Some(nis));
+        // One innovation for both the gate and the correction.
+        let gate = self.config.gate_nis;
+        let gated = self
+            .filter
+            .update_gated(&z_near, |nis| !(gate > 0.0 && nis > gate));
+        match gated {
+            Err(_) => self.refuse(t_ns, None),
+            Ok(Gated::Rejected { nis }) => {
+                if self.consecutive_rejections >= self.config.max_gate_rejections {
+                    self.initialise(&z);
+                    return self.output(t_ns, TrackStatus::Locked, Some(nis));
+                }
+                self.consecutive_rejections += 1;
+                self.stats.gated_out += 1;
+                self.output(t_ns, self.coast_status(), Some(nis))
             }
-            self.consecutive_rejections += 1;
-            self.stats.gated_out += 1;
-            return self.output(t_ns, self.coast_status(), Some(nis));
-        }
-        match self.filter.update(&z_near) {
-            Ok(info) => {
+            Ok(Gated::Applied(info)) => {
                 self.wrap_state_theta();
                 self.consecutive_rejections = 0;
                 self.t_last_accept_ns = self.t_state_ns;
                 self.stats.accepted += 1;
                 self.output(t_ns, TrackStatus::Locked, Some(info.nis))
             }
-            Err(_) => self.refuse(t_ns, Some(nis)),
+            Ok(Gated::Failed { nis, .. }) => self.refuse(t_ns, Some(nis)),
         }
     }
 
