@@ -1,0 +1,1 @@
+//! mavlink_link (work in progress).
