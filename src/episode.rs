@@ -4,15 +4,14 @@
 use std::time::Instant;
 
 use anyhow::{Context, Result};
-use control::{ControlInput, Controller};
-use detect::{Detector, Frame, RoiHint};
-use msgs::{Command, PadObservation, Phase, PixelFormat, TrackState, TrackStatus, wrap_angle_deg};
+use detect::Frame;
+use msgs::{Command, Phase, PixelFormat, TrackStatus, wrap_angle_deg};
 use render::{GrayImage, Renderer, View};
 use serde::{Deserialize, Serialize};
 use sim::{FlightMode, Simulator};
-use track::PadTracker;
 
 use crate::config::Config;
+use crate::pipeline::{FrameInput, Pipeline};
 use crate::scenario::Episode;
 
 /// What one landing came to.
@@ -76,12 +75,10 @@ pub fn run(
 ) -> Result<Summary> {
     let camera = config.camera;
     let template = config.pad.load_template(base_dir)?;
-    let mut detector = Detector::new(&template, config.detector.clone())?;
+    let mut pipeline = Pipeline::new(config, &template)?;
     let pad_image = pad_image(&template)?;
     let mut renderer = Renderer::new(camera, &pad_image, config.pad.side_m, config.render)
         .context("setting up the camera renderer")?;
-    let mut tracker = PadTracker::new(config.tracker.clone())?;
-    let mut controller = Controller::new(config.control.clone(), camera, config.pad.side_m)?;
     let mut sim_config = config.sim.clone();
     sim_config.wind = episode.wind;
     let mut vehicle = Simulator::new_hovering(
@@ -109,7 +106,6 @@ pub fn run(
     let mut touchdown_at = None;
     let mut contact_ns: Option<u64> = None;
     let mut frames = 0;
-    let mut last_track: Option<TrackState> = None;
     let mut offboard_requested = false;
     let mut hash = FNV_OFFSET;
     let mut times = FrameTimes::default();
@@ -136,29 +132,18 @@ pub fn run(
         let t1 = Instant::now();
         hash = fnv1a(hash, &frame_buf);
         let frame = Frame::packed(&frame_buf, w, h, PixelFormat::Gray8)?;
-        // Search a window around the tracked pad when there is one.
-        let hint = last_track
-            .filter(|t| matches!(t.status, TrackStatus::Locked | TrackStatus::Coasting))
-            .map(|t| RoiHint {
-                centre_px: t.centre_px,
-                size_px: t.width_px.max(t.height_px),
-            });
-        // Committed to the touchdown with the pad out of view (too close to see it): a
-        // full-frame search could only fail, so the frame is not searched.
-        let locked = last_track.is_some_and(|t| t.status == TrackStatus::Locked);
-        let committed = matches!(controller.phase(), Phase::Final | Phase::Landed) && !locked;
-        let observation: Option<PadObservation> = if committed {
-            None
-        } else {
-            detector.detect_with_hint(&frame, t_ns, hint)?.outcome.ok()
+        let input = FrameInput {
+            t_ns,
+            sequence: k,
+            telemetry: vehicle.telemetry(),
         };
+        let out = pipeline.on_frame(&frame, &input);
         let t2 = Instant::now();
-        let track = tracker.step(t_ns, observation.as_ref());
-        last_track = Some(track);
+        let track = out.track;
         // Frames not searched (committed to the touchdown) are neither hits nor misses.
-        if truth.in_view && !committed {
+        if truth.in_view && out.searched {
             in_view_frames += 1;
-            if let Some(o) = &observation {
+            if let Some(o) = &out.observation {
                 detected_in_view += 1;
                 let d2 = sq_dist(o.centre_px, truth.centre_px);
                 detect_sq = (detect_sq.0 + d2, detect_sq.1 + 1);
@@ -170,12 +155,6 @@ pub fn run(
                 );
             }
         }
-        let out = controller.step(&ControlInput {
-            t_ns,
-            track,
-            last_frame_t_ns: Some(t_ns),
-            telemetry: vehicle.telemetry(),
-        });
         if let Some(e) = &out.event {
             phases.push((e.t_ns as f64 * 1e-9, e.to, e.reason.clone()));
         }

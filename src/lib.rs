@@ -6,5 +6,6 @@ pub mod config;
 pub mod detect_cmd;
 pub mod episode;
 pub mod pad_cmd;
+pub mod pipeline;
 pub mod scenario;
 pub mod sim_cmd;
