@@ -140,8 +140,14 @@ pub fn run(names: &[String], options: &BenchOptions) -> Result<Vec<BenchResult>>
         let result = match name {
             "kf_step" => bench_kf(options.kf_batches, &bar)?,
             "control_step" => bench_control(options.kf_batches, &bar)?,
+            #[cfg(feature = "sim")]
             "render_640" => bench_render(options.frames, &bar)?,
+            #[cfg(feature = "sim")]
             "sim_step" => bench_sim(options.frames, &bar)?,
+            #[cfg(not(feature = "sim"))]
+            "render_640" | "sim_step" => {
+                bail!("{name} needs the simulator: this build was made without the `sim` feature")
+            }
             "detect_sift_640" => {
                 bench_vs_bare(name, DetectorKind::Sift, 640, options.frames, &bar)?
             }
@@ -326,6 +332,7 @@ fn bench_control(batches: usize, bar: &ProgressBar) -> Result<BenchResult> {
     })
 }
 
+#[cfg(feature = "sim")]
 fn bench_render(frames: usize, bar: &ProgressBar) -> Result<BenchResult> {
     use msgs::CameraModel;
     use render::{GrayImage, RenderConfig, Renderer, View};
@@ -385,6 +392,7 @@ fn bench_render(frames: usize, bar: &ProgressBar) -> Result<BenchResult> {
     })
 }
 
+#[cfg(feature = "sim")]
 fn bench_sim(frames: usize, bar: &ProgressBar) -> Result<BenchResult> {
     use msgs::VelocityCommand;
     use sim::{FlightMode, SimConfig, Simulator};

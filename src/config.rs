@@ -62,9 +62,23 @@ pub struct Config {
     pub detector: DetectorConfig,
     pub tracker: TrackerConfig,
     pub control: ControlConfig,
+    #[cfg(feature = "sim")]
     pub render: render::RenderConfig,
+    #[cfg(feature = "sim")]
     pub sim: sim::SimConfig,
+    #[cfg(feature = "sim")]
     pub scenario: crate::scenario::ScenarioConfig,
+    // A build without the simulator still reads configs written for one: the simulator's
+    // sections are kept as they are and not used.
+    #[cfg(not(feature = "sim"))]
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub render: Option<toml::Value>,
+    #[cfg(not(feature = "sim"))]
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub sim: Option<toml::Value>,
+    #[cfg(not(feature = "sim"))]
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub scenario: Option<toml::Value>,
 }
 
 /// A loaded config and where it came from.
@@ -141,6 +155,7 @@ impl Config {
         self.detector.validate().context("in [detector]")?;
         track::PadTracker::new(self.tracker.clone()).context("in [tracker]")?;
         self.control.validate().context("in [control]")?;
+        #[cfg(feature = "sim")]
         self.scenario.validate()?;
         Ok(())
     }

@@ -56,12 +56,14 @@ enum Command {
     /// Prints a live progress line and a summary: landed or not (and why), time, touchdown
     /// error (north, east, total), heading error, tracking error against the ground truth,
     /// detection rate. With --json the summary is the last line, one JSON object.
+    #[cfg(feature = "sim")]
     Sim(SimArgs),
     /// Monte Carlo: many landings over the scenario's distributions, on all cores.
     ///
     /// Prints a table like the paper's Table III, writes a CSV of every episode and a PNG
     /// (touchdown points over the pad, the error histogram), and lists failed episodes with
     /// their seeds (rerun one with `touchdown sim --seed N`). Episode i uses seed S + i.
+    #[cfg(feature = "sim")]
     Campaign(CampaignArgs),
     /// Print the effective configuration (defaults merged with a file) as TOML.
     Config {
@@ -199,6 +201,7 @@ fn run(command: Command) -> Result<std::process::ExitCode> {
             Ok(std::process::ExitCode::SUCCESS)
         }
         Command::Bench(args) => run_bench(args),
+        #[cfg(feature = "sim")]
         Command::Sim(args) => {
             let loaded = Config::load(args.config.as_deref())?;
             let summary = touchdown::sim_cmd::run_one(&loaded, args.seed, !args.json)?;
@@ -215,6 +218,7 @@ fn run(command: Command) -> Result<std::process::ExitCode> {
                 std::process::ExitCode::FAILURE
             })
         }
+        #[cfg(feature = "sim")]
         Command::Campaign(args) => {
             let loaded = Config::load(args.config.as_deref())?;
             if args.episodes == 0 {

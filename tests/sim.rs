@@ -1,4 +1,5 @@
 //! Whole simulated landings through the binary.
+#![cfg(feature = "sim")]
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
 use std::process::Command;
