@@ -32,7 +32,7 @@ pub struct BenchResult {
 }
 
 /// The benchmarks, in the order they run.
-pub const NAMES: [&str; 8] = [
+pub const NAMES: [&str; 9] = [
     "kf_step",
     "control_step",
     "render_640",
@@ -41,6 +41,7 @@ pub const NAMES: [&str; 8] = [
     "detect_sift_320",
     "detect_orb_640",
     "detect_roi_640",
+    "frame_transport",
 ];
 
 /// Options for a bench run.
@@ -156,6 +157,7 @@ pub fn run(names: &[String], options: &BenchOptions) -> Result<Vec<BenchResult>>
             }
             "detect_orb_640" => bench_vs_bare(name, DetectorKind::Orb, 640, options.frames, &bar)?,
             "detect_roi_640" => bench_roi(options.frames, &bar)?,
+            "frame_transport" => bench_frame_transport(options.frames, &bar)?,
             _ => unreachable!("names were checked above"),
         };
         out.push(result);
@@ -656,6 +658,66 @@ fn bench_roi(frames: usize, bar: &ProgressBar) -> Result<BenchResult> {
                 r.width, r.height, r.x, r.y
             )),
             diff.map_or("missed".into(), |d| format!("{d:.3} px"))
+        )),
+    })
+}
+
+/// The child side of `frame_transport`: `touchdown bench-echo`, told what to do through the
+/// environment by [`bus::hop::measure_format`].
+pub fn frame_echo() -> Result<()> {
+    let (transport, name) = bus::hop::echo_params_from_env()?;
+    bus::hop::run_echo(transport, &name)?;
+    Ok(())
+}
+
+/// A camera frame from one process to another and a 16-byte ack back: iceoryx2 (zero copy)
+/// against a Unix socket (the frame's bytes written and read), 640×480, Gray8 and RGB8,
+/// alternating rounds so that both see the same machine.
+fn bench_frame_transport(frames: usize, bar: &ProgressBar) -> Result<BenchResult> {
+    use bus::hop::{Transport, measure_format};
+    use msgs::PixelFormat;
+    let exe = std::env::current_exe().context("finding the touchdown binary for the echo child")?;
+    let child = || {
+        let mut c = std::process::Command::new(&exe);
+        c.arg("bench-echo");
+        c
+    };
+    // Round trips per round; several rounds so that a burst of noise hits both transports.
+    let per_round = 100u32;
+    let rounds = (frames / 10).clamp(3, 10);
+    let mut results: Vec<(PixelFormat, Vec<f64>, Vec<f64>)> = Vec::new();
+    for format in [PixelFormat::Gray8, PixelFormat::Rgb8] {
+        let (mut iox, mut unix) = (Vec::new(), Vec::new());
+        for _ in 0..rounds {
+            iox.push(
+                measure_format(Transport::Iceoryx2, child(), 640, 480, format, per_round)?
+                    .median_us,
+            );
+            unix.push(
+                measure_format(Transport::UnixSocket, child(), 640, 480, format, per_round)?
+                    .median_us,
+            );
+        }
+        results.push((format, iox, unix));
+    }
+    bar.inc(frames as u64);
+    let med = |v: &[f64]| median(v.to_vec()) * 1e3;
+    let (_, gray_iox, gray_unix) = &results[0];
+    let (_, rgb_iox, rgb_unix) = &results[1];
+    let (m, b) = (med(gray_iox), med(gray_unix));
+    Ok(BenchResult {
+        name: "frame_transport",
+        median_ns: m,
+        baseline: "the same 640×480 Gray8 frame over a Unix socket (round trip with a 16-byte ack)",
+        baseline_median_ns: b,
+        ratio: m / b,
+        samples: rounds * per_round as usize,
+        note: Some(format!(
+            "iceoryx2 {:.1}× faster for Gray8; RGB8 (921,600 B): {:.1} µs vs {:.1} µs, {:.1}× faster",
+            b / m,
+            med(rgb_iox) * 1e-3,
+            med(rgb_unix) * 1e-3,
+            med(rgb_unix) / med(rgb_iox)
         )),
     })
 }

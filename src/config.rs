@@ -62,6 +62,14 @@ pub struct Config {
     pub detector: DetectorConfig,
     pub tracker: TrackerConfig,
     pub control: ControlConfig,
+    /// The MAVLink link to the flight controller (daemon).
+    pub link: mavlink_link::LinkConfig,
+    /// How the daemon engages.
+    pub daemon: crate::daemon::DaemonConfig,
+    /// Where and how runs are logged.
+    pub log: crate::runlog::LogConfig,
+    #[cfg(feature = "sim")]
+    pub sitl: crate::sitl::SitlConfig,
     #[cfg(feature = "sim")]
     pub render: render::RenderConfig,
     #[cfg(feature = "sim")]
@@ -70,6 +78,9 @@ pub struct Config {
     pub scenario: crate::scenario::ScenarioConfig,
     // A build without the simulator still reads configs written for one: the simulator's
     // sections are kept as they are and not used.
+    #[cfg(not(feature = "sim"))]
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub sitl: Option<toml::Value>,
     #[cfg(not(feature = "sim"))]
     #[serde(skip_serializing_if = "Option::is_none")]
     pub render: Option<toml::Value>,
@@ -155,8 +166,14 @@ impl Config {
         self.detector.validate().context("in [detector]")?;
         track::PadTracker::new(self.tracker.clone()).context("in [tracker]")?;
         self.control.validate().context("in [control]")?;
+        self.link.validate().context("in [link]")?;
+        self.daemon.validate()?;
+        self.log.record.validate().context("in [log]")?;
         #[cfg(feature = "sim")]
-        self.scenario.validate()?;
+        {
+            self.scenario.validate()?;
+            self.sitl.validate()?;
+        }
         Ok(())
     }
 

@@ -3,16 +3,20 @@
 
 use std::time::Instant;
 
-use anyhow::{Context, Result};
+use anyhow::{Context, Result, bail};
 use detect::Frame;
-use msgs::{Command, Phase, PixelFormat, TrackStatus, wrap_angle_deg};
+use msgs::{
+    Command, PadObservation, Phase, PhaseEvent, PixelFormat, TrackState, TrackStatus,
+    wrap_angle_deg,
+};
 use render::{GrayImage, Renderer, View};
 use serde::{Deserialize, Serialize};
 use sim::{FlightMode, Simulator};
 
 use crate::config::Config;
 use crate::pipeline::{FrameInput, Pipeline};
-use crate::scenario::Episode;
+use crate::runlog::RunLog;
+use crate::scenario::{Episode, StartMode};
 
 /// What one landing came to.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -47,6 +51,13 @@ pub struct Summary {
     /// physics), ms: where the time goes. Not part of the deterministic result.
     #[serde(default)]
     pub frame_ms: FrameTimes,
+    /// What the flight controller did on the way (mode changes, failsafes, disarm): (time s,
+    /// what).
+    #[serde(default)]
+    pub fcu_events: Vec<(f64, String)>,
+    /// The run's log file, if it was logged.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub log: Option<std::path::PathBuf>,
 }
 
 /// Where a frame's wall time goes, ms.
@@ -66,28 +77,257 @@ pub struct Progress {
     pub error_m: f64,
 }
 
-/// Runs one landing. `on_frame` is called after every frame (for a progress line).
+/// The ground truth of one rendered frame, for scoring and logs.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
+pub struct Truth {
+    pub t_ns: u64,
+    pub sequence: u64,
+    /// The pad fully in view.
+    pub in_view: bool,
+    /// The pad's centre in the image, px.
+    pub centre_px: [f64; 2],
+    /// Body origin, NED, m.
+    pub position_ned_m: [f64; 3],
+    pub velocity_ned_mps: [f64; 3],
+    pub roll_rad: f64,
+    pub pitch_rad: f64,
+    pub yaw_rad: f64,
+    pub pad_centre_ned_m: [f64; 2],
+    pub pad_yaw_rad: f64,
+    /// Wind at the vehicle, NED, m/s.
+    pub wind_ned_mps: [f64; 3],
+}
+
+/// Adds up how a landing went, frame by frame, and writes its [`Summary`]. Shared by the
+/// lockstep runner and the SITL vehicle so that both report the same way.
+#[derive(Debug)]
+pub struct Scorer {
+    track_sq: (f64, u64),
+    detect_sq: (f64, u64),
+    in_view_frames: u64,
+    detected_in_view: u64,
+    pub phases: Vec<(f64, Phase, String)>,
+    pub fcu_events: Vec<(f64, String)>,
+    contact_ns: Option<u64>,
+    pub frames: u64,
+    hash: u64,
+}
+
+impl Default for Scorer {
+    fn default() -> Self {
+        Self {
+            track_sq: (0.0, 0),
+            detect_sq: (0.0, 0),
+            in_view_frames: 0,
+            detected_in_view: 0,
+            phases: Vec::new(),
+            fcu_events: Vec::new(),
+            contact_ns: None,
+            frames: 0,
+            hash: FNV_OFFSET,
+        }
+    }
+}
+
+impl Scorer {
+    /// A rendered frame (before the pipeline saw it).
+    pub fn rendered(&mut self, pixels: &[u8], state: &sim::VehicleState) {
+        self.frames += 1;
+        self.hash = fnv1a(self.hash, pixels);
+        if state.on_ground_contact && self.contact_ns.is_none() && self.frames > 1 {
+            self.contact_ns = Some(state.t_ns);
+        }
+    }
+
+    /// What the pipeline made of a frame with ground truth `truth`.
+    pub fn scored(
+        &mut self,
+        truth: &Truth,
+        searched: bool,
+        observation: Option<&PadObservation>,
+        track: &TrackState,
+    ) {
+        // Frames not searched (committed to the touchdown) are neither hits nor misses.
+        if !(truth.in_view && searched) {
+            return;
+        }
+        self.in_view_frames += 1;
+        if let Some(o) = observation {
+            self.detected_in_view += 1;
+            let d2 = sq_dist(o.centre_px, truth.centre_px);
+            self.detect_sq = (self.detect_sq.0 + d2, self.detect_sq.1 + 1);
+        }
+        if track.status != TrackStatus::Uninitialised && track.status != TrackStatus::Lost {
+            self.track_sq = (
+                self.track_sq.0 + sq_dist(track.centre_px, truth.centre_px),
+                self.track_sq.1 + 1,
+            );
+        }
+    }
+
+    pub fn phase(&mut self, e: &PhaseEvent) {
+        self.phases
+            .push((e.t_ns as f64 * 1e-9, e.to, e.reason.clone()));
+    }
+
+    pub fn fcu_event(&mut self, e: &sim::SimEvent) {
+        self.fcu_events.push((e.t_ns as f64 * 1e-9, e.what.clone()));
+    }
+
+    pub fn last_reason(&self) -> String {
+        last_reason(&self.phases)
+    }
+
+    /// The summary: `touchdown_at` is the vehicle's state when it landed (None: it did not),
+    /// `end` its state at the end.
+    pub fn finish(
+        self,
+        seed: u64,
+        reason: String,
+        touchdown_at: Option<sim::VehicleState>,
+        end: sim::VehicleState,
+        episode: &Episode,
+        symmetry_deg: f64,
+    ) -> Summary {
+        let end = touchdown_at.unwrap_or(end);
+        let pad = episode.pad_at(end.t_ns as f64 * 1e-9);
+        let (ex, ey, e) = horizontal_error(&end.position_ned_m, pad.centre_ned_m);
+        let heading = wrap_angle_deg((end.yaw_rad - pad.yaw_rad).to_degrees(), symmetry_deg);
+        let rmse = |(s, n): (f64, u64)| {
+            if n == 0 {
+                f64::NAN
+            } else {
+                (s / n as f64).sqrt()
+            }
+        };
+        Summary {
+            seed,
+            landed: touchdown_at.is_some(),
+            reason,
+            // Time to touchdown: the first ground contact (the FCU's land detector confirms
+            // later).
+            time_s: self
+                .contact_ns
+                .filter(|_| touchdown_at.is_some())
+                .unwrap_or(end.t_ns) as f64
+                * 1e-9,
+            error_x_m: ex,
+            error_y_m: ey,
+            error_m: e,
+            heading_error_deg: heading,
+            centroid_rmse_px: rmse(self.track_sq),
+            detection_rmse_px: rmse(self.detect_sq),
+            detection_rate: if self.in_view_frames == 0 {
+                0.0
+            } else {
+                self.detected_in_view as f64 / self.in_view_frames as f64
+            },
+            frames: self.frames,
+            frames_hash: format!("{:016x}", self.hash),
+            phases: self.phases,
+            fcu_events: self.fcu_events,
+            wall_s: 0.0,
+            frame_ms: FrameTimes::default(),
+            log: None,
+        }
+    }
+}
+
+/// The camera's view and the ground truth of the scene for the vehicle's state now.
+pub fn view_of(
+    camera: &msgs::CameraModel,
+    state: &sim::VehicleState,
+    pad: &crate::scenario::PadPose,
+) -> View {
+    View {
+        camera_position_ned_m: camera_position(
+            &state.position_ned_m,
+            &state.body_to_ned,
+            camera.mount_offset_m,
+        ),
+        body_to_ned: state.body_to_ned,
+        pad_centre_ned_m: pad.centre_ned_m,
+        pad_yaw_rad: pad.yaw_rad,
+        velocity_ned_mps: state.velocity_ned_mps,
+        angular_rate_body_radps: state.angular_rate_body_radps,
+    }
+}
+
+/// Ground truth of a frame rendered at `state`.
+pub fn truth_of(
+    sequence: u64,
+    state: &sim::VehicleState,
+    pad: &crate::scenario::PadPose,
+    rendered: &render::GroundTruth,
+    wind_ned_mps: [f64; 3],
+) -> Truth {
+    Truth {
+        t_ns: state.t_ns,
+        sequence,
+        in_view: rendered.in_view,
+        centre_px: rendered.centre_px,
+        position_ned_m: state.position_ned_m,
+        velocity_ned_mps: state.velocity_ned_mps,
+        roll_rad: state.roll_rad,
+        pitch_rad: state.pitch_rad,
+        yaw_rad: state.yaw_rad,
+        pad_centre_ned_m: pad.centre_ned_m,
+        pad_yaw_rad: pad.yaw_rad,
+        wind_ned_mps,
+    }
+}
+
+/// The simulator for an episode, started as the scenario says.
+pub fn start_vehicle(config: &Config, episode: &Episode) -> Result<Simulator> {
+    let mut sim_config = config.sim.clone();
+    sim_config.wind = episode.wind;
+    let vehicle = match config.scenario.start {
+        StartMode::Hovering => Simulator::new_hovering(
+            sim_config,
+            episode.start_position_ned_m,
+            episode.start_yaw_rad,
+            episode.seed,
+        ),
+        StartMode::Ground => Simulator::new_on_ground(
+            sim_config,
+            [
+                episode.start_position_ned_m[0],
+                episode.start_position_ned_m[1],
+            ],
+            episode.start_yaw_rad,
+            episode.seed,
+        ),
+    };
+    vehicle.context("starting the simulator")
+}
+
+/// The renderer for a config: the pad template as its texture.
+pub fn renderer_for(config: &Config, template: &detect::PadTemplate) -> Result<Renderer> {
+    let pad_image = pad_image(template)?;
+    Renderer::new(config.camera, &pad_image, config.pad.side_m, config.render)
+        .context("setting up the camera renderer")
+}
+
+/// Runs one landing. `on_frame` is called after every frame (for a progress line); `log`
+/// records the run.
 pub fn run(
     config: &Config,
     base_dir: &std::path::Path,
     episode: &Episode,
+    mut log: Option<&mut RunLog>,
     mut on_frame: impl FnMut(&Progress),
 ) -> Result<Summary> {
+    if config.scenario.start != StartMode::Hovering {
+        bail!(
+            "scenario.start = \"ground\" needs a client to take off: use `touchdown sim --sitl`; \
+             lockstep runs start hovering"
+        );
+    }
     let camera = config.camera;
     let template = config.pad.load_template(base_dir)?;
     let mut pipeline = Pipeline::new(config, &template)?;
-    let pad_image = pad_image(&template)?;
-    let mut renderer = Renderer::new(camera, &pad_image, config.pad.side_m, config.render)
-        .context("setting up the camera renderer")?;
-    let mut sim_config = config.sim.clone();
-    sim_config.wind = episode.wind;
-    let mut vehicle = Simulator::new_hovering(
-        sim_config,
-        episode.start_position_ned_m,
-        episode.start_yaw_rad,
-        episode.seed,
-    )
-    .context("starting the simulator")?;
+    let mut renderer = renderer_for(config, &template)?;
+    let mut vehicle = start_vehicle(config, episode)?;
 
     let (w, h) = (camera.width_px, camera.height_px);
     let mut frame_buf = vec![0u8; w as usize * h as usize];
@@ -97,40 +337,25 @@ pub fn run(
     let max_frames = (config.scenario.timeout_s * camera.rate_hz).ceil() as u64;
 
     let mut command = Command::STOP;
-    let mut phases = Vec::new();
-    let mut track_sq = (0.0f64, 0u64);
-    let mut detect_sq = (0.0f64, 0u64);
-    let mut in_view_frames = 0u64;
-    let mut detected_in_view = 0u64;
+    let mut scorer = Scorer::default();
     let mut reason = String::from("timed out");
     let mut touchdown_at = None;
-    let mut contact_ns: Option<u64> = None;
-    let mut frames = 0;
     let mut offboard_requested = false;
-    let mut hash = FNV_OFFSET;
     let mut times = FrameTimes::default();
+    if let Some(log) = log.as_deref_mut() {
+        log.scene(config, episode);
+    }
 
     for k in 0..max_frames {
-        frames = k + 1;
         let t_ns = vehicle.time_ns();
         let state = vehicle.state();
         let pad = episode.pad_at(t_ns as f64 * 1e-9);
-        let view = View {
-            camera_position_ned_m: camera_position(
-                &state.position_ned_m,
-                &state.body_to_ned,
-                camera.mount_offset_m,
-            ),
-            body_to_ned: state.body_to_ned,
-            pad_centre_ned_m: pad.centre_ned_m,
-            pad_yaw_rad: pad.yaw_rad,
-            velocity_ned_mps: state.velocity_ned_mps,
-            angular_rate_body_radps: state.angular_rate_body_radps,
-        };
+        let view = view_of(&camera, &state, &pad);
         let t0 = Instant::now();
-        let truth = renderer.render(&view, k, &mut frame_buf, w as usize)?;
+        let rendered = renderer.render(&view, k, &mut frame_buf, w as usize)?;
         let t1 = Instant::now();
-        hash = fnv1a(hash, &frame_buf);
+        scorer.rendered(&frame_buf, &state);
+        let truth = truth_of(k, &state, &pad, &rendered, vehicle.wind_ned_mps());
         let frame = Frame::packed(&frame_buf, w, h, PixelFormat::Gray8)?;
         let input = FrameInput {
             t_ns,
@@ -139,30 +364,22 @@ pub fn run(
         };
         let out = pipeline.on_frame(&frame, &input);
         let t2 = Instant::now();
-        let track = out.track;
-        // Frames not searched (committed to the touchdown) are neither hits nor misses.
-        if truth.in_view && out.searched {
-            in_view_frames += 1;
-            if let Some(o) = &out.observation {
-                detected_in_view += 1;
-                let d2 = sq_dist(o.centre_px, truth.centre_px);
-                detect_sq = (detect_sq.0 + d2, detect_sq.1 + 1);
-            }
-            if track.status != TrackStatus::Uninitialised && track.status != TrackStatus::Lost {
-                track_sq = (
-                    track_sq.0 + sq_dist(track.centre_px, truth.centre_px),
-                    track_sq.1 + 1,
-                );
-            }
-        }
+        scorer.scored(&truth, out.searched, out.observation.as_ref(), &out.track);
         if let Some(e) = &out.event {
-            phases.push((e.t_ns as f64 * 1e-9, e.to, e.reason.clone()));
+            scorer.phase(e);
+        }
+        if let Some(log) = log.as_deref_mut() {
+            log.frame(&frame, &input, &out);
+            log.truth(&truth);
         }
         command = apply(&mut vehicle, out.command, command, &mut offboard_requested);
-
-        if state.on_ground_contact && contact_ns.is_none() && k > 0 {
-            contact_ns = Some(state.t_ns);
+        for e in vehicle.drain_events() {
+            if let Some(log) = log.as_deref_mut() {
+                log.sim_event(&e);
+            }
+            scorer.fcu_event(&e);
         }
+
         let error = horizontal_error(&state.position_ned_m, pad.centre_ned_m);
         on_frame(&Progress {
             t_s: t_ns as f64 * 1e-9,
@@ -180,11 +397,11 @@ pub fn run(
                 }
             }
             Phase::Aborted => {
-                reason = format!("aborted: {}", last_reason(&phases));
+                reason = format!("aborted: {}", scorer.last_reason());
                 break;
             }
             Phase::Yielded => {
-                reason = format!("yielded: {}", last_reason(&phases));
+                reason = format!("yielded: {}", scorer.last_reason());
                 break;
             }
             _ => {}
@@ -199,50 +416,21 @@ pub fn run(
         times.detect += (t2 - t1).as_secs_f64();
         times.rest += t2.elapsed().as_secs_f64();
     }
-    let end = touchdown_at.unwrap_or_else(|| vehicle.state());
-    let pad = episode.pad_at(end.t_ns as f64 * 1e-9);
-    let (ex, ey, e) = horizontal_error(&end.position_ned_m, pad.centre_ned_m);
-    let heading = wrap_angle_deg(
-        (end.yaw_rad - pad.yaw_rad).to_degrees(),
+    let frames = scorer.frames.max(1) as f64;
+    let mut summary = scorer.finish(
+        episode.seed,
+        reason,
+        touchdown_at,
+        vehicle.state(),
+        episode,
         config.detector.symmetry_deg,
     );
-    let rmse = |(s, n): (f64, u64)| {
-        if n == 0 {
-            f64::NAN
-        } else {
-            (s / n as f64).sqrt()
-        }
+    summary.frame_ms = FrameTimes {
+        render: times.render * 1e3 / frames,
+        detect: times.detect * 1e3 / frames,
+        rest: times.rest * 1e3 / frames,
     };
-    Ok(Summary {
-        seed: episode.seed,
-        landed: touchdown_at.is_some(),
-        reason,
-        // Time to touchdown: the first ground contact (the FCU's land detector confirms later).
-        time_s: contact_ns
-            .filter(|_| touchdown_at.is_some())
-            .unwrap_or(end.t_ns) as f64
-            * 1e-9,
-        error_x_m: ex,
-        error_y_m: ey,
-        error_m: e,
-        heading_error_deg: heading,
-        centroid_rmse_px: rmse(track_sq),
-        detection_rmse_px: rmse(detect_sq),
-        detection_rate: if in_view_frames == 0 {
-            0.0
-        } else {
-            detected_in_view as f64 / in_view_frames as f64
-        },
-        frames,
-        frames_hash: format!("{hash:016x}"),
-        phases,
-        wall_s: 0.0,
-        frame_ms: FrameTimes {
-            render: times.render * 1e3 / frames.max(1) as f64,
-            detect: times.detect * 1e3 / frames.max(1) as f64,
-            rest: times.rest * 1e3 / frames.max(1) as f64,
-        },
-    })
+    Ok(summary)
 }
 
 const FNV_OFFSET: u64 = 0xcbf2_9ce4_8422_2325;
@@ -287,7 +475,7 @@ fn apply(
     command
 }
 
-fn last_reason(phases: &[(f64, Phase, String)]) -> String {
+pub fn last_reason(phases: &[(f64, Phase, String)]) -> String {
     phases.last().map(|p| p.2.clone()).unwrap_or_default()
 }
 

@@ -2,13 +2,19 @@
 //! integration tests can reach them.
 
 pub mod bench;
+pub mod camera_cmd;
 pub mod config;
+pub mod daemon;
 pub mod detect_cmd;
 #[cfg(feature = "sim")]
 pub mod episode;
 pub mod pad_cmd;
 pub mod pipeline;
+pub mod replay;
+pub mod runlog;
 #[cfg(feature = "sim")]
 pub mod scenario;
 #[cfg(feature = "sim")]
 pub mod sim_cmd;
+#[cfg(feature = "sim")]
+pub mod sitl;

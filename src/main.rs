@@ -65,6 +65,29 @@ enum Command {
     /// their seeds (rerun one with `touchdown sim --seed N`). Episode i uses seed S + i.
     #[cfg(feature = "sim")]
     Campaign(CampaignArgs),
+    /// The flight companion: camera frames from iceoryx2 → detect → track → control →
+    /// MAVLink to the flight controller (PX4 or ArduPilot).
+    ///
+    /// Engages only as configured (daemon.engage: when the pilot switches to offboard, or by
+    /// asking for offboard itself); never arms unless daemon.arm says so. A lost link or a
+    /// pilot takeover stops commanding at once; stalled frames hold, then abort. Publishes its
+    /// observations, tracker state, commands and events on the bus and logs the run.
+    Daemon(DaemonArgs),
+    /// Capture a camera (V4L2 via OpenCV, or a video file) and publish its frames on
+    /// iceoryx2 for the daemon.
+    Camera(CameraArgs),
+    /// Feed a log's frames and telemetry back through detect → track → control.
+    ///
+    /// With the logged config every observation, track state and command must come out bit
+    /// for bit (the first difference is reported if not); with another config the two runs'
+    /// metrics are printed side by side (against the ground truth when the log has it).
+    Replay(ReplayArgs),
+    /// Look into logs.
+    #[command(subcommand)]
+    Log(LogCommand),
+    /// Child side of the frame_transport benchmark (started by `touchdown bench`).
+    #[command(hide = true)]
+    BenchEcho,
     /// Print the effective configuration (defaults merged with a file) as TOML.
     Config {
         #[arg(long)]
@@ -124,6 +147,134 @@ struct SimArgs {
     /// End with the summary as one JSON object.
     #[arg(long)]
     json: bool,
+    /// Software in the loop: run the vehicle as its own process in real time, speaking
+    /// MAVLink on UDP where PX4 SITL does and publishing camera frames on iceoryx2, for
+    /// `touchdown daemon` (or any PX4 SITL client) to fly.
+    #[arg(long)]
+    sitl: bool,
+    /// SITL: end after this much simulated time, s (default: scenario.timeout_s).
+    #[arg(long, requires = "sitl")]
+    timeout: Option<f64>,
+    /// SITL: simulated seconds per second (overrides sitl.speed).
+    #[arg(long, requires = "sitl")]
+    speed: Option<f64>,
+    /// SITL: address the simulated PX4 listens on (overrides sitl.mavlink.bind).
+    #[arg(long, requires = "sitl")]
+    mavlink_bind: Option<std::net::SocketAddr>,
+    /// SITL: address it sends telemetry to (overrides sitl.mavlink.remote).
+    #[arg(long, requires = "sitl")]
+    mavlink_remote: Option<std::net::SocketAddr>,
+    /// SITL: prefix of the iceoryx2 services (overrides sitl.bus_prefix).
+    #[arg(long, requires = "sitl")]
+    bus_prefix: Option<String>,
+    /// SITL: stop publishing camera frames after this much simulated time, s (a camera
+    /// failure, to watch the daemon's failsafes).
+    #[arg(long, requires = "sitl")]
+    camera_stop_s: Option<f64>,
+    #[command(flatten)]
+    log: LogArgs,
+}
+
+/// Where the run's MCAP log goes.
+#[derive(Args, Debug, Clone)]
+struct LogArgs {
+    /// Do not write a log.
+    #[arg(long)]
+    no_log: bool,
+    /// Write the log here (default: log.dir/<run>-<seed or time>.mcap).
+    #[arg(long, conflicts_with = "no_log")]
+    log: Option<PathBuf>,
+}
+
+impl LogArgs {
+    fn path(&self, config: &Config, what: &str, tag: &str) -> Option<PathBuf> {
+        if self.no_log || (!config.log.enabled && self.log.is_none()) {
+            return None;
+        }
+        Some(
+            self.log
+                .clone()
+                .unwrap_or_else(|| config.log.path_for(what, tag)),
+        )
+    }
+}
+
+#[derive(Args, Debug)]
+struct DaemonArgs {
+    /// Config file (TOML); see configs/odroid.toml for a flight setup.
+    #[arg(long)]
+    config: Option<PathBuf>,
+    /// MAVLink connection (overrides link.url): udpin:HOST:PORT, udpout:HOST:PORT,
+    /// serial:DEVICE:BAUD.
+    #[arg(long)]
+    link: Option<String>,
+    /// Prefix of the iceoryx2 services (overrides daemon.bus_prefix).
+    #[arg(long)]
+    bus_prefix: Option<String>,
+    /// Exit after one landing (or abort, or yield) instead of waiting for the next flight.
+    #[arg(long)]
+    once: bool,
+    /// Exit after this many seconds.
+    #[arg(long)]
+    timeout: Option<f64>,
+    /// End with the run's summary as one JSON object.
+    #[arg(long)]
+    json: bool,
+    #[command(flatten)]
+    log: LogArgs,
+}
+
+#[derive(Args, Debug)]
+struct CameraArgs {
+    /// V4L2 device (/dev/video0) or a video file.
+    #[arg(long, default_value = "/dev/video0")]
+    device: String,
+    /// Frame size to publish (the config's camera.width_px/height_px when a config is given).
+    #[arg(long)]
+    width: Option<u32>,
+    #[arg(long)]
+    height: Option<u32>,
+    /// Frames per second to ask for (or to play a file at).
+    #[arg(long)]
+    rate_hz: Option<f64>,
+    /// Config file: camera size and rate, and daemon.bus_prefix.
+    #[arg(long)]
+    config: Option<PathBuf>,
+    /// Publish BGR instead of gray.
+    #[arg(long)]
+    bgr: bool,
+    /// Stop after this many frames.
+    #[arg(long)]
+    frames: Option<u64>,
+    /// Prefix of the iceoryx2 services.
+    #[arg(long)]
+    bus_prefix: Option<String>,
+    /// End with a JSON summary.
+    #[arg(long)]
+    json: bool,
+}
+
+#[derive(Args, Debug)]
+struct ReplayArgs {
+    /// The log (an .mcap file written by sim, daemon or replay).
+    file: PathBuf,
+    /// Replay with this config instead of the logged one (another detector, other gains),
+    /// and compare the metrics.
+    #[arg(long)]
+    config: Option<PathBuf>,
+    /// End with one JSON object: frames, identical, first_difference, the metrics.
+    #[arg(long)]
+    json: bool,
+}
+
+#[derive(Subcommand, Debug)]
+enum LogCommand {
+    /// Channels, message counts, duration, the run's summary and config.
+    Info {
+        file: PathBuf,
+        #[arg(long)]
+        json: bool,
+    },
 }
 
 #[derive(Args, Debug)]
@@ -142,6 +293,13 @@ struct CampaignArgs {
     /// Folder for the CSV and PNG.
     #[arg(long, default_value = "runs")]
     out: PathBuf,
+    /// Log every episode (one MCAP file each, under log.dir; off by default: a campaign is
+    /// many runs).
+    #[arg(long)]
+    log_episodes: bool,
+    /// Log no episode, whatever log.campaign_episodes says.
+    #[arg(long, conflicts_with = "log_episodes")]
+    no_log: bool,
     /// End with the statistics as one JSON object.
     #[arg(long)]
     json: bool,
@@ -202,21 +360,39 @@ fn run(command: Command) -> Result<std::process::ExitCode> {
         }
         Command::Bench(args) => run_bench(args),
         #[cfg(feature = "sim")]
-        Command::Sim(args) => {
-            let loaded = Config::load(args.config.as_deref())?;
-            let summary = touchdown::sim_cmd::run_one(&loaded, args.seed, !args.json)?;
+        Command::Sim(args) => run_sim(args),
+        Command::Daemon(args) => run_daemon(args),
+        Command::Camera(args) => run_camera(args),
+        Command::Replay(args) => {
+            let report = touchdown::replay::replay(&args.file, args.config.as_deref())?;
             let stdout = std::io::stdout();
             let mut out = stdout.lock();
             if args.json {
-                writeln!(out, "{}", serde_json::to_string(&summary)?)?;
+                writeln!(out, "{}", serde_json::to_string(&report)?)?;
             } else {
-                touchdown::sim_cmd::print_summary(&mut out, &summary)?;
+                touchdown::replay::print_report(&mut out, &report)?;
             }
-            Ok(if summary.landed {
+            // With its own config a replay must reproduce the log: anything else is a failure.
+            Ok(if report.identical || args.config.is_some() {
                 std::process::ExitCode::SUCCESS
             } else {
                 std::process::ExitCode::FAILURE
             })
+        }
+        Command::Log(LogCommand::Info { file, json }) => {
+            let info = touchdown::replay::info(&file)?;
+            let stdout = std::io::stdout();
+            let mut out = stdout.lock();
+            if json {
+                writeln!(out, "{}", serde_json::to_string(&info)?)?;
+            } else {
+                touchdown::replay::print_info(&mut out, &info)?;
+            }
+            Ok(std::process::ExitCode::SUCCESS)
+        }
+        Command::BenchEcho => {
+            touchdown::bench::frame_echo()?;
+            Ok(std::process::ExitCode::SUCCESS)
         }
         #[cfg(feature = "sim")]
         Command::Campaign(args) => {
@@ -234,6 +410,7 @@ fn run(command: Command) -> Result<std::process::ExitCode> {
                 workers,
                 &args.out,
                 !args.json,
+                (args.log_episodes || loaded.config.log.campaign_episodes) && !args.no_log,
             )?;
             let stdout = std::io::stdout();
             let mut out = stdout.lock();
@@ -250,6 +427,113 @@ fn run(command: Command) -> Result<std::process::ExitCode> {
             Ok(std::process::ExitCode::SUCCESS)
         }
     }
+}
+
+#[cfg(feature = "sim")]
+fn run_sim(args: SimArgs) -> Result<std::process::ExitCode> {
+    let mut loaded = Config::load(args.config.as_deref())?;
+    let tag = format!("seed{}", args.seed);
+    let summary = if args.sitl {
+        let sitl = &mut loaded.config.sitl;
+        if let Some(s) = args.speed {
+            sitl.speed = s;
+        }
+        if let Some(a) = args.mavlink_bind {
+            sitl.mavlink.bind = a;
+        }
+        if let Some(a) = args.mavlink_remote {
+            sitl.mavlink.remote = a;
+        }
+        if let Some(p) = args.bus_prefix {
+            sitl.bus_prefix = p;
+        }
+        let options = touchdown::sitl::SitlOptions {
+            seed: args.seed,
+            timeout_s: args.timeout,
+            camera_stop_s: args.camera_stop_s,
+            progress: !args.json,
+            log_path: args.log.path(&loaded.config, "sitl", &tag),
+        };
+        touchdown::sitl::run(&loaded, &options)?
+    } else {
+        let log_path = args.log.path(&loaded.config, "sim", &tag);
+        touchdown::sim_cmd::run_one(&loaded, args.seed, !args.json, log_path.as_deref())?
+    };
+    let stdout = std::io::stdout();
+    let mut out = stdout.lock();
+    if args.json {
+        writeln!(out, "{}", serde_json::to_string(&summary)?)?;
+    } else {
+        touchdown::sim_cmd::print_summary(&mut out, &summary)?;
+    }
+    Ok(if summary.landed {
+        std::process::ExitCode::SUCCESS
+    } else {
+        std::process::ExitCode::FAILURE
+    })
+}
+
+fn run_daemon(args: DaemonArgs) -> Result<std::process::ExitCode> {
+    let mut loaded = Config::load(args.config.as_deref())?;
+    if let Some(url) = args.link {
+        loaded.config.link.url = url;
+    }
+    if let Some(p) = args.bus_prefix {
+        loaded.config.daemon.bus_prefix = p;
+    }
+    loaded.config.validate().context("command-line overrides")?;
+    let options = touchdown::daemon::DaemonOptions {
+        once: args.once,
+        timeout_s: args.timeout,
+        log_path: args.log.path(&loaded.config, "daemon", &unique_tag()),
+    };
+    let summary = touchdown::daemon::run(&loaded, &options)?;
+    let stdout = std::io::stdout();
+    let mut out = stdout.lock();
+    if args.json {
+        writeln!(out, "{}", serde_json::to_string(&summary)?)?;
+    } else {
+        touchdown::daemon::print_summary(&mut out, &summary)?;
+    }
+    Ok(std::process::ExitCode::SUCCESS)
+}
+
+fn run_camera(args: CameraArgs) -> Result<std::process::ExitCode> {
+    let loaded = Config::load(args.config.as_deref())?;
+    let camera = loaded.config.camera;
+    let options = touchdown::camera_cmd::CameraOptions {
+        device: args.device,
+        width_px: args.width.unwrap_or(camera.width_px),
+        height_px: args.height.unwrap_or(camera.height_px),
+        rate_hz: args.rate_hz.unwrap_or(camera.rate_hz),
+        gray: !args.bgr,
+        max_frames: args.frames,
+        bus_prefix: args
+            .bus_prefix
+            .unwrap_or_else(|| loaded.config.daemon.bus_prefix.clone()),
+    };
+    let summary = touchdown::camera_cmd::run(&options)?;
+    let stdout = std::io::stdout();
+    let mut out = stdout.lock();
+    if args.json {
+        writeln!(out, "{}", serde_json::to_string(&summary)?)?;
+    } else {
+        writeln!(
+            out,
+            "published {} frames ({}; {} failed reads)",
+            summary.frames, summary.reason, summary.failed_reads
+        )?;
+    }
+    Ok(std::process::ExitCode::SUCCESS)
+}
+
+/// A log name for runs without a seed: the process id and the wall-clock time (the file name
+/// only; nothing in the pipeline reads the clock).
+fn unique_tag() -> String {
+    let secs = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map_or(0, |d| d.as_secs());
+    format!("{secs}-{}", std::process::id())
 }
 
 fn run_detect(args: DetectArgs) -> Result<std::process::ExitCode> {

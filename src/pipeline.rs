@@ -13,7 +13,7 @@ use crate::config::Config;
 
 /// What the pipeline was given for one frame (besides the pixels): logged, so that a replay
 /// can give it the same again.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 pub struct FrameInput {
     /// Capture time of the frame, ns.
     pub t_ns: u64,
@@ -95,8 +95,7 @@ impl Pipeline {
         let locked = self
             .last_track
             .is_some_and(|t| t.status == TrackStatus::Locked);
-        let committed =
-            matches!(self.controller.phase(), Phase::Final | Phase::Landed) && !locked;
+        let committed = matches!(self.controller.phase(), Phase::Final | Phase::Landed) && !locked;
         let (observation, miss) = if committed {
             (None, None)
         } else {
@@ -145,7 +144,7 @@ impl Pipeline {
 }
 
 /// The tracker's output before any frame: no estimate.
-fn uninitialised_track(t_ns: u64) -> TrackState {
+pub fn uninitialised_track(t_ns: u64) -> TrackState {
     TrackState {
         t_ns,
         status: TrackStatus::Uninitialised,

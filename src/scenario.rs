@@ -9,6 +9,9 @@ use sim::WindConfig;
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct ScenarioConfig {
+    /// How the vehicle starts: `hovering` (armed, in Hold at the start pose; lockstep and
+    /// SITL) or `ground` (disarmed on the ground below it; SITL only, a client takes off).
+    pub start: StartMode,
     /// Start height above the ground, m.
     pub start_height_m: [f64; 2],
     /// Horizontal distance from the pad at the start, m (direction uniform).
@@ -33,6 +36,7 @@ impl Default for ScenarioConfig {
     /// The paper's test: 3.5 m up, 1–2 m off, calm.
     fn default() -> Self {
         Self {
+            start: StartMode::Hovering,
             start_height_m: [3.5, 3.5],
             start_offset_m: [1.0, 2.0],
             start_yaw_deg: [-40.0, 40.0],
@@ -113,6 +117,14 @@ impl ScenarioConfig {
             },
         }
     }
+}
+
+/// How an episode starts.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum StartMode {
+    Hovering,
+    Ground,
 }
 
 /// One sampled landing.

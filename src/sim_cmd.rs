@@ -15,9 +15,15 @@ use serde::Serialize;
 
 use crate::config::LoadedConfig;
 use crate::episode::{self, Summary};
+use crate::runlog::RunLog;
 
 /// One landing with a live progress line; returns its summary.
-pub fn run_one(loaded: &LoadedConfig, seed: u64, progress: bool) -> Result<Summary> {
+pub fn run_one(
+    loaded: &LoadedConfig,
+    seed: u64,
+    progress: bool,
+    log_path: Option<&Path>,
+) -> Result<Summary> {
     let episode = loaded.config.scenario.sample(seed);
     let bar = if progress {
         ProgressBar::new_spinner()
@@ -29,18 +35,31 @@ pub fn run_one(loaded: &LoadedConfig, seed: u64, progress: bool) -> Result<Summa
             .unwrap_or_else(|_| ProgressStyle::default_spinner()),
     );
     let start = Instant::now();
-    let mut summary = episode::run(&loaded.config, &loaded.base_dir(), &episode, |p| {
-        bar.set_message(format!(
-            "t {:5.1} s  {:<8}  height {:4.2} m  error {:5.3} m",
-            p.t_s,
-            format!("{:?}", p.phase),
-            p.height_m,
-            p.error_m
-        ));
-        bar.tick();
-    })?;
+    let mut log = match log_path {
+        Some(path) => Some(RunLog::create(path, &loaded.config, "sim", Some(seed))?),
+        None => None,
+    };
+    let mut summary = episode::run(
+        &loaded.config,
+        &loaded.base_dir(),
+        &episode,
+        log.as_mut(),
+        |p| {
+            bar.set_message(format!(
+                "t {:5.1} s  {:<8}  height {:4.2} m  error {:5.3} m",
+                p.t_s,
+                format!("{:?}", p.phase),
+                p.height_m,
+                p.error_m
+            ));
+            bar.tick();
+        },
+    )?;
     bar.finish_and_clear();
     summary.wall_s = start.elapsed().as_secs_f64();
+    if let Some(log) = log {
+        summary.log = Some(log.finish(&summary)?);
+    }
     Ok(summary)
 }
 
@@ -83,6 +102,12 @@ pub fn print_summary(out: &mut impl Write, s: &Summary) -> Result<()> {
     )?;
     for (t, phase, reason) in &s.phases {
         writeln!(out, "  {t:6.1} s  {phase:?}: {reason}")?;
+    }
+    for (t, what) in &s.fcu_events {
+        writeln!(out, "  {t:6.1} s  FCU: {what}")?;
+    }
+    if let Some(log) = &s.log {
+        writeln!(out, "  log               {}", log.display())?;
     }
     Ok(())
 }
@@ -137,6 +162,7 @@ pub fn campaign(
     workers: usize,
     out_dir: &Path,
     progress: bool,
+    log_episodes: bool,
 ) -> Result<(Vec<Summary>, CampaignStats)> {
     std::fs::create_dir_all(out_dir)
         .with_context(|| format!("cannot create {}", out_dir.display()))?;
@@ -164,7 +190,14 @@ pub fn campaign(
                     if i >= episodes {
                         break;
                     }
-                    let r = run_one(loaded, seed.wrapping_add(i as u64), false)
+                    let episode_seed = seed.wrapping_add(i as u64);
+                    let log_path = log_episodes.then(|| {
+                        loaded
+                            .config
+                            .log
+                            .path_for("campaign", &format!("seed{episode_seed}"))
+                    });
+                    let r = run_one(loaded, episode_seed, false, log_path.as_deref())
                         .map_err(|e| format!("{e:#}"));
                     if !matches!(&r, Ok(s) if s.landed) {
                         failures.fetch_add(1, Ordering::Relaxed);
@@ -204,6 +237,8 @@ pub fn campaign(
                 phases: vec![],
                 wall_s: 0.0,
                 frame_ms: Default::default(),
+                fcu_events: vec![],
+                log: None,
             }),
             None => anyhow::bail!("episode {i} did not run"),
         }

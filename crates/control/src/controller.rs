@@ -25,7 +25,7 @@ pub struct ControlInput {
 }
 
 /// What the step measured on the way, for logs and tuning.
-#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize, schemars::JsonSchema)]
 pub struct Diagnostics {
     /// Pad centre minus its setpoint (after attitude compensation), px.
     pub centre_error_px: Option<[f64; 2]>,

@@ -3,10 +3,11 @@
 //! Plain data, units in every name (`_px`, `_deg`, `_ns`, `_mps`). Time is `t_ns`: monotonic
 //! nanoseconds from the frame's capture (sim time in simulation), never the wall clock.
 
+use schemars::JsonSchema;
 use serde::{Deserialize, Serialize};
 
 /// Pixel layout of a camera frame.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize, JsonSchema)]
 #[serde(rename_all = "lowercase")]
 #[repr(u32)]
 pub enum PixelFormat {
@@ -60,7 +61,7 @@ pub type PointPx = [f64; 2];
 ///
 /// `corners_px` keep the template's identity: template top-left, top-right, bottom-right,
 /// bottom-left, wherever they land in the image (they are never re-sorted).
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, JsonSchema)]
 pub struct PadObservation {
     /// Capture time of the frame.
     pub t_ns: u64,
@@ -92,7 +93,7 @@ impl PadObservation {
 }
 
 /// How much the tracker currently trusts its estimate.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize, JsonSchema)]
 #[serde(rename_all = "lowercase")]
 pub enum TrackStatus {
     /// No estimate yet: waiting for a first valid observation.
@@ -106,7 +107,7 @@ pub enum TrackStatus {
 }
 
 /// The tracker's estimate of the pad after one frame.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, JsonSchema)]
 pub struct TrackState {
     /// Time of the frame this estimate belongs to.
     pub t_ns: u64,
@@ -126,7 +127,7 @@ pub struct TrackState {
 }
 
 /// A pinhole camera looking along body +z (down), as the config describes it.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, JsonSchema)]
 #[serde(deny_unknown_fields, default)]
 pub struct CameraModel {
     pub width_px: u32,
@@ -181,7 +182,7 @@ impl CameraModel {
 }
 
 /// PX4's / MAVLink's landed state (EXTENDED_SYS_STATE).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize, JsonSchema)]
 #[serde(rename_all = "snake_case")]
 pub enum LandedState {
     Unknown,
@@ -192,7 +193,7 @@ pub enum LandedState {
 }
 
 /// What the flight controller tells the pipeline, with the time it was received.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, JsonSchema)]
 pub struct Telemetry {
     pub t_ns: u64,
     /// A heartbeat arrived recently enough.
@@ -231,7 +232,7 @@ impl Default for Telemetry {
 
 /// Velocities in the body frame (FRD): forward, right, down, and yaw rate (positive turns
 /// clockwise seen from above). MAVLink's MAV_FRAME_BODY_NED as PX4 ≥ 1.12 and ArduPilot read it.
-#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize, JsonSchema)]
 pub struct VelocityCommand {
     pub vx_mps: f64,
     pub vy_mps: f64,
@@ -240,7 +241,7 @@ pub struct VelocityCommand {
 }
 
 /// What the pipeline asks of the flight controller after one step.
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, JsonSchema)]
 #[serde(tag = "kind", rename_all = "snake_case")]
 pub enum Command {
     /// Send nothing: the pilot or the FCU has control.
@@ -266,7 +267,7 @@ impl Command {
 }
 
 /// The phases of a landing.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize, JsonSchema)]
 #[serde(rename_all = "snake_case")]
 pub enum Phase {
     /// Engaged, waiting for a steady track of the pad.
@@ -292,7 +293,7 @@ pub enum Phase {
 }
 
 /// A phase change, with why and when.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
 pub struct PhaseEvent {
     pub t_ns: u64,
     pub from: Phase,

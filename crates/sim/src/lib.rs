@@ -59,6 +59,7 @@
 mod config;
 mod error;
 mod math;
+pub mod mavlink_vehicle;
 mod mixer;
 mod px4;
 mod rng;
@@ -66,6 +67,10 @@ mod wind;
 
 pub use config::{OffboardLossAction, Px4Params, SimConfig, VehicleParams, WindConfig};
 pub use error::SimError;
+pub use mavlink_vehicle::{
+    CommandResult, Px4CustomMode, VehicleLink, VehicleLinkConfig, VehicleLinkError,
+    VehicleLinkEvent, VehicleLinkEventKind, VehicleLinkStats, VehiclePeer,
+};
 pub use rng::SplitMix64;
 pub use wind::{DrydenGust, MIN_TURBULENCE_AIRSPEED_MPS, WindModel};
 

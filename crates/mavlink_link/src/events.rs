@@ -1,0 +1,41 @@
+//! What the link reports to the daemon.
+
+use serde::{Deserialize, Serialize};
+
+use crate::error::CommandError;
+use crate::modes::Request;
+
+/// Identifies one [`crate::Link::request`]; its result comes back as
+/// [`LinkEvent::CommandResult`] with the same id.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize)]
+pub struct RequestId(pub u64);
+
+/// Something that happened on the link, in the order it happened.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "event", rename_all = "snake_case")]
+pub enum LinkEvent {
+    /// The first heartbeat from the flight controller (MAV_AUTOPILOT and MAV_TYPE values).
+    Connected { autopilot: u8, vehicle_type: u8 },
+    /// No heartbeat for `link_timeout_s`: the setpoint stream was stopped.
+    Lost { silent_s: f64 },
+    /// A heartbeat again after [`LinkEvent::Lost`].
+    Regained,
+    /// The flight mode changed (`from` is None for the first heartbeat).
+    ModeChanged { from: Option<String>, to: String },
+    /// The flight controller left the setpoint mode (OFFBOARD/GUIDED) for a mode we had not
+    /// asked for, while we were streaming or had asked for the setpoint mode: the pilot (or a
+    /// failsafe) took over. The setpoint stream was stopped.
+    Takeover { mode: String },
+    /// The vehicle armed.
+    Armed,
+    /// The vehicle disarmed.
+    Disarmed,
+    /// A request finished.
+    CommandResult {
+        id: RequestId,
+        request: Request,
+        result: Result<(), CommandError>,
+    },
+    /// STATUSTEXT from the flight controller (MAV_SEVERITY: 0 emergency .. 7 debug).
+    StatusText { severity: u8, text: String },
+}

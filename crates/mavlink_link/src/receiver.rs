@@ -1,0 +1,866 @@
+//! The receive path as a pure state machine: bytes and instants in; telemetry, counters,
+//! acknowledgements and events out. No sockets, no clock reads, so it can be driven by tests
+//! and fuzzers.
+//!
+//! Framing follows the MAVLink serialisation spec: a frame starts at 0xFD (MAVLink 2) or 0xFE
+//! (MAVLink 1); its checksum (CRC-16/MCRF4XX over everything after the start byte plus the
+//! message's CRC_EXTRA) decides whether it is a frame at all. After anything that is not a
+//! valid frame the scan resumes one byte later, so garbage, truncated and corrupt frames
+//! never hide a good frame behind them.
+
+use std::collections::VecDeque;
+use std::time::{Duration, Instant};
+
+use mavlink::dialects::common::MavMessage;
+use mavlink::{MAVLinkV2MessageRaw, MavlinkVersion, Message, SigningConfig, SigningData};
+use msgs::LandedState;
+use serde::{Deserialize, Serialize};
+
+use crate::codec::PayloadReader;
+use crate::config::{Autopilot, LinkConfig};
+use crate::events::LinkEvent;
+use crate::modes;
+use crate::telemetry::{
+    Attitude, DistanceSensor, ExtendedSysState, Freshness, Heartbeat, LocalPosition,
+    SENSOR_ORIENTATION_DOWNWARD, SysStatus, TelemetryCache, Timestamped,
+};
+use msgs::Telemetry;
+
+const STX_V1: u8 = 0xFE;
+const STX_V2: u8 = 0xFD;
+const IFLAG_SIGNED: u8 = 0x01;
+const SIGNATURE_LEN: usize = 13;
+/// Events kept for the daemon before the oldest are dropped (it drains them every frame).
+const MAX_EVENTS: usize = 4096;
+/// Acknowledgements kept for the command machinery.
+const MAX_ACKS: usize = 64;
+
+const MSG_HEARTBEAT: u32 = 0;
+const MSG_SYS_STATUS: u32 = 1;
+const MSG_ATTITUDE: u32 = 30;
+const MSG_LOCAL_POSITION_NED: u32 = 32;
+const MSG_COMMAND_ACK: u32 = 77;
+const MSG_DISTANCE_SENSOR: u32 = 132;
+const MSG_EXTENDED_SYS_STATE: u32 = 245;
+const MSG_STATUSTEXT: u32 = 253;
+
+/// Counters of the receive path.
+///
+/// Every received byte is either part of a checksum-valid frame (`frame_bytes`) or skipped
+/// (`skipped_bytes`); bytes of a serial stream may also still wait in the buffer
+/// (`pending_bytes`). Every checksum-valid frame ends in exactly one of `bad_flags`,
+/// `bad_signature`, `unsigned_rejected`, `other_system`, `other_component` or
+/// `messages_accepted`.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+pub struct ReceiveStats {
+    /// UDP datagrams (or serial reads) handled.
+    pub datagrams: u64,
+    /// Bytes handled.
+    pub bytes: u64,
+    /// Bytes inside checksum-valid frames.
+    pub frame_bytes: u64,
+    /// Bytes that were not part of a valid frame (garbage, corrupt or truncated frames).
+    pub skipped_bytes: u64,
+    /// Bytes of a serial stream waiting for the rest of their frame.
+    pub pending_bytes: u64,
+    /// Checksum-valid frames.
+    pub frames_valid: u64,
+    /// Frame starts whose checksum did not match.
+    pub bad_crc: u64,
+    /// Frame starts cut off by the end of a datagram.
+    pub truncated: u64,
+    /// Frame starts with a message id outside the common dialect (cannot be checked; counts
+    /// random bytes that look like a frame start too, and ArduPilot's own dialect messages).
+    pub unknown_message_id: u64,
+    /// Valid frames with incompatibility flags we do not support (the spec says drop).
+    pub bad_flags: u64,
+    /// Signed frames whose signature (or timestamp) did not verify with our key.
+    pub bad_signature: u64,
+    /// Unsigned frames (MAVLink 1 or 2) while a signing key is set.
+    pub unsigned_rejected: u64,
+    /// Signed frames accepted without a check because no key is set.
+    pub signed_unverified: u64,
+    /// Valid frames from another system id.
+    pub other_system: u64,
+    /// Valid frames from the target system but another component.
+    pub other_component: u64,
+    /// Frames from the flight controller that passed every check.
+    pub messages_accepted: u64,
+    /// Accepted messages we use whose payload could not be decoded (e.g. an enum value
+    /// unknown to our dialect).
+    pub decode_errors: u64,
+    /// Accepted HEARTBEATs.
+    pub heartbeats: u64,
+    /// Accepted COMMAND_ACKs.
+    pub command_acks: u64,
+    /// Messages from the flight controller lost on the way, from gaps in its sequence
+    /// numbers.
+    pub sequence_gaps: u64,
+    /// Events dropped because nobody drained them.
+    pub events_dropped: u64,
+}
+
+impl ReceiveStats {
+    /// Frame starts that were not frames: bad checksum, truncated, unknown id.
+    pub fn parse_errors(&self) -> u64 {
+        self.bad_crc + self.truncated + self.unknown_message_id
+    }
+}
+
+/// A COMMAND_ACK from the flight controller.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Ack {
+    /// MAV_CMD acknowledged.
+    pub command: u16,
+    /// MAV_RESULT.
+    pub result: u8,
+    pub received: Instant,
+}
+
+/// What one call to [`Receiver::handle_datagram`] or [`Receiver::handle_stream`] found.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct Handled {
+    /// Valid (and, with signing, authentic) frames from the target system, any component:
+    /// the sender is a peer worth answering.
+    pub from_target_system: u32,
+    /// Messages accepted from the flight controller.
+    pub accepted: u32,
+}
+
+enum Scan {
+    /// Not enough bytes for the frame its header announces.
+    Incomplete,
+    /// Not a frame: skip the start byte and look further.
+    NotAFrame,
+    /// A checksum-valid frame of this many bytes (accepted or not).
+    Frame(usize),
+}
+
+/// The receive side of a link and the link state it drives: telemetry cache, counters,
+/// link loss and takeover detection.
+pub struct Receiver {
+    autopilot: Autopilot,
+    target_system: u8,
+    target_component: u8,
+    limits: Freshness,
+    verify: Option<SigningData>,
+    cache: TelemetryCache,
+    stats: ReceiveStats,
+    events: VecDeque<LinkEvent>,
+    acks: VecDeque<Ack>,
+    stream: Vec<u8>,
+    connected: bool,
+    lost: bool,
+    last_sequence: Option<u8>,
+    autopilot_warned: bool,
+    /// We stream setpoints.
+    streaming: bool,
+    /// We asked for the setpoint mode (and have not asked for another mode since).
+    engaged: bool,
+    /// The mode we last asked for; reaching it is not a takeover.
+    expected_mode: Option<u32>,
+    /// Link loss or takeover stopped the stream; the owner must stop sending setpoints.
+    yielded: bool,
+}
+
+impl std::fmt::Debug for Receiver {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Receiver")
+            .field("autopilot", &self.autopilot)
+            .field("target_system", &self.target_system)
+            .field("target_component", &self.target_component)
+            .field("signing", &self.verify.is_some())
+            .field("connected", &self.connected)
+            .field("lost", &self.lost)
+            .field("stats", &self.stats)
+            .finish_non_exhaustive()
+    }
+}
+
+/// Seconds as a Duration; an unvalidated config must not panic here (negative or NaN → 0,
+/// too large → the largest Duration).
+pub(crate) fn duration_s(seconds: f64) -> Duration {
+    if seconds.is_nan() || seconds <= 0.0 {
+        Duration::ZERO
+    } else {
+        Duration::try_from_secs_f64(seconds).unwrap_or(Duration::MAX)
+    }
+}
+
+fn lossy_string(bytes: &[u8]) -> String {
+    let end = bytes.iter().position(|&b| b == 0).unwrap_or(bytes.len());
+    String::from_utf8_lossy(&bytes[..end]).into_owned()
+}
+
+fn landed_state(value: u8) -> LandedState {
+    match value {
+        1 => LandedState::OnGround,
+        2 => LandedState::InAir,
+        3 => LandedState::Takeoff,
+        4 => LandedState::Landing,
+        _ => LandedState::Unknown,
+    }
+}
+
+impl Receiver {
+    /// A receiver for `config`'s target, verifying signatures with `signing_key` when given
+    /// (then unsigned frames are rejected).
+    pub fn new(config: &LinkConfig, signing_key: Option<[u8; 32]>) -> Self {
+        Self {
+            autopilot: config.autopilot,
+            target_system: config.target_system,
+            target_component: config.target_component,
+            limits: Freshness {
+                link_timeout: duration_s(config.link_timeout_s),
+                telemetry_timeout: duration_s(config.telemetry_timeout_s),
+            },
+            verify: signing_key.map(|key| {
+                SigningData::from_config(SigningConfig::new(
+                    key,
+                    config.signing_link_id,
+                    false,
+                    false,
+                ))
+            }),
+            cache: TelemetryCache::default(),
+            stats: ReceiveStats::default(),
+            events: VecDeque::new(),
+            acks: VecDeque::new(),
+            stream: Vec::new(),
+            connected: false,
+            lost: false,
+            last_sequence: None,
+            autopilot_warned: false,
+            streaming: false,
+            engaged: false,
+            expected_mode: None,
+            yielded: false,
+        }
+    }
+
+    /// Handles one UDP datagram: frames never span datagrams, so a frame cut off at its end
+    /// is counted as truncated.
+    pub fn handle_datagram(&mut self, bytes: &[u8], now: Instant) -> Handled {
+        self.stats.datagrams += 1;
+        self.stats.bytes += bytes.len() as u64;
+        let mut handled = Handled::default();
+        self.scan(bytes, true, now, &mut handled);
+        handled
+    }
+
+    /// Handles bytes read from a stream (serial): a frame may continue in the next call.
+    pub fn handle_stream(&mut self, bytes: &[u8], now: Instant) -> Handled {
+        self.stats.datagrams += 1;
+        self.stats.bytes += bytes.len() as u64;
+        let mut handled = Handled::default();
+        let mut buffer = std::mem::take(&mut self.stream);
+        buffer.extend_from_slice(bytes);
+        let consumed = self.scan(&buffer, false, now, &mut handled);
+        buffer.drain(..consumed);
+        self.stats.pending_bytes = buffer.len() as u64;
+        self.stream = buffer;
+        handled
+    }
+
+    /// Scans `buf`; returns how many bytes were used up (all of them when `complete`).
+    fn scan(&mut self, buf: &[u8], complete: bool, now: Instant, handled: &mut Handled) -> usize {
+        let mut i = 0;
+        while i < buf.len() {
+            let rest = &buf[i..];
+            if rest[0] != STX_V1 && rest[0] != STX_V2 {
+                let run = rest
+                    .iter()
+                    .position(|&b| b == STX_V1 || b == STX_V2)
+                    .unwrap_or(rest.len());
+                self.stats.skipped_bytes += run as u64;
+                i += run;
+                continue;
+            }
+            match self.frame_at(rest, now, handled) {
+                Scan::Frame(len) => {
+                    self.stats.frame_bytes += len as u64;
+                    i += len;
+                }
+                Scan::NotAFrame => {
+                    self.stats.skipped_bytes += 1;
+                    i += 1;
+                }
+                Scan::Incomplete if complete => {
+                    self.stats.truncated += 1;
+                    self.stats.skipped_bytes += 1;
+                    i += 1;
+                }
+                Scan::Incomplete => break,
+            }
+        }
+        i
+    }
+
+    /// Looks at the frame candidate at the start of `buf` (which begins with a start byte).
+    fn frame_at(&mut self, buf: &[u8], now: Instant, handled: &mut Handled) -> Scan {
+        let v2 = buf[0] == STX_V2;
+        let header_len = if v2 { 10 } else { 6 };
+        if buf.len() < header_len {
+            return Scan::Incomplete;
+        }
+        let payload_len = usize::from(buf[1]);
+        let (flags, sequence, system, component, message_id) = if v2 {
+            (
+                buf[2],
+                buf[4],
+                buf[5],
+                buf[6],
+                u32::from_le_bytes([buf[7], buf[8], buf[9], 0]),
+            )
+        } else {
+            (0, buf[2], buf[3], buf[4], u32::from(buf[5]))
+        };
+        let signed = v2 && flags & IFLAG_SIGNED != 0;
+        let crc_at = header_len + payload_len;
+        let total = crc_at + 2 + if signed { SIGNATURE_LEN } else { 0 };
+        if buf.len() < total {
+            return Scan::Incomplete;
+        }
+        if MavMessage::default_message_from_id(message_id).is_none() {
+            self.stats.unknown_message_id += 1;
+            return Scan::NotAFrame;
+        }
+        let crc = u16::from_le_bytes([buf[crc_at], buf[crc_at + 1]]);
+        if mavlink::calculate_crc(&buf[1..crc_at], MavMessage::extra_crc(message_id)) != crc {
+            self.stats.bad_crc += 1;
+            return Scan::NotAFrame;
+        }
+        self.stats.frames_valid += 1;
+        let frame = &buf[..total];
+        if flags & !IFLAG_SIGNED != 0 {
+            self.stats.bad_flags += 1;
+            return Scan::Frame(total);
+        }
+        match &self.verify {
+            Some(verify) if signed => {
+                let mut raw = [0u8; mavlink::consts::MAX_FRAME_SIZE];
+                raw[..total].copy_from_slice(frame);
+                if !verify.verify_signature(&MAVLinkV2MessageRaw::from_bytes_unparsed(raw)) {
+                    self.stats.bad_signature += 1;
+                    return Scan::Frame(total);
+                }
+            }
+            Some(_) => {
+                self.stats.unsigned_rejected += 1;
+                return Scan::Frame(total);
+            }
+            None if signed => self.stats.signed_unverified += 1,
+            None => {}
+        }
+        if system != self.target_system {
+            self.stats.other_system += 1;
+            return Scan::Frame(total);
+        }
+        handled.from_target_system += 1;
+        if self.target_component != 0 && component != self.target_component {
+            self.stats.other_component += 1;
+            return Scan::Frame(total);
+        }
+        self.stats.messages_accepted += 1;
+        handled.accepted += 1;
+        if let Some(last) = self.last_sequence {
+            let gap = sequence.wrapping_sub(last).wrapping_sub(1);
+            // A huge gap is a reboot or reordering, not loss.
+            if gap < 128 {
+                self.stats.sequence_gaps += u64::from(gap);
+            }
+        }
+        self.last_sequence = Some(sequence);
+        let version = if v2 {
+            MavlinkVersion::V2
+        } else {
+            MavlinkVersion::V1
+        };
+        self.dispatch(version, message_id, &buf[header_len..crc_at], now);
+        Scan::Frame(total)
+    }
+
+    fn dispatch(&mut self, version: MavlinkVersion, message_id: u32, payload: &[u8], now: Instant) {
+        let mut r = PayloadReader::new(payload);
+        // The messages that drive the link's state are read by hand: an enum value newer
+        // than our dialect must not make a heartbeat or an ack disappear.
+        match message_id {
+            MSG_HEARTBEAT => {
+                let hb = Heartbeat {
+                    custom_mode: r.u32(),
+                    vehicle_type: r.u8(),
+                    autopilot: r.u8(),
+                    base_mode: r.u8(),
+                    system_status: r.u8(),
+                    mavlink_version: r.u8(),
+                };
+                self.on_heartbeat(hb, now);
+                return;
+            }
+            MSG_COMMAND_ACK => {
+                self.stats.command_acks += 1;
+                let ack = Ack {
+                    command: r.u16(),
+                    result: r.u8(),
+                    received: now,
+                };
+                if self.acks.len() >= MAX_ACKS {
+                    self.acks.pop_front();
+                }
+                self.acks.push_back(ack);
+                return;
+            }
+            MSG_EXTENDED_SYS_STATE => {
+                let vtol_state = r.u8();
+                let landed = landed_state(r.u8());
+                self.cache.extended_sys_state = Some(Timestamped {
+                    received: now,
+                    value: ExtendedSysState {
+                        vtol_state,
+                        landed_state: landed,
+                    },
+                });
+                return;
+            }
+            MSG_DISTANCE_SENSOR => {
+                let d = DistanceSensor {
+                    time_boot_ms: r.u32(),
+                    min_distance_m: f64::from(r.u16()) / 100.0,
+                    max_distance_m: f64::from(r.u16()) / 100.0,
+                    current_distance_m: f64::from(r.u16()) / 100.0,
+                    sensor_type: r.u8(),
+                    id: r.u8(),
+                    orientation: r.u8(),
+                };
+                if d.orientation == SENSOR_ORIENTATION_DOWNWARD {
+                    self.cache.distance_sensor = Some(Timestamped {
+                        received: now,
+                        value: d,
+                    });
+                }
+                return;
+            }
+            MSG_ATTITUDE | MSG_LOCAL_POSITION_NED | MSG_SYS_STATUS | MSG_STATUSTEXT => {}
+            _ => return,
+        }
+        let message = match MavMessage::parse(version, message_id, payload) {
+            Ok(m) => m,
+            Err(e) => {
+                self.stats.decode_errors += 1;
+                tracing::debug!(message_id, error = %e, "undecodable message from the FCU");
+                return;
+            }
+        };
+        match message {
+            MavMessage::ATTITUDE(a) => {
+                self.cache.attitude = Some(Timestamped {
+                    received: now,
+                    value: Attitude {
+                        time_boot_ms: a.time_boot_ms,
+                        roll_rad: f64::from(a.roll),
+                        pitch_rad: f64::from(a.pitch),
+                        yaw_rad: f64::from(a.yaw),
+                        rollspeed_radps: f64::from(a.rollspeed),
+                        pitchspeed_radps: f64::from(a.pitchspeed),
+                        yawspeed_radps: f64::from(a.yawspeed),
+                    },
+                });
+            }
+            MavMessage::LOCAL_POSITION_NED(p) => {
+                self.cache.local_position = Some(Timestamped {
+                    received: now,
+                    value: LocalPosition {
+                        time_boot_ms: p.time_boot_ms,
+                        x_m: f64::from(p.x),
+                        y_m: f64::from(p.y),
+                        z_m: f64::from(p.z),
+                        vx_mps: f64::from(p.vx),
+                        vy_mps: f64::from(p.vy),
+                        vz_mps: f64::from(p.vz),
+                    },
+                });
+            }
+            MavMessage::SYS_STATUS(s) => {
+                self.cache.sys_status = Some(Timestamped {
+                    received: now,
+                    value: SysStatus {
+                        sensors_present: s.onboard_control_sensors_present.bits(),
+                        sensors_enabled: s.onboard_control_sensors_enabled.bits(),
+                        sensors_health: s.onboard_control_sensors_health.bits(),
+                        load_pct: f64::from(s.load) / 10.0,
+                        battery_voltage_v: (s.voltage_battery != u16::MAX)
+                            .then(|| f64::from(s.voltage_battery) / 1000.0),
+                        battery_current_a: (s.current_battery >= 0)
+                            .then(|| f64::from(s.current_battery) / 100.0),
+                        battery_remaining_pct: u8::try_from(s.battery_remaining).ok(),
+                        drop_rate_comm_pct: f64::from(s.drop_rate_comm) / 100.0,
+                    },
+                });
+            }
+            MavMessage::STATUSTEXT(t) => {
+                let text = lossy_string(&t.text[..]);
+                self.push_event(LinkEvent::StatusText {
+                    severity: t.severity as u8,
+                    text,
+                });
+            }
+            _ => {}
+        }
+    }
+
+    /// Queues an event for [`Receiver::drain_events`] (the link adds command results).
+    pub fn push_event(&mut self, event: LinkEvent) {
+        if self.events.len() >= MAX_EVENTS {
+            self.events.pop_front();
+            self.stats.events_dropped += 1;
+        }
+        self.events.push_back(event);
+    }
+
+    fn stop_stream(&mut self) {
+        if self.streaming || self.engaged {
+            self.yielded = true;
+        }
+        self.streaming = false;
+        self.engaged = false;
+    }
+
+    fn on_heartbeat(&mut self, hb: Heartbeat, now: Instant) {
+        self.stats.heartbeats += 1;
+        let previous = self.cache.heartbeat.map(|t| t.value);
+        self.cache.heartbeat = Some(Timestamped {
+            received: now,
+            value: hb,
+        });
+        if !self.connected {
+            self.connected = true;
+            self.push_event(LinkEvent::Connected {
+                autopilot: hb.autopilot,
+                vehicle_type: hb.vehicle_type,
+            });
+            let expected: u8 = match self.autopilot {
+                Autopilot::Px4 => 12,
+                Autopilot::ArduPilot => 3,
+            };
+            if hb.autopilot != expected && !self.autopilot_warned {
+                self.autopilot_warned = true;
+                tracing::warn!(
+                    configured = ?self.autopilot,
+                    heartbeat_autopilot = hb.autopilot,
+                    "the flight controller's heartbeat names another autopilot than configured; modes are decoded as configured"
+                );
+            }
+        }
+        if self.lost {
+            self.lost = false;
+            self.push_event(LinkEvent::Regained);
+        }
+        let to = hb.mode_name(self.autopilot);
+        match previous {
+            None => self.push_event(LinkEvent::ModeChanged { from: None, to }),
+            Some(p) if !modes::same_mode(self.autopilot, p.custom_mode, hb.custom_mode) => {
+                let left_setpoint_mode = modes::is_setpoint_mode(self.autopilot, p.custom_mode)
+                    && !modes::is_setpoint_mode(self.autopilot, hb.custom_mode);
+                self.push_event(LinkEvent::ModeChanged {
+                    from: Some(p.mode_name(self.autopilot)),
+                    to: to.clone(),
+                });
+                let asked_for = self
+                    .expected_mode
+                    .is_some_and(|m| modes::same_mode(self.autopilot, m, hb.custom_mode));
+                if left_setpoint_mode && (self.streaming || self.engaged) && !asked_for {
+                    self.stop_stream();
+                    self.push_event(LinkEvent::Takeover { mode: to });
+                }
+            }
+            Some(_) => {}
+        }
+        let was_armed = previous.is_some_and(|p| p.armed());
+        if hb.armed() != was_armed {
+            self.push_event(if hb.armed() {
+                LinkEvent::Armed
+            } else {
+                LinkEvent::Disarmed
+            });
+        }
+    }
+
+    /// Declares the link lost when the last heartbeat is older than `link_timeout_s` at
+    /// `now`; call it regularly (the link does, at least every 50 ms).
+    pub fn check_timeouts(&mut self, now: Instant) {
+        if !self.connected || self.lost {
+            return;
+        }
+        let Some(hb) = self.cache.heartbeat else {
+            return;
+        };
+        let silent = hb.age(now);
+        if silent > self.limits.link_timeout {
+            self.lost = true;
+            self.stop_stream();
+            self.push_event(LinkEvent::Lost {
+                silent_s: silent.as_secs_f64(),
+            });
+        }
+    }
+
+    /// When the link will be declared lost if no heartbeat comes (None before the first or
+    /// while lost).
+    pub fn loss_deadline(&self) -> Option<Instant> {
+        if !self.connected || self.lost {
+            return None;
+        }
+        self.cache
+            .heartbeat
+            .map(|hb| hb.received + self.limits.link_timeout)
+    }
+
+    /// Whether a heartbeat came within `link_timeout_s` before `now`.
+    pub fn link_ok(&self, now: Instant) -> bool {
+        self.cache
+            .heartbeat
+            .is_some_and(|hb| hb.age(now) <= self.limits.link_timeout)
+    }
+
+    /// Whether the link is currently declared lost.
+    pub fn is_lost(&self) -> bool {
+        self.lost
+    }
+
+    /// Tells the receiver whether setpoints are streamed (a takeover stops them).
+    pub fn set_streaming(&mut self, streaming: bool) {
+        self.streaming = streaming;
+    }
+
+    /// We asked for the setpoint mode `custom_mode`.
+    pub fn engage(&mut self, custom_mode: u32) {
+        self.engaged = true;
+        self.expected_mode = Some(custom_mode);
+    }
+
+    /// We asked for `custom_mode`, a mode other than the setpoint mode: leaving the setpoint
+    /// mode for it is not a takeover.
+    pub fn expect_mode(&mut self, custom_mode: u32) {
+        self.engaged = false;
+        self.expected_mode = Some(custom_mode);
+    }
+
+    /// True once after link loss or a takeover stopped the stream.
+    pub fn take_yield(&mut self) -> bool {
+        std::mem::take(&mut self.yielded)
+    }
+
+    /// The telemetry cache.
+    pub fn telemetry(&self) -> &TelemetryCache {
+        &self.cache
+    }
+
+    /// The counters.
+    pub fn stats(&self) -> &ReceiveStats {
+        &self.stats
+    }
+
+    /// Events since the last call, oldest first.
+    pub fn drain_events(&mut self) -> Vec<LinkEvent> {
+        self.events.drain(..).collect()
+    }
+
+    /// Acknowledgements since the last call, oldest first.
+    pub fn drain_acks(&mut self) -> Vec<Ack> {
+        self.acks.drain(..).collect()
+    }
+
+    /// The pipeline's telemetry at `now`, stamped `t_ns`.
+    pub fn snapshot(&self, t_ns: u64, now: Instant) -> Telemetry {
+        self.cache
+            .to_telemetry(self.autopilot, t_ns, now, self.limits)
+    }
+}
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used)]
+mod tests {
+    use super::*;
+    use crate::codec::Encoder;
+    use mavlink::dialects::common::{
+        DISTANCE_SENSOR_DATA, HEARTBEAT_DATA, MavModeFlag, MavSensorOrientation, STATUSTEXT_DATA,
+    };
+
+    const OFFBOARD: u32 = 6 << 16;
+    const POSCTL: u32 = 3 << 16;
+    const LOITER: u32 = (4 << 16) | (3 << 24);
+
+    fn heartbeat(enc: &mut Encoder, custom_mode: u32, armed: bool) -> Vec<u8> {
+        enc.encode(&MavMessage::HEARTBEAT(HEARTBEAT_DATA {
+            custom_mode,
+            autopilot: mavlink::dialects::common::MavAutopilot::MAV_AUTOPILOT_PX4,
+            base_mode: MavModeFlag::from_bits_retain(if armed { 129 } else { 1 }),
+            ..Default::default()
+        }))
+    }
+
+    fn setup() -> (Receiver, Encoder, Instant) {
+        let config = LinkConfig {
+            link_timeout_s: 1.5,
+            ..Default::default()
+        };
+        (
+            Receiver::new(&config, None),
+            Encoder::new(1, 1, None, 0),
+            Instant::now(),
+        )
+    }
+
+    fn ms(t0: Instant, ms: u64) -> Instant {
+        t0 + Duration::from_millis(ms)
+    }
+
+    #[test]
+    fn loss_after_timeout_and_regain() {
+        let (mut rx, mut fcu, t0) = setup();
+        rx.check_timeouts(ms(t0, 10_000));
+        assert!(
+            rx.drain_events().is_empty(),
+            "no loss before the first heartbeat"
+        );
+        rx.handle_datagram(&heartbeat(&mut fcu, OFFBOARD, true), t0);
+        let events = rx.drain_events();
+        assert_eq!(
+            events,
+            vec![
+                LinkEvent::Connected {
+                    autopilot: 12,
+                    vehicle_type: 0
+                },
+                LinkEvent::ModeChanged {
+                    from: None,
+                    to: "OFFBOARD".into()
+                },
+                LinkEvent::Armed,
+            ]
+        );
+        rx.set_streaming(true);
+        assert_eq!(rx.loss_deadline(), Some(ms(t0, 1500)));
+        rx.check_timeouts(ms(t0, 1500));
+        assert!(rx.drain_events().is_empty() && !rx.take_yield());
+        rx.check_timeouts(ms(t0, 1501));
+        assert_eq!(rx.drain_events(), vec![LinkEvent::Lost { silent_s: 1.501 }]);
+        assert!(rx.take_yield() && !rx.take_yield());
+        assert!(rx.is_lost() && !rx.link_ok(ms(t0, 1501)));
+        rx.check_timeouts(ms(t0, 5000));
+        assert!(rx.drain_events().is_empty(), "lost once");
+        rx.handle_datagram(&heartbeat(&mut fcu, OFFBOARD, true), ms(t0, 6000));
+        assert_eq!(rx.drain_events(), vec![LinkEvent::Regained]);
+        assert!(rx.link_ok(ms(t0, 6000)));
+    }
+
+    #[test]
+    fn takeover_only_when_engaged_and_not_asked_for() {
+        let (mut rx, mut fcu, t0) = setup();
+        rx.handle_datagram(&heartbeat(&mut fcu, OFFBOARD, true), t0);
+        rx.drain_events();
+        // Not streaming, not engaged: leaving OFFBOARD is only a mode change.
+        rx.handle_datagram(&heartbeat(&mut fcu, POSCTL, true), ms(t0, 100));
+        assert_eq!(
+            rx.drain_events(),
+            vec![LinkEvent::ModeChanged {
+                from: Some("OFFBOARD".into()),
+                to: "POSCTL".into()
+            }]
+        );
+        // Engaged: the pilot's POSCTL is a takeover.
+        rx.engage(OFFBOARD);
+        rx.handle_datagram(&heartbeat(&mut fcu, OFFBOARD, true), ms(t0, 200));
+        rx.handle_datagram(&heartbeat(&mut fcu, POSCTL, true), ms(t0, 300));
+        let events = rx.drain_events();
+        assert_eq!(
+            events.last(),
+            Some(&LinkEvent::Takeover {
+                mode: "POSCTL".into()
+            })
+        );
+        assert!(rx.take_yield());
+        // We asked for AUTO.LOITER while streaming: no takeover.
+        rx.handle_datagram(&heartbeat(&mut fcu, OFFBOARD, true), ms(t0, 400));
+        rx.set_streaming(true);
+        rx.expect_mode(LOITER);
+        rx.handle_datagram(&heartbeat(&mut fcu, LOITER, false), ms(t0, 500));
+        let events = rx.drain_events();
+        assert!(
+            !events
+                .iter()
+                .any(|e| matches!(e, LinkEvent::Takeover { .. })),
+            "{events:?}"
+        );
+        assert!(events.contains(&LinkEvent::Disarmed));
+        assert!(!rx.take_yield());
+    }
+
+    #[test]
+    fn other_components_and_sensors_do_not_count() {
+        let (mut rx, mut fcu, t0) = setup();
+        let mut gimbal = Encoder::new(1, 154, None, 0);
+        let h = rx.handle_datagram(&heartbeat(&mut gimbal, 0, false), t0);
+        assert_eq!((h.from_target_system, h.accepted), (1, 0));
+        assert!(rx.telemetry().heartbeat.is_none() && !rx.link_ok(t0));
+        assert_eq!(rx.stats().other_component, 1);
+        let mut other = Encoder::new(2, 1, None, 0);
+        let h = rx.handle_datagram(&heartbeat(&mut other, 0, false), t0);
+        assert_eq!(h, Handled::default());
+        assert_eq!(rx.stats().other_system, 1);
+        let sensor = |orientation| {
+            MavMessage::DISTANCE_SENSOR(DISTANCE_SENSOR_DATA {
+                min_distance: 20,
+                max_distance: 400,
+                current_distance: 150,
+                orientation,
+                ..Default::default()
+            })
+        };
+        rx.handle_datagram(
+            &fcu.encode(&sensor(MavSensorOrientation::MAV_SENSOR_ROTATION_NONE)),
+            t0,
+        );
+        assert!(
+            rx.telemetry().distance_sensor.is_none(),
+            "forward rangefinder"
+        );
+        rx.handle_datagram(
+            &fcu.encode(&sensor(MavSensorOrientation::MAV_SENSOR_ROTATION_PITCH_270)),
+            t0,
+        );
+        let d = rx.telemetry().distance_sensor.unwrap().value;
+        assert_eq!(
+            (d.min_distance_m, d.current_distance_m, d.max_distance_m),
+            (0.2, 1.5, 4.0)
+        );
+        rx.handle_datagram(
+            &fcu.encode(&MavMessage::STATUSTEXT(STATUSTEXT_DATA {
+                text: "Takeoff detected".into(),
+                ..Default::default()
+            })),
+            t0,
+        );
+        assert_eq!(
+            rx.drain_events(),
+            vec![LinkEvent::StatusText {
+                severity: 0,
+                text: "Takeoff detected".into()
+            }]
+        );
+    }
+
+    #[test]
+    fn unknown_enum_values_do_not_hide_heartbeats() {
+        let (mut rx, mut fcu, t0) = setup();
+        let mut f = heartbeat(&mut fcu, OFFBOARD, true);
+        // MAV_TYPE 250 is not in our dialect; re-checksum the frame by hand.
+        f[10 + 4] = 250;
+        let crc_at = f.len() - 2;
+        let crc = mavlink::calculate_crc(&f[1..crc_at], MavMessage::extra_crc(0));
+        f[crc_at..].copy_from_slice(&crc.to_le_bytes());
+        rx.handle_datagram(&f, t0);
+        assert_eq!(rx.telemetry().heartbeat.unwrap().value.vehicle_type, 250);
+        assert_eq!(rx.stats().decode_errors, 0);
+    }
+}

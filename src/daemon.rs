@@ -1,0 +1,542 @@
+//! `touchdown daemon`: the flight companion. Camera frames from iceoryx2 → detect → track →
+//! control → MAVLink to the flight controller, the same pipeline as the simulator's lockstep
+//! mode. It cannot tell the simulator (`touchdown sim --sitl`) from a real vehicle.
+//!
+//! Time: the pipeline runs on the frames' capture clock. Between frames (the camera stalled)
+//! the daemon steps the controller on that same clock, advanced by the time elapsed since the
+//! last frame arrived, so that "no frame for 2 s" means 2 s whatever the camera's time base is.
+
+use std::path::PathBuf;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::{Duration, Instant};
+
+use anyhow::{Context, Result};
+use detect::Frame;
+use mavlink_link::{LandingTarget, Link, LinkEvent, OutputMode, Request};
+use msgs::{Command, LandedState, Phase, PhaseEvent, Telemetry, TrackState, TrackStatus};
+use serde::{Deserialize, Serialize};
+
+use crate::config::{Config, LoadedConfig};
+use crate::pipeline::{FrameInput, Pipeline};
+use crate::runlog::RunLog;
+
+/// When the daemon's commands reach the vehicle.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Engage {
+    /// The pilot decides: the daemon streams setpoints while the vehicle is armed and in the
+    /// air, and they take effect when the pilot switches the FCU to offboard (guided). The
+    /// default: nothing happens without the pilot's switch.
+    WhenOffboard,
+    /// The daemon asks the FCU for offboard (guided) itself once the pad is locked.
+    RequestOffboard,
+}
+
+/// `[daemon]`: how the daemon engages.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct DaemonConfig {
+    pub engage: Engage,
+    /// Arm the vehicle at start (normally the pilot arms; never on a real vehicle without
+    /// a reason).
+    pub arm: bool,
+    /// Control steps per second while frames are late, Hz.
+    pub tick_hz: f64,
+    /// Name prefix of the iceoryx2 services (`<prefix>/camera`, ...).
+    pub bus_prefix: String,
+}
+
+impl Default for DaemonConfig {
+    fn default() -> Self {
+        Self {
+            engage: Engage::WhenOffboard,
+            arm: false,
+            tick_hz: 20.0,
+            bus_prefix: "touchdown".into(),
+        }
+    }
+}
+
+impl DaemonConfig {
+    pub fn validate(&self) -> Result<()> {
+        if !(self.tick_hz.is_finite() && (1.0..=1000.0).contains(&self.tick_hz)) {
+            anyhow::bail!("daemon.tick_hz = {} must be within [1, 1000]", self.tick_hz);
+        }
+        bus::validate_namespace(&self.bus_prefix).context("daemon.bus_prefix")?;
+        Ok(())
+    }
+}
+
+/// Command-line options of `touchdown daemon`.
+#[derive(Debug, Clone, Default)]
+pub struct DaemonOptions {
+    /// Exit after one landing (or abort, or yield) instead of waiting for the next flight.
+    pub once: bool,
+    /// Exit after this long without a landing, s.
+    pub timeout_s: Option<f64>,
+    /// Where the MCAP log goes (None: no log).
+    pub log_path: Option<PathBuf>,
+}
+
+/// How a daemon run went, printed at exit.
+#[derive(Debug, Clone, Default, Serialize, Deserialize)]
+pub struct DaemonSummary {
+    pub frames: u64,
+    /// Frames whose header or bytes were unusable (counted, skipped).
+    pub bad_frames: u64,
+    pub detections: u64,
+    pub landed: bool,
+    pub phase: Option<Phase>,
+    /// Why the run ended.
+    pub reason: String,
+    pub phases: Vec<(f64, Phase, String)>,
+    pub link_events: Vec<String>,
+    pub latency: LatencyStats,
+    /// Peak resident memory of the process (VmHWM), MB.
+    pub max_rss_mb: f64,
+    /// The log file, if any.
+    pub log: Option<PathBuf>,
+}
+
+/// Where a frame's time goes between the camera's publish and the setpoint leaving.
+#[derive(Debug, Clone, Copy, Default, Serialize, Deserialize)]
+pub struct LatencyStats {
+    pub samples: u64,
+    /// Frame publish → the daemon holds it (shared memory hop + polling), median ms.
+    pub transport_median_ms: f64,
+    /// detect → track → control, median ms.
+    pub pipeline_median_ms: f64,
+    /// Handing the command to the link (the setpoint is sent at once), median ms.
+    pub send_median_ms: f64,
+    /// Publish → setpoint sent minus the pipeline's time: what the daemon adds, median and
+    /// 95th percentile, ms.
+    pub overhead_median_ms: f64,
+    pub overhead_p95_ms: f64,
+}
+
+/// Runs the daemon until the vehicle has landed (with `once`), a signal, or the timeout.
+pub fn run(loaded: &LoadedConfig, options: &DaemonOptions) -> Result<DaemonSummary> {
+    let config = &loaded.config;
+    let stop = Arc::new(AtomicBool::new(false));
+    for signal in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
+        signal_hook::flag::register(signal, Arc::clone(&stop))
+            .context("installing the signal handler")?;
+    }
+    let template = config.pad.load_template(&loaded.base_dir())?;
+    let mut pipeline = Pipeline::new(config, &template)?;
+    let link = Link::connect(&config.link)
+        .with_context(|| format!("opening the MAVLink link {}", config.link.url))?;
+    let bus = bus::Bus::open_namespaced("touchdown-daemon", &config.daemon.bus_prefix)
+        .context("opening the iceoryx2 bus")?;
+    let mut frames = bus.frame_subscriber(bus::CAMERA)?;
+    let mut observations = bus.message_publisher::<msgs::PadObservation>(bus::OBSERVATIONS)?;
+    let mut tracks = bus.message_publisher::<TrackState>(bus::TRACK)?;
+    let mut commands = bus.message_publisher::<Command>(bus::COMMANDS)?;
+    let mut events = bus.message_publisher::<DaemonEvent>(bus::EVENTS)?;
+    let mut log = match &options.log_path {
+        Some(path) => Some(RunLog::create(path, config, "daemon", None)?),
+        None => None,
+    };
+    tracing::info!(link = %config.link.url, "daemon running");
+
+    let started = Instant::now();
+    let mut summary = DaemonSummary {
+        log: options.log_path.clone(),
+        ..DaemonSummary::default()
+    };
+    let mut actor = Actor::new(config);
+    let mut clock = FrameClock::default();
+    let mut last_tick = Instant::now();
+    let tick = Duration::from_secs_f64(1.0 / config.daemon.tick_hz);
+    let mut latency = LatencySamples::default();
+    let mut was_armed = false;
+    if config.daemon.arm {
+        link.request(Request::Arm);
+    }
+    let end_reason = loop {
+        if stop.load(Ordering::Relaxed) {
+            break "stopped by a signal".to_string();
+        }
+        if options
+            .timeout_s
+            .is_some_and(|t| started.elapsed().as_secs_f64() > t)
+        {
+            break "timed out".to_string();
+        }
+        for event in link.drain_events() {
+            let text = describe_link_event(&event);
+            tracing::info!("link: {text}");
+            summary.link_events.push(text.clone());
+            let _ = events.publish(&DaemonEvent::Link { what: text.clone() });
+            if let Some(log) = &mut log {
+                log.event(clock.now_ns(Instant::now()).unwrap_or(0), "link", &text);
+            }
+        }
+        // The newest frame: after a slow step, older frames are stale and skipped.
+        let received = frames.receive_latest();
+        let phase_output = match received {
+            Err(e) => {
+                summary.bad_frames += 1;
+                tracing::warn!("camera frame rejected: {e}");
+                None
+            }
+            Ok(Some(sample)) => {
+                let arrived = Instant::now();
+                let header = *sample.header();
+                clock.on_frame(header.t_ns, arrived);
+                let telemetry = link.snapshot(header.t_ns);
+                let frame = match Frame::new(
+                    sample.pixels(),
+                    header.width_px,
+                    header.height_px,
+                    header.stride_bytes as usize,
+                    sample.format(),
+                ) {
+                    Ok(f) => f,
+                    Err(e) => {
+                        summary.bad_frames += 1;
+                        tracing::warn!("camera frame {} unusable: {e}", header.sequence);
+                        continue;
+                    }
+                };
+                let input = FrameInput {
+                    t_ns: header.t_ns,
+                    sequence: header.sequence,
+                    telemetry,
+                };
+                let t0 = Instant::now();
+                let result = pipeline.on_frame(&frame, &input);
+                let t1 = Instant::now();
+                actor.act(&link, &result.command, &telemetry, &result.track, config);
+                let t2 = Instant::now();
+                summary.frames += 1;
+                summary.detections += u64::from(result.observation.is_some());
+                latency.push(
+                    bus::monotonic_ns().saturating_sub(header.published_mono_ns),
+                    arrived,
+                    t0,
+                    t1,
+                    t2,
+                );
+                if let Some(o) = &result.observation {
+                    let _ = observations.publish(o);
+                }
+                let _ = tracks.publish(&result.track);
+                let _ = commands.publish(&result.command);
+                if let Some(log) = &mut log {
+                    log.frame(&frame, &input, &result);
+                }
+                drop(sample);
+                Some((result.phase, result.event.clone(), telemetry))
+            }
+            Ok(None) => {
+                let now = Instant::now();
+                match clock.now_ns(now) {
+                    Some(t_ns) if now.duration_since(last_tick) >= tick => {
+                        last_tick = now;
+                        let telemetry = link.snapshot(t_ns);
+                        let out = pipeline.on_tick(t_ns, &telemetry);
+                        let track = pipeline
+                            .last_track()
+                            .unwrap_or_else(|| crate::pipeline::uninitialised_track(t_ns));
+                        actor.act(&link, &out.command, &telemetry, &track, config);
+                        if out.command != Command::None {
+                            let _ = commands.publish(&out.command);
+                        }
+                        if let Some(log) = &mut log {
+                            log.tick(t_ns, &telemetry, &out);
+                        }
+                        Some((out.phase, out.event, telemetry))
+                    }
+                    _ => {
+                        // Nothing to do: poll again soon (well under a millisecond, so
+                        // that polling adds little to the frame's latency).
+                        std::thread::sleep(Duration::from_micros(200));
+                        None
+                    }
+                }
+            }
+        };
+        let Some((phase, event, telemetry)) = phase_output else {
+            continue;
+        };
+        if let Some(e) = &event {
+            tracing::info!("phase {:?} → {:?}: {}", e.from, e.to, e.reason);
+            summary
+                .phases
+                .push((e.t_ns as f64 * 1e-9, e.to, e.reason.clone()));
+            let _ = events.publish(&DaemonEvent::Phase(e.clone()));
+        }
+        summary.phase = Some(phase);
+        let finished = match phase {
+            Phase::Landed => !telemetry.armed || telemetry.landed == LandedState::OnGround,
+            Phase::Aborted | Phase::Yielded => true,
+            _ => false,
+        };
+        if finished && options.once {
+            summary.landed = phase == Phase::Landed;
+            break format!("{phase:?}: {}", last_reason(&summary.phases)).to_lowercase();
+        }
+        // A new flight (disarmed after one, then armed again) starts from a fresh pipeline.
+        if was_armed && !telemetry.armed && phase != Phase::Idle {
+            tracing::info!("vehicle disarmed: ready for the next flight");
+            summary.landed |= phase == Phase::Landed;
+            pipeline = Pipeline::new(config, &template)?;
+            actor = Actor::new(config);
+        }
+        was_armed = telemetry.armed;
+    };
+    link.stop_stream();
+    summary.reason = end_reason;
+    summary.latency = latency.stats();
+    summary.max_rss_mb = max_rss_mb().unwrap_or(f64::NAN);
+    if let Some(log) = log {
+        log.finish(&summary)?;
+    }
+    link.close();
+    Ok(summary)
+}
+
+/// What the daemon publishes on the events topic.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(tag = "kind", rename_all = "snake_case")]
+pub enum DaemonEvent {
+    Phase(PhaseEvent),
+    Link { what: String },
+}
+
+/// Turns the pipeline's commands into MAVLink: velocity commands stream (PX4 wants a steady
+/// stream), mode commands are sent once, and nothing is sent unless engaged.
+#[derive(Debug)]
+struct Actor {
+    previous: Command,
+    offboard_requested: bool,
+    streaming: bool,
+    output: OutputMode,
+    engage: Engage,
+}
+
+impl Actor {
+    fn new(config: &Config) -> Self {
+        Self {
+            previous: Command::None,
+            offboard_requested: false,
+            streaming: false,
+            output: config.link.output,
+            engage: config.daemon.engage,
+        }
+    }
+
+    fn act(
+        &mut self,
+        link: &Link,
+        command: &Command,
+        telemetry: &Telemetry,
+        track: &TrackState,
+        config: &Config,
+    ) {
+        if self.output == OutputMode::LandingTarget {
+            // The autopilot lands by itself: it gets the pad's direction and distance only.
+            if track.status == TrackStatus::Locked {
+                if let Some(target) = landing_target(config, track) {
+                    link.send_landing_target(&target);
+                }
+            }
+            return;
+        }
+        match *command {
+            Command::Velocity(v) if telemetry.armed => {
+                link.set_velocity(v);
+                self.streaming = true;
+                let pad_locked = track.status == TrackStatus::Locked;
+                if self.engage == Engage::RequestOffboard
+                    && !self.offboard_requested
+                    && !telemetry.offboard
+                    && pad_locked
+                    && telemetry.landed != LandedState::OnGround
+                    && matches!(self.previous, Command::Velocity(_))
+                {
+                    // PX4 takes offboard only with a stream running: this goes with the
+                    // second setpoint.
+                    link.request(Request::Offboard);
+                    self.offboard_requested = true;
+                }
+            }
+            Command::Velocity(_) | Command::None => self.stop(link),
+            Command::Land | Command::Hold | Command::ReturnToLaunch => {
+                self.stop(link);
+                if self.previous != *command {
+                    link.request(match command {
+                        Command::Land => Request::Land,
+                        Command::Hold => Request::Hold,
+                        _ => Request::ReturnToLaunch,
+                    });
+                }
+            }
+        }
+        self.previous = *command;
+    }
+
+    fn stop(&mut self, link: &Link) {
+        if self.streaming {
+            link.stop_stream();
+            self.streaming = false;
+        }
+    }
+}
+
+/// The pad as LANDING_TARGET describes it: angles of its centre off the camera axis along the
+/// body's forward and right axes, the distance along the ray, and its angular size.
+pub fn landing_target(config: &Config, track: &TrackState) -> Option<LandingTarget> {
+    let camera = &config.camera;
+    let f = camera.focal_px();
+    let [cx, cy] = camera.principal_point_px();
+    let offset_img = [track.centre_px[0] - cx, track.centre_px[1] - cy];
+    let [fwd, right] = control::mapping::image_to_body(camera, offset_img);
+    let height = control::mapping::vision_height_m(camera, config.pad.side_m, track.width_px)?;
+    let (angle_x, angle_y) = ((fwd / f).atan(), (right / f).atan());
+    let distance = height * (1.0 + (fwd / f).powi(2) + (right / f).powi(2)).sqrt();
+    Some(LandingTarget {
+        time_usec: track.t_ns / 1000,
+        angle_x_rad: angle_x as f32,
+        angle_y_rad: angle_y as f32,
+        distance_m: distance as f32,
+        size_x_rad: (track.width_px / f).atan() as f32,
+        size_y_rad: (track.height_px / f).atan() as f32,
+    })
+}
+
+fn describe_link_event(event: &LinkEvent) -> String {
+    match event {
+        LinkEvent::Connected {
+            autopilot,
+            vehicle_type,
+        } => format!("connected (autopilot {autopilot}, vehicle type {vehicle_type})"),
+        LinkEvent::Lost { silent_s } => format!("FCU link lost (silent for {silent_s:.1} s)"),
+        LinkEvent::Regained => "FCU link regained".into(),
+        LinkEvent::ModeChanged { from, to } => {
+            format!("mode {} → {to}", from.as_deref().unwrap_or("?"))
+        }
+        LinkEvent::Takeover { mode } => format!("pilot took over (mode {mode})"),
+        LinkEvent::Armed => "armed".into(),
+        LinkEvent::Disarmed => "disarmed".into(),
+        LinkEvent::CommandResult {
+            request, result, ..
+        } => match result {
+            Ok(()) => format!("{request:?} accepted"),
+            Err(e) => format!("{request:?} failed: {e}"),
+        },
+        LinkEvent::StatusText { severity, text } => format!("FCU says ({severity}): {text}"),
+    }
+}
+
+fn last_reason(phases: &[(f64, Phase, String)]) -> String {
+    phases.last().map(|p| p.2.clone()).unwrap_or_default()
+}
+
+/// The frames' clock, continued between frames by the local monotonic clock.
+#[derive(Debug, Default)]
+struct FrameClock {
+    last: Option<(u64, Instant)>,
+}
+
+impl FrameClock {
+    fn on_frame(&mut self, t_ns: u64, arrived: Instant) {
+        self.last = Some((t_ns, arrived));
+    }
+
+    fn now_ns(&self, now: Instant) -> Option<u64> {
+        self.last.map(|(t, at)| {
+            t.saturating_add(u64::try_from(now.duration_since(at).as_nanos()).unwrap_or(u64::MAX))
+        })
+    }
+}
+
+#[derive(Debug, Default)]
+struct LatencySamples {
+    transport_ms: Vec<f64>,
+    pipeline_ms: Vec<f64>,
+    send_ms: Vec<f64>,
+    overhead_ms: Vec<f64>,
+}
+
+impl LatencySamples {
+    fn push(
+        &mut self,
+        since_publish_ns: u64,
+        arrived: Instant,
+        t0: Instant,
+        t1: Instant,
+        t2: Instant,
+    ) {
+        // `since_publish_ns` was taken after t2: the transport part is what precedes arrival.
+        let after_arrival_ns = t2.duration_since(arrived).as_nanos() as f64;
+        let total_ms = since_publish_ns as f64 * 1e-6;
+        let transport_ms = (total_ms - after_arrival_ns * 1e-6).max(0.0);
+        let pipeline_ms = (t1 - t0).as_secs_f64() * 1e3;
+        let send_ms = (t2 - t1).as_secs_f64() * 1e3;
+        self.transport_ms.push(transport_ms);
+        self.pipeline_ms.push(pipeline_ms);
+        self.send_ms.push(send_ms);
+        self.overhead_ms.push((total_ms - pipeline_ms).max(0.0));
+    }
+
+    fn stats(&self) -> LatencyStats {
+        LatencyStats {
+            samples: self.overhead_ms.len() as u64,
+            transport_median_ms: quantile(&self.transport_ms, 0.5),
+            pipeline_median_ms: quantile(&self.pipeline_ms, 0.5),
+            send_median_ms: quantile(&self.send_ms, 0.5),
+            overhead_median_ms: quantile(&self.overhead_ms, 0.5),
+            overhead_p95_ms: quantile(&self.overhead_ms, 0.95),
+        }
+    }
+}
+
+fn quantile(v: &[f64], q: f64) -> f64 {
+    if v.is_empty() {
+        return f64::NAN;
+    }
+    let mut s = v.to_vec();
+    s.sort_by(f64::total_cmp);
+    s[((s.len() - 1) as f64 * q).round() as usize]
+}
+
+/// Peak resident memory of this process (VmHWM), MB.
+pub fn max_rss_mb() -> Option<f64> {
+    let status = std::fs::read_to_string("/proc/self/status").ok()?;
+    let line = status.lines().find(|l| l.starts_with("VmHWM:"))?;
+    let kb: f64 = line.split_whitespace().nth(1)?.parse().ok()?;
+    Some(kb / 1024.0)
+}
+
+/// The run's summary, for a person.
+pub fn print_summary(out: &mut impl std::io::Write, s: &DaemonSummary) -> Result<()> {
+    writeln!(
+        out,
+        "daemon stopped: {} ({} frames, {} with the pad, {} unusable)",
+        s.reason, s.frames, s.detections, s.bad_frames
+    )?;
+    for (t, phase, reason) in &s.phases {
+        writeln!(out, "  {t:9.2} s  {phase:?}: {reason}")?;
+    }
+    for e in &s.link_events {
+        writeln!(out, "  link: {e}")?;
+    }
+    let l = &s.latency;
+    writeln!(
+        out,
+        "  latency (median): publish → held {:.2} ms, pipeline {:.2} ms, send {:.3} ms; added by the daemon {:.2} ms (p95 {:.2} ms)",
+        l.transport_median_ms,
+        l.pipeline_median_ms,
+        l.send_median_ms,
+        l.overhead_median_ms,
+        l.overhead_p95_ms
+    )?;
+    writeln!(out, "  peak memory {:.1} MB", s.max_rss_mb)?;
+    if let Some(log) = &s.log {
+        writeln!(out, "  log {}", log.display())?;
+    }
+    Ok(())
+}
