@@ -1134,10 +1134,10 @@ impl VehicleLink {
     pub fn reported_mode(&self, sim: &Simulator) -> Px4CustomMode {
         let st = sim.state();
         // A disarm not yet observed keeps the mode it happened in, as `observe` will record.
-        if let (false, Some((true, was))) = (st.armed, self.observed) {
-            if let Some(m) = Px4CustomMode::of_flight_mode(was) {
-                return m;
-            }
+        if let (false, Some((true, was))) = (st.armed, self.observed)
+            && let Some(m) = Px4CustomMode::of_flight_mode(was)
+        {
+            return m;
         }
         self.mode_for(&st)
     }
