@@ -32,7 +32,7 @@ pub struct BenchResult {
 }
 
 /// The benchmarks, in the order they run.
-pub const NAMES: [&str; 9] = [
+pub const NAMES: [&str; 10] = [
     "kf_step",
     "control_step",
     "render_640",
@@ -42,6 +42,7 @@ pub const NAMES: [&str; 9] = [
     "detect_orb_640",
     "detect_roi_640",
     "frame_transport",
+    "record_overhead",
 ];
 
 /// Options for a bench run.
@@ -158,6 +159,12 @@ pub fn run(names: &[String], options: &BenchOptions) -> Result<Vec<BenchResult>>
             "detect_orb_640" => bench_vs_bare(name, DetectorKind::Orb, 640, options.frames, &bar)?,
             "detect_roi_640" => bench_roi(options.frames, &bar)?,
             "frame_transport" => bench_frame_transport(options.frames, &bar)?,
+            #[cfg(feature = "sim")]
+            "record_overhead" => crate::bench_log::bench_record_overhead(options.frames, &bar)?,
+            #[cfg(not(feature = "sim"))]
+            "record_overhead" => {
+                bail!("{name} needs the simulator: this build was made without the `sim` feature")
+            }
             _ => unreachable!("names were checked above"),
         };
         out.push(result);

@@ -93,8 +93,15 @@ pub struct DaemonSummary {
     pub phases: Vec<(f64, Phase, String)>,
     pub link_events: Vec<String>,
     pub latency: LatencyStats,
-    /// Peak resident memory of the process (VmHWM), MB.
+    /// Peak resident memory of the process (VmHWM), MB: includes the pages of the shared
+    /// libraries it maps (OpenCV and its dependencies), which other processes share.
     pub max_rss_mb: f64,
+    /// At exit: resident memory that is the process's own (heap, stacks, anonymous maps), MB.
+    pub rss_anon_mb: f64,
+    /// At exit: resident file-backed pages (shared libraries, the shared-memory frames), MB.
+    pub rss_file_mb: f64,
+    /// At exit: resident shared memory (the iceoryx2 segments it has mapped), MB.
+    pub rss_shmem_mb: f64,
     /// The log file, if any.
     pub log: Option<PathBuf>,
 }
@@ -290,7 +297,10 @@ pub fn run(loaded: &LoadedConfig, options: &DaemonOptions) -> Result<DaemonSumma
     link.stop_stream();
     summary.reason = end_reason;
     summary.latency = latency.stats();
-    summary.max_rss_mb = max_rss_mb().unwrap_or(f64::NAN);
+    summary.max_rss_mb = proc_status_mb("VmHWM:").unwrap_or(f64::NAN);
+    summary.rss_anon_mb = proc_status_mb("RssAnon:").unwrap_or(f64::NAN);
+    summary.rss_file_mb = proc_status_mb("RssFile:").unwrap_or(f64::NAN);
+    summary.rss_shmem_mb = proc_status_mb("RssShmem:").unwrap_or(f64::NAN);
     if let Some(log) = log {
         log.finish(&summary)?;
     }
@@ -503,10 +513,10 @@ fn quantile(v: &[f64], q: f64) -> f64 {
     s[((s.len() - 1) as f64 * q).round() as usize]
 }
 
-/// Peak resident memory of this process (VmHWM), MB.
-pub fn max_rss_mb() -> Option<f64> {
+/// A memory figure of this process from /proc/self/status (`VmHWM:`, `RssAnon:`, ...), MB.
+pub fn proc_status_mb(key: &str) -> Option<f64> {
     let status = std::fs::read_to_string("/proc/self/status").ok()?;
-    let line = status.lines().find(|l| l.starts_with("VmHWM:"))?;
+    let line = status.lines().find(|l| l.starts_with(key))?;
     let kb: f64 = line.split_whitespace().nth(1)?.parse().ok()?;
     Some(kb / 1024.0)
 }
@@ -534,7 +544,11 @@ pub fn print_summary(out: &mut impl std::io::Write, s: &DaemonSummary) -> Result
         l.overhead_median_ms,
         l.overhead_p95_ms
     )?;
-    writeln!(out, "  peak memory {:.1} MB", s.max_rss_mb)?;
+    writeln!(
+        out,
+        "  memory: peak resident {:.1} MB; at exit its own (anonymous) {:.1} MB, shared libraries and files {:.1} MB, shared memory {:.1} MB",
+        s.max_rss_mb, s.rss_anon_mb, s.rss_file_mb, s.rss_shmem_mb
+    )?;
     if let Some(log) = &s.log {
         writeln!(out, "  log {}", log.display())?;
     }

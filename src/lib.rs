@@ -2,6 +2,8 @@
 //! integration tests can reach them.
 
 pub mod bench;
+#[cfg(feature = "sim")]
+pub mod bench_log;
 pub mod camera_cmd;
 pub mod config;
 pub mod daemon;
