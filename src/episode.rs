@@ -1,6 +1,7 @@
 //! One simulated landing in lockstep: the renderer draws the frame, the full pipeline
 //! (detect → track → control) decides, the simulated PX4 flies. Deterministic for a seed.
 
+use std::ops::ControlFlow;
 use std::time::Instant;
 
 use anyhow::{Context, Result, bail};
@@ -14,7 +15,7 @@ use serde::{Deserialize, Serialize};
 use sim::{FlightMode, Simulator};
 
 use crate::config::Config;
-use crate::pipeline::{FrameInput, Pipeline};
+use crate::pipeline::{FrameInput, FrameResult, Pipeline};
 use crate::runlog::RunLog;
 use crate::scenario::{Episode, StartMode};
 
@@ -314,8 +315,38 @@ pub fn run(
     config: &Config,
     base_dir: &std::path::Path,
     episode: &Episode,
-    mut log: Option<&mut RunLog>,
+    log: Option<&mut RunLog>,
     mut on_frame: impl FnMut(&Progress),
+) -> Result<Summary> {
+    run_observed(config, base_dir, episode, log, |sample| {
+        on_frame(&sample.progress);
+        ControlFlow::Continue(())
+    })
+}
+
+/// One frame of a lockstep run as [`run_observed`] shows it: the progress line's numbers, the
+/// ground truth, what the pipeline was given and what it made of the frame.
+#[derive(Debug, Clone, Copy)]
+pub struct FrameSample<'a> {
+    pub progress: Progress,
+    pub truth: &'a Truth,
+    pub input: &'a FrameInput,
+    pub result: &'a FrameResult,
+}
+
+/// Reason of a run that [`run_observed`]'s observer stopped.
+pub const STOPPED_REASON: &str = "stopped by the caller";
+
+/// [`run`], with an observer that sees every frame in full (for time series) and may end the
+/// run: `ControlFlow::Break` ends it after that frame (unless the frame ended it anyway), with
+/// reason [`STOPPED_REASON`]. Used by the Python wheel, which records series and stops on
+/// Ctrl-C.
+pub fn run_observed(
+    config: &Config,
+    base_dir: &std::path::Path,
+    episode: &Episode,
+    mut log: Option<&mut RunLog>,
+    mut observe: impl FnMut(&FrameSample<'_>) -> ControlFlow<()>,
 ) -> Result<Summary> {
     if config.scenario.start != StartMode::Hovering {
         bail!(
@@ -381,11 +412,16 @@ pub fn run(
         }
 
         let error = horizontal_error(&state.position_ned_m, pad.centre_ned_m);
-        on_frame(&Progress {
-            t_s: t_ns as f64 * 1e-9,
-            phase: out.phase,
-            height_m: -state.position_ned_m[2],
-            error_m: error.2,
+        let flow = observe(&FrameSample {
+            progress: Progress {
+                t_s: t_ns as f64 * 1e-9,
+                phase: out.phase,
+                height_m: -state.position_ned_m[2],
+                error_m: error.2,
+            },
+            truth: &truth,
+            input: &input,
+            result: &out,
         });
         match out.phase {
             Phase::Landed => {
@@ -405,6 +441,10 @@ pub fn run(
                 break;
             }
             _ => {}
+        }
+        if flow.is_break() {
+            reason = STOPPED_REASON.into();
+            break;
         }
         for _ in 0..stream_substeps {
             if let Command::Velocity(v) = command {

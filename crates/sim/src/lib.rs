@@ -780,11 +780,11 @@ impl Simulator {
             }
         }
         if self.taken_off {
-            if let Some(at) = self.landed_at_ns {
-                if p.com_disarm_land_s > 0.0 && self.t_ns - at >= (p.com_disarm_land_s * 1e9) as u64
-                {
-                    self.disarm_with(DisarmReason::AutoLanded);
-                }
+            if let Some(at) = self.landed_at_ns
+                && p.com_disarm_land_s > 0.0
+                && self.t_ns - at >= (p.com_disarm_land_s * 1e9) as u64
+            {
+                self.disarm_with(DisarmReason::AutoLanded);
             }
         } else if p.com_disarm_prflt_s > 0.0
             && self.t_ns - self.armed_at_ns >= (p.com_disarm_prflt_s * 1e9) as u64
