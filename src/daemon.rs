@@ -38,9 +38,6 @@ pub enum Engage {
 #[serde(deny_unknown_fields, default)]
 pub struct DaemonConfig {
     pub engage: Engage,
-    /// Arm the vehicle at start (normally the pilot arms; never on a real vehicle without
-    /// a reason).
-    pub arm: bool,
     /// Control steps per second while frames are late, Hz.
     pub tick_hz: f64,
     /// Name prefix of the iceoryx2 services (`<prefix>/camera`, ...).
@@ -51,7 +48,6 @@ impl Default for DaemonConfig {
     fn default() -> Self {
         Self {
             engage: Engage::WhenOffboard,
-            arm: false,
             tick_hz: 20.0,
             bus_prefix: "touchdown".into(),
         }
@@ -77,6 +73,8 @@ pub struct DaemonOptions {
     pub timeout_s: Option<f64>,
     /// Where the MCAP log goes (None: no log).
     pub log_path: Option<PathBuf>,
+    /// Port of a live Foxglove view (with the log).
+    pub live_port: Option<u16>,
 }
 
 /// How a daemon run went, printed at exit.
@@ -142,7 +140,13 @@ pub fn run(loaded: &LoadedConfig, options: &DaemonOptions) -> Result<DaemonSumma
     let mut commands = bus.message_publisher::<Command>(bus::COMMANDS)?;
     let mut events = bus.message_publisher::<DaemonEvent>(bus::EVENTS)?;
     let mut log = match &options.log_path {
-        Some(path) => Some(RunLog::create(path, config, "daemon", None)?),
+        Some(path) => Some(RunLog::create(
+            path,
+            config,
+            "daemon",
+            None,
+            options.live_port,
+        )?),
         None => None,
     };
     tracing::info!(link = %config.link.url, "daemon running");
@@ -158,7 +162,8 @@ pub fn run(loaded: &LoadedConfig, options: &DaemonOptions) -> Result<DaemonSumma
     let tick = Duration::from_secs_f64(1.0 / config.daemon.tick_hz);
     let mut latency = LatencySamples::default();
     let mut was_armed = false;
-    if config.daemon.arm {
+    // Normally the pilot arms. With link.allow_arming the daemon arms the vehicle itself.
+    if config.link.allow_arming {
         link.request(Request::Arm);
     }
     let end_reason = loop {

@@ -184,6 +184,10 @@ struct LogArgs {
     /// Write the log here (default: log.dir/<run>-<seed or time>.mcap).
     #[arg(long, conflicts_with = "no_log")]
     log: Option<PathBuf>,
+    /// Also show the run live in Foxglove: a WebSocket server on localhost:PORT (default
+    /// 8765); open ws://localhost:PORT in Foxglove with configs/foxglove-layout.json.
+    #[arg(long, value_name = "PORT", num_args = 0..=1, default_missing_value = "8765", conflicts_with = "no_log")]
+    live: Option<u16>,
 }
 
 impl LogArgs {
@@ -453,11 +457,18 @@ fn run_sim(args: SimArgs) -> Result<std::process::ExitCode> {
             camera_stop_s: args.camera_stop_s,
             progress: !args.json,
             log_path: args.log.path(&loaded.config, "sitl", &tag),
+            live_port: args.log.live,
         };
         touchdown::sitl::run(&loaded, &options)?
     } else {
         let log_path = args.log.path(&loaded.config, "sim", &tag);
-        touchdown::sim_cmd::run_one(&loaded, args.seed, !args.json, log_path.as_deref())?
+        touchdown::sim_cmd::run_one(
+            &loaded,
+            args.seed,
+            !args.json,
+            log_path.as_deref(),
+            args.log.live,
+        )?
     };
     let stdout = std::io::stdout();
     let mut out = stdout.lock();
@@ -486,6 +497,7 @@ fn run_daemon(args: DaemonArgs) -> Result<std::process::ExitCode> {
         once: args.once,
         timeout_s: args.timeout,
         log_path: args.log.path(&loaded.config, "daemon", &unique_tag()),
+        live_port: args.log.live,
     };
     let summary = touchdown::daemon::run(&loaded, &options)?;
     let stdout = std::io::stdout();

@@ -121,12 +121,22 @@ pub struct RunLog {
     recorder: Recorder,
     path: PathBuf,
     errors: u64,
+    #[cfg(feature = "live")]
+    live: Option<record::LiveServer>,
 }
 
 impl RunLog {
     /// Creates the file (and its folder) with the metadata: full config, seed, version,
     /// command line.
-    pub fn create(path: &Path, config: &Config, what: &str, seed: Option<u64>) -> Result<Self> {
+    /// With `live_port`, a Foxglove WebSocket server on 127.0.0.1:`live_port` shows the run as
+    /// it happens (open Foxglove, "Open connection", ws://localhost:PORT).
+    pub fn create(
+        path: &Path,
+        config: &Config,
+        what: &str,
+        seed: Option<u64>,
+        live_port: Option<u16>,
+    ) -> Result<Self> {
         if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
             std::fs::create_dir_all(dir)
                 .with_context(|| format!("cannot create the log folder {}", dir.display()))?;
@@ -142,12 +152,38 @@ impl RunLog {
             "command_line".to_string(),
             std::env::args().collect::<Vec<_>>().join(" "),
         );
-        let recorder = Recorder::create(path, &config.log.record, &metadata)
-            .with_context(|| format!("cannot create the log {}", path.display()))?;
+        #[cfg(feature = "live")]
+        let live = match live_port {
+            Some(port) => {
+                let server = record::LiveServer::start(port)
+                    .with_context(|| format!("starting the live view on port {port}"))?;
+                eprintln!(
+                    "live view: in Foxglove, Open connection → ws://localhost:{} (layout: configs/foxglove-layout.json)",
+                    server.port()
+                );
+                Some(server)
+            }
+            None => None,
+        };
+        #[cfg(not(feature = "live"))]
+        if live_port.is_some() {
+            anyhow::bail!("--live needs a build with the `live` feature");
+        }
+        #[cfg(feature = "live")]
+        let recorder = match &live {
+            Some(server) => Recorder::with_live(path, &config.log.record, &metadata, server),
+            None => Recorder::create(path, &config.log.record, &metadata),
+        };
+        #[cfg(not(feature = "live"))]
+        let recorder = Recorder::create(path, &config.log.record, &metadata);
+        let recorder =
+            recorder.with_context(|| format!("cannot create the log {}", path.display()))?;
         Ok(Self {
             recorder,
             path: path.to_path_buf(),
             errors: 0,
+            #[cfg(feature = "live")]
+            live,
         })
     }
 
@@ -299,6 +335,10 @@ impl RunLog {
             .recorder
             .finish()
             .with_context(|| format!("closing the log {}", self.path.display()))?;
+        #[cfg(feature = "live")]
+        if let Some(server) = self.live {
+            server.stop();
+        }
         tracing::info!(
             "log {}: {} messages, {} images dropped",
             self.path.display(),

@@ -23,6 +23,7 @@ pub fn run_one(
     seed: u64,
     progress: bool,
     log_path: Option<&Path>,
+    live_port: Option<u16>,
 ) -> Result<Summary> {
     let episode = loaded.config.scenario.sample(seed);
     let bar = if progress {
@@ -36,7 +37,13 @@ pub fn run_one(
     );
     let start = Instant::now();
     let mut log = match log_path {
-        Some(path) => Some(RunLog::create(path, &loaded.config, "sim", Some(seed))?),
+        Some(path) => Some(RunLog::create(
+            path,
+            &loaded.config,
+            "sim",
+            Some(seed),
+            live_port,
+        )?),
         None => None,
     };
     let mut summary = episode::run(
@@ -197,7 +204,7 @@ pub fn campaign(
                             .log
                             .path_for("campaign", &format!("seed{episode_seed}"))
                     });
-                    let r = run_one(loaded, episode_seed, false, log_path.as_deref())
+                    let r = run_one(loaded, episode_seed, false, log_path.as_deref(), None)
                         .map_err(|e| format!("{e:#}"));
                     if !matches!(&r, Ok(s) if s.landed) {
                         failures.fetch_add(1, Ordering::Relaxed);

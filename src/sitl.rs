@@ -66,6 +66,8 @@ pub struct SitlOptions {
     pub camera_stop_s: Option<f64>,
     pub progress: bool,
     pub log_path: Option<std::path::PathBuf>,
+    /// Port of a live Foxglove view (with the log).
+    pub live_port: Option<u16>,
 }
 
 /// Runs the vehicle until it has landed and disarmed, the timeout, or a signal.
@@ -102,6 +104,7 @@ pub fn run(loaded: &LoadedConfig, options: &SitlOptions) -> Result<Summary> {
             config,
             "sim --sitl",
             Some(options.seed),
+            options.live_port,
         )?),
         None => None,
     };

@@ -228,10 +228,10 @@ def test_table_iii_from_logs_uses_their_summaries(logs):
 
 
 def test_percentile_rounds_like_rust():
-    # index round(0.95 · 9) = round(8.55) = 9; round(0.95 · 2) = round(1.9) = 2
+    # The sorted value at index round(p/100 · (n − 1)): round(8.55) = 9, round(1.9) = 2.
     assert analysis._percentile(np.arange(10.0), 95.0) == 9.0
     assert analysis._percentile(np.array([3.0, 1.0, 2.0]), 95.0) == 3.0
-    # round half away from zero: 0.5 · (3 − 1) = 1.0 → 1; 0.25 · 2 = 0.5 → 1 (Python's round: 0)
+    # Half rounds away from zero as in Rust: 0.25 · 2 = 0.5 → 1 (Python's round() gives 0).
     assert analysis._percentile(np.array([1.0, 2.0, 3.0]), 25.0) == 2.0
 
 

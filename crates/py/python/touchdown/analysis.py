@@ -496,7 +496,8 @@ def table_i(logs: Logs):
     ``detection_rmse_px`` (detector).
     """
     rows = []
-    for group, runs in _groups(logs):
+    grouped = _groups(logs)
+    for group, runs in grouped:
         per_run = [matched_errors(r) for r in runs]
         for name, unit in STATES + (("centre", "px"),):
             row: Dict[str, Any] = {"group": group, "state": name, "unit": unit}
@@ -513,7 +514,7 @@ def table_i(logs: Logs):
     columns = ["state", "unit"] + [
         f"{s}_{q}" for s in ("detector", "kalman") for q in ("mean", "std", "rmse", "bias", "frames")
     ]
-    if any(g is not None for g, _ in _groups(logs)):
+    if any(g is not None for g, _ in grouped):
         columns = ["group"] + columns
     return _frame(rows, columns)
 
@@ -677,30 +678,23 @@ def table_iii(campaign: Any):
 # Figures
 
 
-def _pyplot():
-    import matplotlib
-
-    if matplotlib.get_backend().lower() not in ("agg", "pdf", "svg", "cairo"):
-        try:
-            matplotlib.use("Agg", force=False)
-        except Exception:  # an interactive backend already in use: keep it
-            pass
-    from matplotlib.figure import Figure
-
-    return Figure
-
-
 def _new_figure(figsize: Tuple[float, float], dpi: int, nrows: int = 1, ncols: int = 1,
                 **kw: Any):
-    Figure = _pyplot()
-    # A Figure not registered with pyplot: no global state, nothing to close, thread-safe.
+    # A Figure not registered with pyplot: no global state, nothing to close, thread-safe, and
+    # it renders with Agg whatever backend the user has chosen.
+    from matplotlib.figure import Figure
+
     fig = Figure(figsize=figsize, dpi=dpi)
     axes = fig.subplots(nrows, ncols, squeeze=False, **kw)
     return fig, axes
 
 
 def _finish(fig, path: Optional[Union[str, os.PathLike]]):
-    fig.tight_layout() if not fig.get_constrained_layout() else None
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # tight_layout's "not compatible" notes
+        fig.tight_layout()
     if path is not None:
         Path(path).parent.mkdir(parents=True, exist_ok=True)
         fig.savefig(str(path), dpi=fig.dpi, format="png")

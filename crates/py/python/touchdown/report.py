@@ -210,19 +210,24 @@ def _write_pdf(path: Path, title: str, sections: Sequence[Tuple[str, str, Any]])
 
     with PdfPages(str(path)) as pdf:
         tables = [(h, p) for k, h, p in sections if k == "table"]
-        # Tables: one A4-landscape page each, drawn as matplotlib tables.
-        for i, (heading, table) in enumerate(tables):
+        # Tables: A4-landscape pages drawn as matplotlib tables, at most 30 rows a page.
+        first = True
+        for heading, table in tables:
             cols, rows = _records(table)
-            fig = Figure(figsize=(11.69, 8.27))
-            ax = fig.add_subplot(111)
-            ax.axis("off")
-            ax.set_title((title + "\n\n" if i == 0 else "") + heading, loc="left")
-            cells = [[_fmt(v)[0] for v in row] for row in rows] or [[""] * len(cols)]
-            t = ax.table(cellText=cells, colLabels=cols, loc="upper left", cellLoc="right")
-            t.auto_set_font_size(False)
-            t.set_fontsize(7 if len(cols) > 8 else 9)
-            t.auto_set_column_width(list(range(len(cols))))
-            pdf.savefig(fig)
+            pages = [rows[i:i + 30] for i in range(0, len(rows), 30)] or [[]]
+            for k, page in enumerate(pages):
+                fig = Figure(figsize=(11.69, 8.27))
+                ax = fig.add_subplot(111)
+                ax.axis("off")
+                more = f" ({k + 1}/{len(pages)})" if len(pages) > 1 else ""
+                ax.set_title((title + "\n\n" if first else "") + heading + more, loc="left")
+                first = False
+                cells = [[_fmt(v)[0] for v in row] for row in page] or [[""] * len(cols)]
+                t = ax.table(cellText=cells, colLabels=cols, loc="upper left", cellLoc="right")
+                t.auto_set_font_size(False)
+                t.set_fontsize(7 if len(cols) > 8 else 9)
+                t.auto_set_column_width(list(range(len(cols))))
+                pdf.savefig(fig)
         for kind, heading, fig in sections:
             if kind == "figure":
                 fig.suptitle(heading, fontsize=10, y=0.995)

@@ -260,9 +260,13 @@ def tune(params: Mapping[str, ParamSpec], objective: str = "time_s",
     def constraint_values(trial: Any) -> Sequence[float]:
         return trial.user_attrs.get("violations", [0.0])
 
+    # Optuna ≥ 5 takes constraints from the trial (set_constraint); older ones from the sampler.
+    per_trial_constraints = hasattr(optuna.trial.Trial, "set_constraint")
     if study is None:
-        sampler = optuna.samplers.TPESampler(
-            seed=sampler_seed, constraints_func=constraint_values if constraints else None)
+        sampler_kwargs: Dict[str, Any] = {"seed": sampler_seed}
+        if constraints and not per_trial_constraints:
+            sampler_kwargs["constraints_func"] = constraint_values
+        sampler = optuna.samplers.TPESampler(**sampler_kwargs)
         study = optuna.create_study(direction=direction, sampler=sampler)
     else:
         direction = "maximize" if study.direction == optuna.study.StudyDirection.MAXIMIZE \
@@ -293,6 +297,9 @@ def tune(params: Mapping[str, ParamSpec], objective: str = "time_s",
             # Optuna wants ≤ 0 for feasible; a strict bound met with equality is a tiny > 0.
             violations.append(violation if not ok and violation > 0 else (0.0 if ok else 1e-12))
         trial.set_user_attr("violations", [min(v, 1e12) for v in violations])
+        if per_trial_constraints:
+            for name, v in zip(constraints, violations):
+                trial.set_constraint(name, min(v, 1e12))
         value = metrics[objective]
         row: Dict[str, Any] = {"trial": trial.number, **values, "value": value,
                                "feasible": feasible, "violation": float(sum(violations))}

@@ -1,0 +1,675 @@
+//! A whole-log MCAP reader built for speed: chunks are decompressed on all cores, JSON messages
+//! are kept, everything else (camera frames, protobuf) is only located, to be fetched on demand.
+//!
+//! It reads exactly what [`record::read`] reads, with the same recovery rules: records front to
+//! back from the start without the summary section, a chunk used only whole and with a good
+//! CRC, reading stopped at the first record that cannot be read. What differs is the work: the
+//! top-level records are walked first (chunk bodies skipped with a seek), then the chunks are
+//! decompressed by worker threads while the calling thread takes their records in file order.
+
+use std::collections::{BTreeMap, HashMap};
+use std::fs::File;
+use std::io::{BufReader, Read};
+use std::os::unix::fs::FileExt;
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
+use std::sync::{Mutex, mpsc};
+
+use mcap::records::{Record, op};
+use record::Recovery;
+
+/// Largest record the reader accepts, bytes (the same limit as `record::read`).
+const RECORD_LENGTH_LIMIT: u64 = 1 << 30;
+/// MCAP's magic, at both ends of a file.
+const MAGIC: &[u8; 8] = b"\x89MCAP0\r\n";
+/// Opcode and length before every record.
+const RECORD_PREFIX: usize = 9;
+/// The fixed part of a chunk record before its compression string and data.
+const CHUNK_HEADER_FIXED: usize = 8 + 8 + 8 + 4 + 4;
+/// Channel id, sequence, log time, publish time before a message's data.
+const MESSAGE_HEADER: usize = 2 + 4 + 8 + 8;
+
+/// Why a log could not be read at all (a truncated or damaged one still reads: see
+/// [`FastLog::recovery`]).
+#[derive(Debug)]
+pub enum ReadError {
+    /// The file cannot be opened or read.
+    Io { path: PathBuf, source: std::io::Error },
+    /// The file is not MCAP.
+    NotMcap { path: PathBuf, reason: String },
+}
+
+impl std::fmt::Display for ReadError {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            ReadError::Io { path, source } => write!(f, "cannot read {}: {source}", path.display()),
+            ReadError::NotMcap { path, reason } => {
+                write!(f, "{} is not an MCAP file: {reason}", path.display())
+            }
+        }
+    }
+}
+
+impl std::error::Error for ReadError {}
+
+/// A channel of the file.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Channel {
+    pub id: u16,
+    pub topic: String,
+    pub schema_name: String,
+    pub schema_encoding: String,
+    pub message_encoding: String,
+    /// Messages recovered on it.
+    pub count: u64,
+}
+
+/// Where a message's bytes are.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Source {
+    /// Inside the decompressed chunk with this index into [`FastLog::chunks`].
+    Chunk(u32),
+    /// In the file itself (a message outside any chunk).
+    File,
+}
+
+/// A message that was located but not kept.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct MessageRef {
+    pub log_time_ns: u64,
+    pub source: Source,
+    /// Offset of the message's data in the decompressed chunk (or the file).
+    pub offset: u64,
+    pub len: u64,
+}
+
+/// A chunk record of the file.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct ChunkInfo {
+    /// File offset of the compressed records.
+    pub data_offset: u64,
+    pub compressed_size: u64,
+    pub uncompressed_size: u64,
+    /// CRC32 of the uncompressed records (0: none written).
+    pub crc: u32,
+    /// `""`, `zstd` or `lz4`.
+    pub compression: String,
+}
+
+/// The messages of one kept channel, back to back.
+#[derive(Debug, Clone, Default, PartialEq, Eq)]
+pub struct Kept {
+    pub log_time_ns: Vec<u64>,
+    /// All messages' bytes, concatenated.
+    pub data: Vec<u8>,
+    /// End of each message in `data`.
+    pub ends: Vec<usize>,
+}
+
+impl Kept {
+    /// The messages' bytes, in file order.
+    pub fn messages(&self) -> impl Iterator<Item = &[u8]> + '_ {
+        let mut start = 0;
+        self.ends.iter().map(move |&end| {
+            let m = &self.data[start..end];
+            start = end;
+            m
+        })
+    }
+
+    pub fn len(&self) -> usize {
+        self.ends.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.ends.is_empty()
+    }
+}
+
+/// A log as [`read`] found it.
+#[derive(Debug)]
+pub struct FastLog {
+    pub path: PathBuf,
+    /// Kept open so that frames can be fetched later even if the file is moved.
+    pub file: File,
+    /// In the order they appear in the file.
+    pub channels: Vec<Channel>,
+    pub metadata: BTreeMap<String, BTreeMap<String, String>>,
+    pub recovery: Recovery,
+    /// Per channel: its messages, if the channel is one that is kept (JSON).
+    pub kept: Vec<Option<Kept>>,
+    /// Per channel: where its messages are, for channels that are not kept.
+    pub refs: Vec<Vec<MessageRef>>,
+    pub chunks: Vec<ChunkInfo>,
+}
+
+impl FastLog {
+    /// Index of the channel on `topic`.
+    pub fn channel_index(&self, topic: &str) -> Option<usize> {
+        self.channels.iter().position(|c| c.topic == topic)
+    }
+}
+
+/// A top-level record, in file order.
+enum Item {
+    /// A record to interpret (schema, channel, message, metadata, footer...).
+    Record { opcode: u8, body: Vec<u8>, offset: u64 },
+    /// The chunk with this index.
+    Chunk(usize),
+}
+
+/// Reads the log at `path`. `keep(channel)` says whose messages to keep in memory; the others
+/// are located only. Decompresses on `workers` threads.
+pub fn read(
+    path: &Path,
+    workers: usize,
+    keep: impl Fn(&Channel) -> bool,
+) -> Result<FastLog, ReadError> {
+    let io_error = |source| ReadError::Io {
+        path: path.to_path_buf(),
+        source,
+    };
+    let file = File::open(path).map_err(io_error)?;
+    let file_len = file.metadata().map_err(io_error)?.len();
+    let (items, chunks, walk_error) = walk(path, &file, file_len)?;
+
+    let mut log = FastLog {
+        path: path.to_path_buf(),
+        file,
+        channels: Vec::new(),
+        metadata: BTreeMap::new(),
+        recovery: Recovery::default(),
+        kept: Vec::new(),
+        refs: Vec::new(),
+        chunks,
+    };
+    let mut state = State {
+        schemas: HashMap::new(),
+        channel_index: HashMap::new(),
+        saw_footer: false,
+        keep: &keep,
+    };
+
+    let next_chunk = AtomicUsize::new(0);
+    let stop = AtomicBool::new(false);
+    let pool: Mutex<Vec<Vec<u8>>> = Mutex::new(Vec::new());
+    let (tx, rx) = mpsc::channel::<(usize, Result<Vec<u8>, String>)>();
+    let chunk_count = log.chunks.len();
+    let mut error: Option<String> = None;
+    std::thread::scope(|scope| {
+        for _ in 0..workers.clamp(1, chunk_count.max(1)) {
+            let tx = tx.clone();
+            let (file, chunks, next_chunk, stop, pool) =
+                (&log.file, &log.chunks, &next_chunk, &stop, &pool);
+            scope.spawn(move || {
+                let mut decoder = Decoder::default();
+                loop {
+                    // Take a buffer before claiming a chunk, so the chunk the consumer waits
+                    // for is never the one that waits for a buffer.
+                    let mut out = pool.lock().ok().and_then(|mut p| p.pop()).unwrap_or_default();
+                    let i = next_chunk.fetch_add(1, Ordering::Relaxed);
+                    if i >= chunks.len() || stop.load(Ordering::Relaxed) {
+                        break;
+                    }
+                    let result = decoder.load(file, &chunks[i], &mut out).map(|()| out);
+                    if tx.send((i, result)).is_err() {
+                        break;
+                    }
+                }
+            });
+        }
+        drop(tx);
+
+        // The consumer: every top-level record in file order, chunks as they arrive.
+        let mut waiting: HashMap<usize, Result<Vec<u8>, String>> = HashMap::new();
+        for item in &items {
+            let outcome = match item {
+                Item::Record {
+                    opcode,
+                    body,
+                    offset,
+                } => state.top_level(&mut log, *opcode, body, *offset),
+                Item::Chunk(i) => {
+                    let result = loop {
+                        if let Some(r) = waiting.remove(i) {
+                            break r;
+                        }
+                        match rx.recv() {
+                            Ok((j, r)) => {
+                                waiting.insert(j, r);
+                            }
+                            Err(_) => break Err("a decompression thread stopped".to_string()),
+                        }
+                    };
+                    match result {
+                        Ok(buf) => {
+                            let outcome = state.chunk(&mut log, *i as u32, &buf);
+                            if let Ok(mut p) = pool.lock() {
+                                p.push(buf);
+                            }
+                            outcome
+                        }
+                        Err(e) => Err(e),
+                    }
+                }
+            };
+            if let Err(e) = outcome {
+                error = Some(e);
+                break;
+            }
+        }
+        stop.store(true, Ordering::Relaxed);
+        drop(rx);
+    });
+
+    let error = error.or(walk_error);
+    log.recovery.complete = state.saw_footer && error.is_none();
+    log.recovery.error = match error {
+        Some(e) => Some(e),
+        None if !log.recovery.complete => Some("the file ends before its footer".into()),
+        None => None,
+    };
+    Ok(log)
+}
+
+/// What the consumer knows so far.
+struct State<'k, K> {
+    schemas: HashMap<u16, (String, String)>,
+    channel_index: HashMap<u16, usize>,
+    saw_footer: bool,
+    keep: &'k K,
+}
+
+impl<K: Fn(&Channel) -> bool> State<'_, K> {
+    fn top_level(
+        &mut self,
+        log: &mut FastLog,
+        opcode: u8,
+        body: &[u8],
+        offset: u64,
+    ) -> Result<(), String> {
+        if opcode == op::MESSAGE {
+            return self.message(log, body, Source::File, offset);
+        }
+        let record =
+            mcap::parse_record(opcode, body).map_err(|e| format!("record 0x{opcode:02x}: {e}"))?;
+        match record {
+            Record::Metadata(m) => {
+                log.metadata.insert(m.name, m.metadata);
+            }
+            Record::Footer(_) => self.saw_footer = true,
+            other => self.definition(log, other),
+        }
+        Ok(())
+    }
+
+    /// A schema or channel record (anything else is ignored).
+    fn definition(&mut self, log: &mut FastLog, record: Record<'_>) {
+        match record {
+            Record::Schema { header, .. } => {
+                self.schemas
+                    .entry(header.id)
+                    .or_insert((header.name, header.encoding));
+            }
+            Record::Channel(channel) => {
+                // The summary section repeats channels: keep the first.
+                if self.channel_index.contains_key(&channel.id) {
+                    return;
+                }
+                let (schema_name, schema_encoding) = self
+                    .schemas
+                    .get(&channel.schema_id)
+                    .cloned()
+                    .unwrap_or_default();
+                let info = Channel {
+                    id: channel.id,
+                    topic: channel.topic,
+                    schema_name,
+                    schema_encoding,
+                    message_encoding: channel.message_encoding,
+                    count: 0,
+                };
+                let kept = (self.keep)(&info).then(Kept::default);
+                self.channel_index.insert(channel.id, log.channels.len());
+                log.channels.push(info);
+                log.kept.push(kept);
+                log.refs.push(Vec::new());
+            }
+            _ => {}
+        }
+    }
+
+    /// A message record's body found at `offset` of `source`.
+    fn message(
+        &mut self,
+        log: &mut FastLog,
+        body: &[u8],
+        source: Source,
+        offset: u64,
+    ) -> Result<(), String> {
+        if body.len() < MESSAGE_HEADER {
+            return Err(format!(
+                "record 0x05: a message of {} bytes is shorter than its header",
+                body.len()
+            ));
+        }
+        let channel_id = u16::from_le_bytes([body[0], body[1]]);
+        let log_time_ns = u64::from_le_bytes(le8(&body[6..14]));
+        let Some(&index) = self.channel_index.get(&channel_id) else {
+            return Err(format!(
+                "message at {log_time_ns} ns on channel {channel_id} before that channel's record"
+            ));
+        };
+        let data = &body[MESSAGE_HEADER..];
+        log.channels[index].count += 1;
+        log.recovery.messages += 1;
+        match &mut log.kept[index] {
+            Some(kept) => {
+                kept.log_time_ns.push(log_time_ns);
+                kept.data.extend_from_slice(data);
+                kept.ends.push(kept.data.len());
+            }
+            None => log.refs[index].push(MessageRef {
+                log_time_ns,
+                source,
+                offset: offset + MESSAGE_HEADER as u64,
+                len: data.len() as u64,
+            }),
+        }
+        Ok(())
+    }
+
+    /// The records of decompressed chunk `index`.
+    fn chunk(&mut self, log: &mut FastLog, index: u32, records: &[u8]) -> Result<(), String> {
+        let mut at = 0usize;
+        while at < records.len() {
+            let Some(prefix) = records.get(at..at + RECORD_PREFIX) else {
+                return Err(format!("chunk {index}: a record header is cut off"));
+            };
+            let opcode = prefix[0];
+            let len = u64::from_le_bytes(le8(&prefix[1..9]));
+            let start = at + RECORD_PREFIX;
+            let Some(end) = usize::try_from(len)
+                .ok()
+                .and_then(|l| start.checked_add(l))
+                .filter(|&e| e <= records.len())
+            else {
+                return Err(format!(
+                    "chunk {index}: a record of {len} bytes runs past the chunk's end"
+                ));
+            };
+            let body = &records[start..end];
+            if opcode == op::MESSAGE {
+                self.message(log, body, Source::Chunk(index), start as u64)?;
+            } else {
+                let record = mcap::parse_record(opcode, body)
+                    .map_err(|e| format!("record 0x{opcode:02x}: {e}"))?;
+                self.definition(log, record);
+            }
+            at = end;
+        }
+        Ok(())
+    }
+}
+
+fn le8(b: &[u8]) -> [u8; 8] {
+    let mut out = [0u8; 8];
+    out.copy_from_slice(&b[..8]);
+    out
+}
+
+/// Walks the top-level records: returns them in order (chunks by index), the chunks, and the
+/// reason the walk stopped early (None: it reached the end magic).
+fn walk(
+    path: &Path,
+    file: &File,
+    file_len: u64,
+) -> Result<(Vec<Item>, Vec<ChunkInfo>, Option<String>), ReadError> {
+    let io_error = |source| ReadError::Io {
+        path: path.to_path_buf(),
+        source,
+    };
+    let mut reader = BufReader::with_capacity(64 << 10, file);
+    let mut magic = [0u8; 8];
+    let got = read_up_to(&mut reader, &mut magic).map_err(io_error)?;
+    if got < magic.len() {
+        return Err(ReadError::NotMcap {
+            path: path.to_path_buf(),
+            reason: format!("{got} bytes, shorter than the magic"),
+        });
+    }
+    if &magic != MAGIC {
+        return Err(ReadError::NotMcap {
+            path: path.to_path_buf(),
+            reason: format!("starts with {magic:02x?}"),
+        });
+    }
+    let mut items = Vec::new();
+    let mut chunks = Vec::new();
+    let mut pos: u64 = 8;
+    loop {
+        let mut prefix = [0u8; RECORD_PREFIX];
+        let got = read_up_to(&mut reader, &mut prefix).map_err(io_error)?;
+        if got < RECORD_PREFIX {
+            return Ok((items, chunks, Some("unexpected end of file".into())));
+        }
+        let opcode = prefix[0];
+        let len = u64::from_le_bytes(le8(&prefix[1..]));
+        let body_at = pos + RECORD_PREFIX as u64;
+        let remaining = file_len.saturating_sub(body_at);
+        if opcode == op::CHUNK {
+            // The header, then skip the compressed records.
+            if len > remaining {
+                return Ok((items, chunks, Some("unexpected end of file".into())));
+            }
+            let mut fixed = [0u8; CHUNK_HEADER_FIXED];
+            if (len as usize) < CHUNK_HEADER_FIXED + 8 {
+                return Ok((
+                    items,
+                    chunks,
+                    Some(format!("chunk record of {len} bytes is too short")),
+                ));
+            }
+            reader.read_exact(&mut fixed).map_err(io_error)?;
+            let uncompressed_size = u64::from_le_bytes(le8(&fixed[16..24]));
+            let crc = u32::from_le_bytes([fixed[24], fixed[25], fixed[26], fixed[27]]);
+            let compression_len = u32::from_le_bytes([fixed[28], fixed[29], fixed[30], fixed[31]]);
+            let header_len = CHUNK_HEADER_FIXED as u64 + u64::from(compression_len) + 8;
+            if header_len > len {
+                return Ok((
+                    items,
+                    chunks,
+                    Some(format!(
+                        "chunk header of {header_len} bytes is longer than its record ({len})"
+                    )),
+                ));
+            }
+            let mut compression = vec![0u8; compression_len as usize];
+            reader.read_exact(&mut compression).map_err(io_error)?;
+            let mut size = [0u8; 8];
+            reader.read_exact(&mut size).map_err(io_error)?;
+            let compressed_size = u64::from_le_bytes(size);
+            if compressed_size > len - header_len {
+                return Ok((
+                    items,
+                    chunks,
+                    Some(format!(
+                        "chunk data of {compressed_size} bytes is longer than its record"
+                    )),
+                ));
+            }
+            if compressed_size > RECORD_LENGTH_LIMIT || uncompressed_size > RECORD_LENGTH_LIMIT {
+                return Ok((
+                    items,
+                    chunks,
+                    Some(format!("chunk too large ({uncompressed_size} bytes)")),
+                ));
+            }
+            let Ok(compression) = String::from_utf8(compression) else {
+                return Ok((
+                    items,
+                    chunks,
+                    Some("chunk compression name is not UTF-8".into()),
+                ));
+            };
+            chunks.push(ChunkInfo {
+                data_offset: body_at + header_len,
+                compressed_size,
+                uncompressed_size,
+                crc,
+                compression,
+            });
+            items.push(Item::Chunk(chunks.len() - 1));
+            let skip = len - header_len;
+            pos = body_at + len;
+            reader
+                .seek_relative(skip as i64)
+                .map_err(io_error)?;
+            continue;
+        }
+        if len > RECORD_LENGTH_LIMIT {
+            return Ok((
+                items,
+                chunks,
+                Some(format!("record 0x{opcode:02x} of {len} bytes is too large")),
+            ));
+        }
+        if len > remaining {
+            return Ok((items, chunks, Some("unexpected end of file".into())));
+        }
+        pos = body_at + len;
+        // Records that the reader does not use are skipped unread.
+        let wanted = matches!(
+            opcode,
+            op::SCHEMA | op::CHANNEL | op::MESSAGE | op::METADATA | op::FOOTER
+        );
+        if !wanted {
+            reader.seek_relative(len as i64).map_err(io_error)?;
+            continue;
+        }
+        let mut body = vec![0u8; len as usize];
+        reader.read_exact(&mut body).map_err(io_error)?;
+        items.push(Item::Record {
+            opcode,
+            body,
+            offset: body_at,
+        });
+        if opcode == op::FOOTER {
+            let mut end = [0u8; 8];
+            let got = read_up_to(&mut reader, &mut end).map_err(io_error)?;
+            let error = if got < end.len() {
+                Some("unexpected end of file".to_string())
+            } else if &end != MAGIC {
+                Some("bad magic after the footer".to_string())
+            } else {
+                None
+            };
+            return Ok((items, chunks, error));
+        }
+    }
+}
+
+fn read_up_to(reader: &mut impl Read, buf: &mut [u8]) -> std::io::Result<usize> {
+    let mut got = 0;
+    while got < buf.len() {
+        match reader.read(&mut buf[got..]) {
+            Ok(0) => break,
+            Ok(n) => got += n,
+            Err(e) if e.kind() == std::io::ErrorKind::Interrupted => {}
+            Err(e) => return Err(e),
+        }
+    }
+    Ok(got)
+}
+
+/// Decompresses chunks, reusing its buffers and contexts.
+#[derive(Default)]
+pub struct Decoder {
+    compressed: Vec<u8>,
+    zstd: Option<zstd::bulk::Decompressor<'static>>,
+}
+
+impl std::fmt::Debug for Decoder {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Decoder").finish_non_exhaustive()
+    }
+}
+
+impl Decoder {
+    /// Reads chunk `info` from `file` and decompresses it into `out`, checking its size and CRC.
+    pub fn load(&mut self, file: &File, info: &ChunkInfo, out: &mut Vec<u8>) -> Result<(), String> {
+        let size = usize::try_from(info.uncompressed_size)
+            .map_err(|_| format!("chunk of {} bytes", info.uncompressed_size))?;
+        out.clear();
+        let compressed_len = info.compressed_size as usize;
+        if info.compression.is_empty() {
+            out.resize(compressed_len, 0);
+            file.read_exact_at(out, info.data_offset)
+                .map_err(|e| format!("reading a chunk: {e}"))?;
+        } else {
+            self.compressed.resize(compressed_len, 0);
+            file.read_exact_at(&mut self.compressed, info.data_offset)
+                .map_err(|e| format!("reading a chunk: {e}"))?;
+            match info.compression.as_str() {
+                "zstd" => {
+                    let dctx = match &mut self.zstd {
+                        Some(d) => d,
+                        None => self.zstd.insert(
+                            zstd::bulk::Decompressor::new()
+                                .map_err(|e| format!("zstd decompressor: {e}"))?,
+                        ),
+                    };
+                    out.reserve_exact(size);
+                    dctx.decompress_to_buffer(&self.compressed[..], out)
+                        .map_err(|e| format!("zstd: {e}"))?;
+                }
+                "lz4" => {
+                    out.reserve_exact(size);
+                    let mut d = lz4::Decoder::new(&self.compressed[..])
+                        .map_err(|e| format!("lz4: {e}"))?;
+                    d.read_to_end(out).map_err(|e| format!("lz4: {e}"))?;
+                }
+                other => return Err(format!("unsupported chunk compression {other:?}")),
+            }
+        }
+        if out.len() != size {
+            return Err(format!(
+                "chunk decompressed to {} bytes, its header says {size}",
+                out.len()
+            ));
+        }
+        if info.crc != 0 {
+            let calculated = crc32fast::hash(out);
+            if calculated != info.crc {
+                return Err(format!(
+                    "bad chunk CRC: saved {:08x}, calculated {calculated:08x}",
+                    info.crc
+                ));
+            }
+        }
+        Ok(())
+    }
+}
+
+/// The bytes of a located message: `chunk` is its decompressed chunk when it has one.
+pub fn message_bytes<'a>(
+    file: &File,
+    r: &MessageRef,
+    chunk: Option<&'a [u8]>,
+) -> Result<std::borrow::Cow<'a, [u8]>, String> {
+    match (r.source, chunk) {
+        (Source::Chunk(_), Some(buf)) => {
+            let start = r.offset as usize;
+            buf.get(start..start + r.len as usize)
+                .map(std::borrow::Cow::Borrowed)
+                .ok_or_else(|| "message outside its chunk".to_string())
+        }
+        (Source::Chunk(i), None) => Err(format!("chunk {i} is not loaded")),
+        (Source::File, _) => {
+            let mut v = vec![0u8; r.len as usize];
+            file.read_exact_at(&mut v, r.offset)
+                .map_err(|e| format!("reading a message: {e}"))?;
+            Ok(std::borrow::Cow::Owned(v))
+        }
+    }
+}
