@@ -1,0 +1,738 @@
+//! `touchdown.simulate`, `touchdown.campaign`, `touchdown.campaign_stats`.
+
+use std::ops::ControlFlow;
+use std::path::{Path, PathBuf};
+use std::sync::Mutex;
+use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
+use std::time::{Duration, Instant};
+
+use msgs::{Command, TrackStatus};
+use numpy::{PyArray1, PyArrayMethods, PyReadonlyArray1};
+use pyo3::exceptions::{PyFileNotFoundError, PyTypeError, PyValueError};
+use pyo3::prelude::*;
+use pyo3::types::{PyDict, PyList, PyString};
+use touchdown::config::{Config, LoadedConfig};
+use touchdown::episode::{self, FrameSample, Summary};
+use touchdown::runlog::RunLog;
+
+use crate::convert::{anyhow_error, guard, py_to_toml, to_py, type_name};
+
+/// Where a config comes from: its TOML text, a name for errors, its file.
+#[derive(Debug, Clone)]
+pub struct ConfigSource {
+    pub text: String,
+    pub origin: String,
+    pub path: Option<PathBuf>,
+}
+
+/// `config=` of the Python API: None (the built-in defaults), a path (str or os.PathLike), or
+/// TOML text (a str with a newline in it).
+pub fn config_source(config: Option<&Bound<'_, PyAny>>) -> PyResult<ConfigSource> {
+    let Some(config) = config.filter(|c| !c.is_none()) else {
+        let text = Config::default().to_toml().map_err(anyhow_error)?;
+        return Ok(ConfigSource {
+            text,
+            origin: "<built-in defaults>".into(),
+            path: None,
+        });
+    };
+    if let Ok(s) = config.cast::<PyString>() {
+        let s = s.to_str()?;
+        if s.contains('\n') {
+            return Ok(ConfigSource {
+                text: s.to_string(),
+                origin: "<config text>".into(),
+                path: None,
+            });
+        }
+    }
+    let path: PathBuf = config.extract().map_err(|_| {
+        PyTypeError::new_err(format!(
+            "config must be a path (str or os.PathLike), TOML text or None, not {}",
+            type_name(config)
+        ))
+    })?;
+    let text = std::fs::read_to_string(&path).map_err(|e| {
+        if e.kind() == std::io::ErrorKind::NotFound {
+            PyFileNotFoundError::new_err(format!("no config file {}", path.display()))
+        } else {
+            PyValueError::new_err(format!("cannot read config {}: {e}", path.display()))
+        }
+    })?;
+    Ok(ConfigSource {
+        text,
+        origin: path.display().to_string(),
+        path: Some(path),
+    })
+}
+
+/// `control__pid_x__kp` or `control.pid_x.kp` → `control.pid_x.kp`.
+fn dotted(key: &str) -> PyResult<String> {
+    let d = key.replace("__", ".");
+    if d.split('.').any(str::is_empty) {
+        return Err(PyValueError::new_err(format!(
+            "override {key:?}: not a dotted config key like control.pid_x.kp (or control__pid_x__kp)"
+        )));
+    }
+    Ok(d)
+}
+
+/// Sets (or with None removes) `key` in a TOML document.
+fn set_key(doc: &mut toml::Table, key: &str, value: Option<toml::Value>) -> Result<(), String> {
+    let parts: Vec<&str> = key.split('.').collect();
+    let Some((last, parents)) = parts.split_last() else {
+        return Err("empty key".into());
+    };
+    let mut table = doc;
+    for (k, p) in parents.iter().enumerate() {
+        let entry = table
+            .entry(p.to_string())
+            .or_insert_with(|| toml::Value::Table(toml::Table::new()));
+        match entry {
+            toml::Value::Table(inner) => table = inner,
+            other => {
+                return Err(format!(
+                    "{} is a {} in the config, not a section",
+                    parts[..=k].join("."),
+                    other.type_str()
+                ));
+            }
+        }
+    }
+    match value {
+        Some(v) => {
+            table.insert(last.to_string(), v);
+        }
+        None => {
+            table.remove(*last);
+        }
+    }
+    Ok(())
+}
+
+/// Integers → floats, for a float field given as `1` rather than `1.0`.
+fn floated(v: &toml::Value) -> Option<toml::Value> {
+    match v {
+        toml::Value::Integer(i) => Some(toml::Value::Float(*i as f64)),
+        toml::Value::Array(a) => {
+            let any = a.iter().any(|x| floated(x).is_some());
+            any.then(|| toml::Value::Array(a.iter().map(|x| floated(x).unwrap_or(x.clone())).collect()))
+        }
+        _ => None,
+    }
+}
+
+/// The config of `source` with `overrides` (given key, value) applied, each checked as it is
+/// applied so that an error names the override that caused it.
+pub fn build_config(
+    source: &ConfigSource,
+    overrides: &[(String, Bound<'_, PyAny>)],
+) -> PyResult<LoadedConfig> {
+    let parse = |text: &str| Config::from_toml(text, &source.origin);
+    let mut config = parse(&source.text).map_err(anyhow_error)?;
+    if !overrides.is_empty() {
+        let mut doc: toml::Table = toml::from_str(&source.text)
+            .map_err(|e| PyValueError::new_err(format!("config {}: {e}", source.origin)))?;
+        for (given, value) in overrides {
+            let key = dotted(given)?;
+            let value = if value.is_none() {
+                None
+            } else {
+                Some(py_to_toml(value, &format!("override {given}"))?)
+            };
+            let shown = value
+                .as_ref()
+                .map(|v| v.to_string())
+                .unwrap_or_else(|| "None (the default)".into());
+            let attempt = |doc: &mut toml::Table, v: Option<toml::Value>| -> Result<Config, String> {
+                set_key(doc, &key, v)?;
+                let text = toml::to_string(doc).map_err(|e| e.to_string())?;
+                parse(&text).map_err(|e| format!("{e:#}"))
+            };
+            let mut trial = doc.clone();
+            match attempt(&mut trial, value.clone()) {
+                Ok(c) => {
+                    config = c;
+                    doc = trial;
+                }
+                Err(first) => {
+                    // `kp = 1` where a float is wanted: TOML is strict, Python is not.
+                    let mut retry = doc.clone();
+                    match value.as_ref().and_then(floated) {
+                        Some(f) if attempt(&mut retry, Some(f.clone())).is_ok() => {
+                            config = parse(&toml::to_string(&retry).map_err(|e| {
+                                PyValueError::new_err(e.to_string())
+                            })?)
+                            .map_err(anyhow_error)?;
+                            doc = retry;
+                        }
+                        _ => {
+                            return Err(PyValueError::new_err(format!(
+                                "override {key} = {shown} (given as {given:?}): {first}"
+                            )));
+                        }
+                    }
+                }
+            }
+        }
+    }
+    Ok(LoadedConfig {
+        config,
+        path: source.path.clone(),
+    })
+}
+
+/// Per-frame time series of a simulated landing.
+#[derive(Debug, Default)]
+pub struct Series {
+    t_s: Vec<f64>,
+    phase: Vec<String>,
+    north_m: Vec<f64>,
+    east_m: Vec<f64>,
+    down_m: Vec<f64>,
+    height_m: Vec<f64>,
+    height_fcu_m: Vec<f64>,
+    yaw_rad: Vec<f64>,
+    roll_rad: Vec<f64>,
+    pitch_rad: Vec<f64>,
+    vn_mps: Vec<f64>,
+    ve_mps: Vec<f64>,
+    vd_mps: Vec<f64>,
+    pad_north_m: Vec<f64>,
+    pad_east_m: Vec<f64>,
+    in_view: Vec<bool>,
+    true_x_px: Vec<f64>,
+    true_y_px: Vec<f64>,
+    detected: Vec<bool>,
+    detect_x_px: Vec<f64>,
+    detect_y_px: Vec<f64>,
+    track_status: Vec<String>,
+    track_x_px: Vec<f64>,
+    track_y_px: Vec<f64>,
+    command: Vec<String>,
+    cmd_vx_mps: Vec<f64>,
+    cmd_vy_mps: Vec<f64>,
+    cmd_vz_mps: Vec<f64>,
+    cmd_yaw_rate_radps: Vec<f64>,
+}
+
+/// serde's name of an enum value (`descend`, `locked`).
+fn serde_name<T: serde::Serialize>(v: &T) -> String {
+    match serde_json::to_value(v) {
+        Ok(serde_json::Value::String(s)) => s,
+        _ => String::new(),
+    }
+}
+
+impl Series {
+    fn push(&mut self, s: &FrameSample<'_>) {
+        let t = s.truth;
+        let r = s.result;
+        self.t_s.push(s.progress.t_s);
+        self.phase.push(serde_name(&r.phase));
+        self.north_m.push(t.position_ned_m[0]);
+        self.east_m.push(t.position_ned_m[1]);
+        self.down_m.push(t.position_ned_m[2]);
+        self.height_m.push(s.progress.height_m);
+        self.height_fcu_m
+            .push(s.input.telemetry.height_m.unwrap_or(f64::NAN));
+        self.yaw_rad.push(t.yaw_rad);
+        self.roll_rad.push(t.roll_rad);
+        self.pitch_rad.push(t.pitch_rad);
+        self.vn_mps.push(t.velocity_ned_mps[0]);
+        self.ve_mps.push(t.velocity_ned_mps[1]);
+        self.vd_mps.push(t.velocity_ned_mps[2]);
+        self.pad_north_m.push(t.pad_centre_ned_m[0]);
+        self.pad_east_m.push(t.pad_centre_ned_m[1]);
+        self.in_view.push(t.in_view);
+        self.true_x_px.push(t.centre_px[0]);
+        self.true_y_px.push(t.centre_px[1]);
+        let detected = r.observation.map(|o| o.centre_px);
+        self.detected.push(detected.is_some());
+        self.detect_x_px
+            .push(detected.map(|c| c[0]).unwrap_or(f64::NAN));
+        self.detect_y_px
+            .push(detected.map(|c| c[1]).unwrap_or(f64::NAN));
+        self.track_status.push(serde_name(&r.track.status));
+        let tracked = matches!(r.track.status, TrackStatus::Locked | TrackStatus::Coasting);
+        self.track_x_px
+            .push(if tracked { r.track.centre_px[0] } else { f64::NAN });
+        self.track_y_px
+            .push(if tracked { r.track.centre_px[1] } else { f64::NAN });
+        let kind = match r.command {
+            Command::None => "none",
+            Command::Velocity(_) => "velocity",
+            Command::Land => "land",
+            Command::Hold => "hold",
+            Command::ReturnToLaunch => "return_to_launch",
+        };
+        self.command.push(kind.into());
+        let v = match r.command {
+            Command::Velocity(v) => [v.vx_mps, v.vy_mps, v.vz_mps, v.yaw_rate_radps],
+            _ => [f64::NAN; 4],
+        };
+        self.cmd_vx_mps.push(v[0]);
+        self.cmd_vy_mps.push(v[1]);
+        self.cmd_vz_mps.push(v[2]);
+        self.cmd_yaw_rate_radps.push(v[3]);
+    }
+
+    fn into_py<'py>(self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
+        let d = PyDict::new(py);
+        macro_rules! arrays {
+            ($($name:ident),*) => {$(
+                d.set_item(stringify!($name), PyArray1::from_vec(py, self.$name))?;
+            )*};
+        }
+        macro_rules! strings {
+            ($($name:ident),*) => {$(
+                d.set_item(stringify!($name), PyList::new(py, self.$name)?)?;
+            )*};
+        }
+        arrays!(t_s);
+        strings!(phase);
+        arrays!(
+            north_m, east_m, down_m, height_m, height_fcu_m, yaw_rad, roll_rad, pitch_rad,
+            vn_mps, ve_mps, vd_mps, pad_north_m, pad_east_m
+        );
+        arrays!(in_view);
+        arrays!(true_x_px, true_y_px, detected, detect_x_px, detect_y_px);
+        strings!(track_status);
+        arrays!(track_x_px, track_y_px);
+        strings!(command);
+        arrays!(cmd_vx_mps, cmd_vy_mps, cmd_vz_mps, cmd_yaw_rate_radps);
+        Ok(d)
+    }
+}
+
+/// One landing, as `touchdown sim` runs it (same episode, same log), with an optional series
+/// and a `stop` that is asked after every frame.
+pub fn run_episode(
+    loaded: &LoadedConfig,
+    seed: u64,
+    log_path: Option<&Path>,
+    mut series: Option<&mut Series>,
+    stop: &mut dyn FnMut() -> bool,
+) -> anyhow::Result<Summary> {
+    let episode = loaded.config.scenario.sample(seed);
+    let start = Instant::now();
+    let mut log = match log_path {
+        Some(path) => Some(RunLog::create(path, &loaded.config, "sim", Some(seed))?),
+        None => None,
+    };
+    let mut summary = episode::run_observed(
+        &loaded.config,
+        &loaded.base_dir(),
+        &episode,
+        log.as_mut(),
+        |sample| {
+            if let Some(s) = series.as_deref_mut() {
+                s.push(sample);
+            }
+            if stop() {
+                ControlFlow::Break(())
+            } else {
+                ControlFlow::Continue(())
+            }
+        },
+    )?;
+    summary.wall_s = start.elapsed().as_secs_f64();
+    if let Some(log) = log {
+        summary.log = Some(log.finish(&summary)?);
+    }
+    Ok(summary)
+}
+
+/// The result of :func:`simulate`.
+#[pyclass(module = "touchdown._native", name = "SimResult", frozen)]
+pub struct PySimResult {
+    summary: Py<PyDict>,
+    series: Py<PyDict>,
+    log_path: Option<PathBuf>,
+}
+
+#[pymethods]
+impl PySimResult {
+    /// The episode's summary, as ``touchdown sim --json`` prints it (``landed``, ``reason``,
+    /// ``time_s``, ``error_m``, …, ``phases``, ``wall_s``); non-finite numbers are None.
+    #[getter]
+    fn summary(&self, py: Python<'_>) -> Py<PyDict> {
+        self.summary.clone_ref(py)
+    }
+
+    /// Per-frame time series, one value per camera frame: numpy float64 arrays (NaN where a
+    /// value does not exist, e.g. ``detect_x_px`` without a detection) and lists of str
+    /// (``phase``, ``track_status``, ``command``).
+    #[getter]
+    fn series(&self, py: Python<'_>) -> Py<PyDict> {
+        self.series.clone_ref(py)
+    }
+
+    /// The MCAP log written (when ``log=`` was given).
+    #[getter]
+    fn log_path(&self) -> Option<PathBuf> {
+        self.log_path.clone()
+    }
+
+    fn __repr__(&self, py: Python<'_>) -> String {
+        let s = self.summary.bind(py);
+        let get = |k: &str| {
+            s.get_item(k)
+                .ok()
+                .flatten()
+                .and_then(|v| v.repr().ok().map(|r| r.to_string()))
+                .unwrap_or_default()
+        };
+        format!(
+            "SimResult(seed={}, landed={}, time_s={}, error_m={})",
+            get("seed"),
+            get("landed"),
+            get("time_s"),
+            get("error_m")
+        )
+    }
+}
+
+fn seed_of(seed: i128, what: &str) -> PyResult<u64> {
+    u64::try_from(seed)
+        .map_err(|_| PyValueError::new_err(format!("{what} must be within 0..2**64, got {seed}")))
+}
+
+fn overrides_of<'py>(d: Option<&Bound<'py, PyDict>>) -> PyResult<Vec<(String, Bound<'py, PyAny>)>> {
+    let mut out = Vec::new();
+    if let Some(d) = d {
+        for (k, v) in d.iter() {
+            let key: String = k.extract().map_err(|_| {
+                PyTypeError::new_err(format!("override keys must be str, got {}", type_name(&k)))
+            })?;
+            out.push((key, v));
+        }
+    }
+    Ok(out)
+}
+
+/// Flies one simulated landing in lockstep (deterministic for a seed) and returns its summary
+/// and per-frame time series.
+///
+/// ``config``: a TOML file (str or os.PathLike), TOML text, or None for the built-in defaults.
+/// ``overrides``: config keys with dots or double underscores, e.g.
+/// ``simulate(seed=3, control__pid_x__kp=0.5)`` or
+/// ``simulate(seed=3, **{"control.pid_x.kp": 0.5})``; None restores a key's default. Each is
+/// applied to the TOML document and checked: an unknown key or a bad value raises ValueError
+/// naming it. ``log``: write the run's MCAP log there.
+///
+/// Releases the GIL while it runs; Ctrl-C stops it within a frame (KeyboardInterrupt).
+#[pyfunction]
+#[pyo3(signature = (config = None, seed = 0, *, log = None, **overrides))]
+pub fn simulate(
+    py: Python<'_>,
+    config: Option<&Bound<'_, PyAny>>,
+    seed: i128,
+    log: Option<PathBuf>,
+    overrides: Option<&Bound<'_, PyDict>>,
+) -> PyResult<PySimResult> {
+    guard(|| {
+        let seed = seed_of(seed, "seed")?;
+        let source = config_source(config)?;
+        let loaded = build_config(&source, &overrides_of(overrides)?)?;
+        let mut series = Series::default();
+        let mut interrupted: Option<PyErr> = None;
+        let result = py.detach(|| {
+            run_episode(&loaded, seed, log.as_deref(), Some(&mut series), &mut || {
+                match Python::attach(|py| py.check_signals()) {
+                    Ok(()) => false,
+                    Err(e) => {
+                        interrupted = Some(e);
+                        true
+                    }
+                }
+            })
+        });
+        if let Some(e) = interrupted {
+            return Err(e);
+        }
+        let summary = result.map_err(anyhow_error)?;
+        let log_path = summary.log.clone();
+        let summary_py = to_py(py, &summary)?.cast_into::<PyDict>()?;
+        Ok(PySimResult {
+            summary: summary_py.unbind(),
+            series: series.into_py(py)?.unbind(),
+            log_path,
+        })
+    })
+}
+
+/// The row of an episode that failed to run (as `touchdown campaign` records it).
+fn error_summary(seed: u64, e: String) -> Summary {
+    Summary {
+        seed,
+        landed: false,
+        reason: format!("error: {e}"),
+        time_s: f64::NAN,
+        error_x_m: f64::NAN,
+        error_y_m: f64::NAN,
+        error_m: f64::NAN,
+        heading_error_deg: f64::NAN,
+        centroid_rmse_px: f64::NAN,
+        detection_rmse_px: f64::NAN,
+        detection_rate: 0.0,
+        frames: 0,
+        frames_hash: String::new(),
+        phases: vec![],
+        wall_s: 0.0,
+        frame_ms: Default::default(),
+        fcu_events: vec![],
+        log: None,
+    }
+}
+
+/// The campaign table's columns.
+const FLOAT_COLUMNS: [&str; 8] = [
+    "time_s",
+    "error_x_m",
+    "error_y_m",
+    "error_m",
+    "heading_error_deg",
+    "centroid_rmse_px",
+    "detection_rmse_px",
+    "detection_rate",
+];
+
+fn table<'py>(py: Python<'py>, summaries: &[Summary]) -> PyResult<Bound<'py, PyDict>> {
+    let d = PyDict::new(py);
+    let ints = |f: fn(&Summary) -> u64| summaries.iter().map(|s| f(s) as i64).collect::<Vec<_>>();
+    let floats = |f: fn(&Summary) -> f64| summaries.iter().map(f).collect::<Vec<_>>();
+    d.set_item("seed", PyArray1::from_vec(py, ints(|s| s.seed)))?;
+    d.set_item(
+        "landed",
+        PyArray1::from_vec(py, summaries.iter().map(|s| s.landed).collect::<Vec<_>>()),
+    )?;
+    d.set_item(
+        "reason",
+        PyList::new(py, summaries.iter().map(|s| s.reason.as_str()))?,
+    )?;
+    let getters: [fn(&Summary) -> f64; 8] = [
+        |s| s.time_s,
+        |s| s.error_x_m,
+        |s| s.error_y_m,
+        |s| s.error_m,
+        |s| s.heading_error_deg,
+        |s| s.centroid_rmse_px,
+        |s| s.detection_rmse_px,
+        |s| s.detection_rate,
+    ];
+    for (name, f) in FLOAT_COLUMNS.iter().zip(getters) {
+        d.set_item(*name, PyArray1::from_vec(py, floats(f)))?;
+    }
+    d.set_item("frames", PyArray1::from_vec(py, ints(|s| s.frames)))?;
+    Ok(d)
+}
+
+/// Runs ``episodes`` simulated landings with seeds ``seed``, ``seed + 1``, … on ``workers``
+/// threads (default: all cores) and returns the campaign table: column name → numpy array
+/// (``reason``: list of str), one row per episode in seed order, ready for
+/// ``pandas.DataFrame(table)``. Columns: seed, landed, reason, time_s, error_x_m, error_y_m,
+/// error_m, heading_error_deg, centroid_rmse_px, detection_rmse_px, detection_rate, frames.
+///
+/// Each episode equals ``simulate(config, seed, **overrides).summary``. An episode that fails
+/// to run is a row with reason ``error: …`` and NaN numbers, as ``touchdown campaign`` records
+/// it. Releases the GIL; Ctrl-C stops every worker (KeyboardInterrupt).
+#[pyfunction]
+#[pyo3(signature = (episodes, seed = 1, overrides = None, workers = None, config = None))]
+pub fn campaign<'py>(
+    py: Python<'py>,
+    episodes: i64,
+    seed: i128,
+    overrides: Option<&Bound<'py, PyDict>>,
+    workers: Option<i64>,
+    config: Option<&Bound<'py, PyAny>>,
+) -> PyResult<Bound<'py, PyDict>> {
+    guard(|| {
+        let episodes = usize::try_from(episodes)
+            .map_err(|_| PyValueError::new_err(format!("episodes must be ≥ 0, got {episodes}")))?;
+        let seed = seed_of(seed, "seed")?;
+        let workers = match workers {
+            None => std::thread::available_parallelism()
+                .map(|n| n.get())
+                .unwrap_or(1),
+            Some(w) if w >= 1 => w as usize,
+            Some(w) => {
+                return Err(PyValueError::new_err(format!("workers must be ≥ 1, got {w}")));
+            }
+        };
+        let source = config_source(config)?;
+        let loaded = build_config(&source, &overrides_of(overrides)?)?;
+        let summaries = run_campaign(py, &loaded, episodes, seed, workers)?;
+        table(py, &summaries)
+    })
+}
+
+fn run_campaign(
+    py: Python<'_>,
+    loaded: &LoadedConfig,
+    episodes: usize,
+    seed: u64,
+    workers: usize,
+) -> PyResult<Vec<Summary>> {
+    let next = AtomicUsize::new(0);
+    let stop = AtomicBool::new(false);
+    let workers = workers.clamp(1, episodes.max(1));
+    let running = AtomicUsize::new(workers);
+    let results: Mutex<Vec<Option<Summary>>> = Mutex::new(vec![None; episodes]);
+    let mut interrupted: Option<PyErr> = None;
+    // Each worker runs its own pipeline; OpenCV's own threads would only fight them (as
+    // `touchdown campaign` does). Restored afterwards.
+    let threads_before = opencv::core::get_num_threads().unwrap_or(-1);
+    if workers > 1 {
+        let _ = opencv::core::set_num_threads(1);
+    }
+    py.detach(|| {
+        std::thread::scope(|scope| {
+            for _ in 0..workers {
+                scope.spawn(|| {
+                    loop {
+                        if stop.load(Ordering::Relaxed) {
+                            break;
+                        }
+                        let i = next.fetch_add(1, Ordering::Relaxed);
+                        if i >= episodes {
+                            break;
+                        }
+                        let episode_seed = seed.wrapping_add(i as u64);
+                        let r = run_episode(loaded, episode_seed, None, None, &mut || {
+                            stop.load(Ordering::Relaxed)
+                        });
+                        if stop.load(Ordering::Relaxed) {
+                            break;
+                        }
+                        let s = r.unwrap_or_else(|e| error_summary(episode_seed, format!("{e:#}")));
+                        if let Ok(mut all) = results.lock() {
+                            all[i] = Some(s);
+                        }
+                    }
+                    running.fetch_sub(1, Ordering::Relaxed);
+                });
+            }
+            // This thread watches for Ctrl-C while the workers fly.
+            while running.load(Ordering::Relaxed) > 0 {
+                std::thread::sleep(Duration::from_millis(20));
+                if interrupted.is_none()
+                    && let Err(e) = Python::attach(|py| py.check_signals())
+                {
+                    interrupted = Some(e);
+                    stop.store(true, Ordering::Relaxed);
+                }
+            }
+        });
+    });
+    if threads_before >= 0 && workers > 1 {
+        let _ = opencv::core::set_num_threads(threads_before);
+    }
+    if let Some(e) = interrupted {
+        return Err(e);
+    }
+    let results = results
+        .into_inner()
+        .map_err(|_| PyValueError::new_err("a campaign worker failed"))?;
+    results
+        .into_iter()
+        .enumerate()
+        .map(|(i, s)| s.ok_or_else(|| PyValueError::new_err(format!("episode {i} did not run"))))
+        .collect()
+}
+
+fn mean_std(v: &[f64]) -> (f64, f64) {
+    if v.is_empty() {
+        return (f64::NAN, f64::NAN);
+    }
+    let n = v.len() as f64;
+    let m = v.iter().sum::<f64>() / n;
+    let var = v.iter().map(|x| (x - m).powi(2)).sum::<f64>() / n;
+    (m, var.sqrt())
+}
+
+fn percentile(v: &[f64], p: f64) -> f64 {
+    if v.is_empty() {
+        return f64::NAN;
+    }
+    let mut s = v.to_vec();
+    s.sort_by(f64::total_cmp);
+    let idx = ((p / 100.0) * (s.len() - 1) as f64).round() as usize;
+    s[idx.min(s.len() - 1)]
+}
+
+fn column<'py, T: numpy::Element>(
+    table: &Bound<'py, PyAny>,
+    name: &str,
+    dtype: &str,
+) -> PyResult<Vec<T>> {
+    let py = table.py();
+    let value = table.get_item(name).map_err(|_| {
+        PyValueError::new_err(format!("campaign table has no column {name:?}"))
+    })?;
+    let np = py.import("numpy")?;
+    let kwargs = PyDict::new(py);
+    kwargs.set_item("dtype", dtype)?;
+    let array = np.call_method("ascontiguousarray", (value,), Some(&kwargs))?;
+    let array: PyReadonlyArray1<'py, T> = array.extract().map_err(|e| {
+        PyValueError::new_err(format!("campaign table column {name:?}: {e}"))
+    })?;
+    Ok(array.as_array().to_vec())
+}
+
+/// Table III of the paper for a campaign table (from :func:`campaign`, a dict of columns or a
+/// pandas DataFrame), computed exactly as ``touchdown campaign`` does: means and population
+/// standard deviations over the episodes that landed, of the touchdown error (north, east,
+/// total), the absolute heading error and the landing time, and the 95th percentile of the
+/// total error (nearest rank). Keys: episodes, landed, success_rate, error_x_m_mean,
+/// error_x_m_std, error_y_m_mean, error_y_m_std, error_m_mean, error_m_std, error_m_p95,
+/// heading_error_deg_mean, heading_error_deg_std, time_s_mean, time_s_std.
+#[pyfunction]
+pub fn campaign_stats<'py>(table: &Bound<'py, PyAny>) -> PyResult<Bound<'py, PyDict>> {
+    guard(|| {
+        let py = table.py();
+        let landed: Vec<bool> = column(table, "landed", "bool")?;
+        let n = landed.len();
+        let get = |name: &str| -> PyResult<Vec<f64>> {
+            let v: Vec<f64> = column(table, name, "float64")?;
+            if v.len() != n {
+                return Err(PyValueError::new_err(format!(
+                    "campaign table column {name:?} has {} rows, landed has {n}",
+                    v.len()
+                )));
+            }
+            Ok(v.into_iter()
+                .zip(&landed)
+                .filter(|(_, l)| **l)
+                .map(|(x, _)| x)
+                .collect())
+        };
+        let ex = get("error_x_m")?;
+        let ey = get("error_y_m")?;
+        let e = get("error_m")?;
+        let h: Vec<f64> = get("heading_error_deg")?.iter().map(|x| x.abs()).collect();
+        let t = get("time_s")?;
+        let ok = landed.iter().filter(|l| **l).count();
+        let d = PyDict::new(py);
+        d.set_item("episodes", n)?;
+        d.set_item("landed", ok)?;
+        d.set_item("success_rate", ok as f64 / n.max(1) as f64)?;
+        for (name, v) in [
+            ("error_x_m", &ex),
+            ("error_y_m", &ey),
+            ("error_m", &e),
+        ] {
+            let (m, s) = mean_std(v);
+            d.set_item(format!("{name}_mean"), m)?;
+            d.set_item(format!("{name}_std"), s)?;
+        }
+        d.set_item("error_m_p95", percentile(&e, 95.0))?;
+        let (hm, hs) = mean_std(&h);
+        d.set_item("heading_error_deg_mean", hm)?;
+        d.set_item("heading_error_deg_std", hs)?;
+        let (tm, ts) = mean_std(&t);
+        d.set_item("time_s_mean", tm)?;
+        d.set_item("time_s_std", ts)?;
+        Ok(d)
+    })
+}
