@@ -692,39 +692,45 @@ fn bench_frame_transport(frames: usize, bar: &ProgressBar) -> Result<BenchResult
     // Round trips per round; several rounds so that a burst of noise hits both transports.
     let per_round = 100u32;
     let rounds = (frames / 10).clamp(3, 10);
-    let mut results: Vec<(PixelFormat, Vec<f64>, Vec<f64>)> = Vec::new();
+    // Per format: (one-way, round trip) medians of each round, iceoryx2 then the socket.
+    type Rounds = (Vec<f64>, Vec<f64>);
+    let mut results: Vec<(Rounds, Rounds)> = Vec::new();
     for format in [PixelFormat::Gray8, PixelFormat::Rgb8] {
-        let (mut iox, mut unix) = (Vec::new(), Vec::new());
+        let (mut iox, mut unix): (Rounds, Rounds) = Default::default();
         for _ in 0..rounds {
-            iox.push(
-                measure_format(Transport::Iceoryx2, child(), 640, 480, format, per_round)?
-                    .median_us,
-            );
-            unix.push(
-                measure_format(Transport::UnixSocket, child(), 640, 480, format, per_round)?
-                    .median_us,
-            );
+            let a = measure_format(Transport::Iceoryx2, child(), 640, 480, format, per_round)?;
+            let b = measure_format(Transport::UnixSocket, child(), 640, 480, format, per_round)?;
+            iox.0.push(a.one_way_median_us);
+            iox.1.push(a.median_us);
+            unix.0.push(b.one_way_median_us);
+            unix.1.push(b.median_us);
         }
-        results.push((format, iox, unix));
+        results.push((iox, unix));
     }
     bar.inc(frames as u64);
-    let med = |v: &[f64]| median(v.to_vec()) * 1e3;
-    let (_, gray_iox, gray_unix) = &results[0];
-    let (_, rgb_iox, rgb_unix) = &results[1];
-    let (m, b) = (med(gray_iox), med(gray_unix));
+    let us = |v: &[f64]| median(v.to_vec());
+    let (gray_iox, gray_unix) = &results[0];
+    let (rgb_iox, rgb_unix) = &results[1];
+    let (m, b) = (us(&gray_iox.0) * 1e3, us(&gray_unix.0) * 1e3);
     Ok(BenchResult {
         name: "frame_transport",
         median_ns: m,
-        baseline: "the same 640×480 Gray8 frame over a Unix socket (round trip with a 16-byte ack)",
+        baseline: "the same 640×480 Gray8 frame over a Unix socket, one way (publish → frame in the subscriber's hands, CLOCK_MONOTONIC at both ends)",
         baseline_median_ns: b,
         ratio: m / b,
         samples: rounds * per_round as usize,
         note: Some(format!(
-            "iceoryx2 {:.1}× faster for Gray8; RGB8 (921,600 B): {:.1} µs vs {:.1} µs, {:.1}× faster",
+            "one way: iceoryx2 {:.1}× faster for Gray8; RGB8 (921,600 B) {:.1} vs {:.1} µs, {:.1}×. Round trip with a 16-byte ack: Gray8 {:.1} vs {:.1} µs ({:.1}×), RGB8 {:.1} vs {:.1} µs ({:.1}×)",
             b / m,
-            med(rgb_iox) * 1e-3,
-            med(rgb_unix) * 1e-3,
-            med(rgb_unix) / med(rgb_iox)
+            us(&rgb_iox.0),
+            us(&rgb_unix.0),
+            us(&rgb_unix.0) / us(&rgb_iox.0),
+            us(&gray_iox.1),
+            us(&gray_unix.1),
+            us(&gray_unix.1) / us(&gray_iox.1),
+            us(&rgb_iox.1),
+            us(&rgb_unix.1),
+            us(&rgb_unix.1) / us(&rgb_iox.1),
         )),
     })
 }

@@ -117,6 +117,10 @@ pub struct HopStats {
     pub mean_us: f64,
     pub min_us: f64,
     pub max_us: f64,
+    /// One way, camera process → the frame in the subscriber's hands (both ends read
+    /// CLOCK_MONOTONIC, one clock per machine): median and 95th percentile, µs.
+    pub one_way_median_us: f64,
+    pub one_way_p95_us: f64,
 }
 
 impl HopStats {
@@ -125,8 +129,10 @@ impl HopStats {
         header: &FrameHeader,
         format: PixelFormat,
         frame_bytes: usize,
-        mut samples_us: Vec<f64>,
+        samples: Vec<(f64, f64)>,
     ) -> Result<HopStats, BusError> {
+        let (mut samples_us, mut one_way_us): (Vec<f64>, Vec<f64>) = samples.into_iter().unzip();
+        one_way_us.sort_by(f64::total_cmp);
         if samples_us.is_empty() {
             return Err(BusError::Hop("no frames measured (frames = 0)".to_owned()));
         }
@@ -146,6 +152,8 @@ impl HopStats {
             mean_us: samples_us.iter().sum::<f64>() / n as f64,
             min_us: samples_us[0],
             max_us: samples_us[n - 1],
+            one_way_median_us: one_way_us[((0.5 * n as f64).ceil() as usize).clamp(1, n) - 1],
+            one_way_p95_us: one_way_us[((0.95 * n as f64).ceil() as usize).clamp(1, n) - 1],
         })
     }
 }
@@ -320,10 +328,13 @@ fn spawn(mut command: Command) -> Result<ChildGuard, BusError> {
 
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq, ZeroCopySend)]
 #[repr(C)]
-#[type_name("touchdown::bus::hop::HopAck/v1")]
+#[type_name("touchdown::bus::hop::HopAck/v2")]
 struct HopAck {
     sequence: u64,
     checksum: u64,
+    /// The one-way hop the child measured: publish (sender's CLOCK_MONOTONIC) → the frame in
+    /// hand, ns.
+    one_way_ns: u64,
 }
 
 type AckFactory =
@@ -442,12 +453,14 @@ fn echo_iceoryx2(name: &str) -> Result<(), BusError> {
                 frames.service_name()
             )));
         };
+        let one_way_ns = crate::monotonic_ns().saturating_sub(frame.header().published_mono_ns);
         if frame.sequence() == STOP_SEQUENCE {
             return Ok(());
         }
         let ack = HopAck {
             sequence: frame.sequence(),
             checksum: sample_checksum(frame.pixels()),
+            one_way_ns,
         };
         drop(frame);
         acks.send(ack)?;
@@ -459,7 +472,7 @@ fn measure_iceoryx2(
     child: Command,
     header: FrameHeader,
     frames: u32,
-) -> Result<Vec<f64>, BusError> {
+) -> Result<Vec<(f64, f64)>, BusError> {
     let bus = Bus::open_namespaced("touchdown-hop-parent", name)?;
     let format = header.pixel_format().map_err(|source| BusError::Frame {
         service: name.to_owned(),
@@ -476,7 +489,7 @@ fn measure_iceoryx2(
 
     let mut sequence = 0u64;
     // One round trip; `None` when no ack came within `timeout`. Filling is not timed.
-    let round_trip = |sequence: u64, timeout: Duration| -> Result<Option<f64>, BusError> {
+    let round_trip = |sequence: u64, timeout: Duration| -> Result<Option<(f64, f64)>, BusError> {
         let mut frame = publisher.loan(FrameHeader {
             sequence,
             t_ns: sequence,
@@ -496,7 +509,7 @@ fn measure_iceoryx2(
                 ack.checksum
             )));
         }
-        Ok(Some(elapsed_us))
+        Ok(Some((elapsed_us, ack.one_way_ns as f64 * 1e-3)))
     };
 
     // Frames sent before the child subscribed are lost (no history): resend until one is acked.
@@ -612,12 +625,15 @@ fn echo_unix(name: &str) -> Result<(), BusError> {
             "reading frame {} from {what}",
             header.sequence
         )))?;
+        // The sender put its CLOCK_MONOTONIC in t_ns just before writing.
+        let one_way_ns = crate::monotonic_ns().saturating_sub(header.t_ns);
         if header.sequence == STOP_SEQUENCE {
             return Ok(());
         }
-        let mut ack = [0u8; 16];
+        let mut ack = [0u8; UNIX_ACK_BYTES];
         ack[0..8].copy_from_slice(&header.sequence.to_le_bytes());
         ack[8..16].copy_from_slice(&sample_checksum(&buf).to_le_bytes());
+        ack[16..24].copy_from_slice(&one_way_ns.to_le_bytes());
         stream
             .write_all(&ack)
             .map_err(io_error(format!("writing the ack to {what}")))?;
@@ -633,13 +649,16 @@ impl Drop for SocketFile {
     }
 }
 
+/// The socket's ack: sequence, checksum, one-way ns.
+const UNIX_ACK_BYTES: usize = 24;
+
 fn measure_unix(
     name: &str,
     child: Command,
     header: FrameHeader,
     frame_bytes: usize,
     frames: u32,
-) -> Result<Vec<f64>, BusError> {
+) -> Result<Vec<(f64, f64)>, BusError> {
     let path = socket_path(name);
     let what = format!("hop socket {}", path.display());
     let _ = std::fs::remove_file(&path);
@@ -676,20 +695,21 @@ fn measure_unix(
     let mut samples = Vec::with_capacity(frames as usize);
     for i in 0..WARMUP_ROUND_TRIPS + frames {
         let sequence = u64::from(i);
+        fill_pattern(&mut message[PREFIX_BYTES..], sequence);
+        let expected = sample_checksum(&message[PREFIX_BYTES..]);
         let frame_header = FrameHeader {
             sequence,
-            t_ns: sequence,
+            // The send time, for the child's one-way figure (iceoryx2 stamps it at send too).
+            t_ns: crate::monotonic_ns(),
             ..header
         };
         message[..PREFIX_BYTES].copy_from_slice(&encode_prefix(&frame_header, frame_bytes));
-        fill_pattern(&mut message[PREFIX_BYTES..], sequence);
-        let expected = sample_checksum(&message[PREFIX_BYTES..]);
 
         let start = Instant::now();
         stream
             .write_all(&message)
             .map_err(io_error(format!("writing frame {sequence} to {what}")))?;
-        let mut ack = [0u8; 16];
+        let mut ack = [0u8; UNIX_ACK_BYTES];
         if let Err(e) = stream.read_exact(&mut ack) {
             child.check_alive()?;
             return Err(io_error(format!(
@@ -703,13 +723,15 @@ fn measure_unix(
         let acked = u64::from_le_bytes(word);
         word.copy_from_slice(&ack[8..16]);
         let checksum = u64::from_le_bytes(word);
+        word.copy_from_slice(&ack[16..24]);
+        let one_way_us = u64::from_le_bytes(word) as f64 * 1e-3;
         if acked != sequence || checksum != expected {
             return Err(BusError::Hop(format!(
                 "frame {sequence}: ack for {acked} with checksum {checksum:#x}, expected {expected:#x}"
             )));
         }
         if i >= WARMUP_ROUND_TRIPS {
-            samples.push(elapsed_us);
+            samples.push((elapsed_us, one_way_us));
         }
     }
     let stop = FrameHeader {
@@ -760,13 +782,17 @@ mod tests {
     #[test]
     fn percentiles_are_nearest_rank() {
         let h = FrameHeader::packed(2, 2, PixelFormat::Gray8, 0, 0);
-        let samples: Vec<f64> = (1..=100).rev().map(f64::from).collect();
+        let samples: Vec<(f64, f64)> = (1..=100)
+            .rev()
+            .map(|i| (f64::from(i), f64::from(i) / 10.0))
+            .collect();
         let s = HopStats::from_samples(Transport::UnixSocket, &h, PixelFormat::Gray8, 4, samples)
             .unwrap();
         assert_eq!(s.median_us, 50.0);
         assert_eq!(s.p95_us, 95.0);
         assert_eq!(s.mean_us, 50.5);
         assert_eq!((s.min_us, s.max_us, s.frames), (1.0, 100.0, 100));
+        assert_eq!((s.one_way_median_us, s.one_way_p95_us), (5.0, 9.5));
         assert!(
             HopStats::from_samples(Transport::Iceoryx2, &h, PixelFormat::Gray8, 4, vec![]).is_err()
         );
