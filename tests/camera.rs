@@ -78,8 +78,7 @@ fn a_video_file_is_published_frame_by_frame() {
     let out = child.wait_with_output().unwrap();
     assert!(out.status.success());
     let summary: serde_json::Value =
-        serde_json::from_str(String::from_utf8_lossy(&out.stdout).lines().last().unwrap())
-            .unwrap();
+        serde_json::from_str(String::from_utf8_lossy(&out.stdout).lines().last().unwrap()).unwrap();
     assert_eq!(summary["frames"], 8, "{summary}");
     assert_eq!(summary["native_size_px"], serde_json::json!([320, 240]));
     assert!(got.len() >= 6, "received {} of 8 frames", got.len());
@@ -93,7 +92,13 @@ fn a_video_file_is_published_frame_by_frame() {
 #[test]
 fn a_missing_camera_is_a_clear_error() {
     let out = Command::new(env!("CARGO_BIN_EXE_touchdown"))
-        .args(["camera", "--device", "/nonexistent/video.avi", "--frames", "1"])
+        .args([
+            "camera",
+            "--device",
+            "/nonexistent/video.avi",
+            "--frames",
+            "1",
+        ])
         .output()
         .unwrap();
     assert!(!out.status.success());

@@ -683,6 +683,7 @@ mod tests {
             format: PixelFormat::Gray8 as u32,
             t_ns: 0,
             sequence: 0,
+            published_mono_ns: 0,
         };
         assert!(matches!(
             h.validate(usize::MAX),

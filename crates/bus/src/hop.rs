@@ -760,6 +760,7 @@ mod tests {
             format: PixelFormat::Rgb8 as u32,
             t_ns: 0x0102_0304_0506_0708,
             sequence: u64::MAX - 3,
+            published_mono_ns: 0,
         };
         assert_eq!(decode_prefix(&encode_prefix(&h, 921_600)), (h, 921_600));
     }

@@ -66,13 +66,11 @@ fn pad_is_white(u: f64, v: f64) -> bool {
             2 => (1.0 - u, 1.0 - v),
             _ => (1.0 - v, u),
         };
-        if band(d) {
-            if let Some(k) = along(t) {
-                if code >> k & 1 == 1 {
+        if band(d)
+            && let Some(k) = along(t)
+                && code >> k & 1 == 1 {
                     return false;
                 }
-            }
-        }
     }
     // Centre: a small triangle pointing up.
     if (0.455..0.545).contains(&v) {

@@ -178,7 +178,12 @@ impl Builder {
             let column = if strs > 0 {
                 Column::Str(cells.into_iter().map(cell_text).collect())
             } else if !gaps && bools == rows && rows > 0 {
-                Column::Bool(cells.iter().map(|c| matches!(c, Cell::Bool(true))).collect())
+                Column::Bool(
+                    cells
+                        .iter()
+                        .map(|c| matches!(c, Cell::Bool(true)))
+                        .collect(),
+                )
             } else if !gaps && ints == rows && rows > 0 && !big {
                 Column::Int(
                     cells
@@ -377,7 +382,10 @@ mod tests {
         ]);
         assert_eq!(
             c.get("kind"),
-            Some(&Column::Str(vec![Some("velocity".into()), Some("land".into())]))
+            Some(&Column::Str(vec![
+                Some("velocity".into()),
+                Some("land".into())
+            ]))
         );
         let Some(Column::Float(vx)) = c.get("vx_mps") else {
             panic!("{:?}", c.get("vx_mps"))

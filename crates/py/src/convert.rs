@@ -69,10 +69,12 @@ pub fn py_to_json(obj: &Bound<'_, PyAny>, what: &str) -> PyResult<serde_json::Va
         if let Ok(u) = obj.extract::<u64>() {
             return Ok(Value::from(u));
         }
-        return Err(PyValueError::new_err(format!("{what}: integer out of range")));
+        return Err(PyValueError::new_err(format!(
+            "{what}: integer out of range"
+        )));
     }
     if let Ok(s) = obj.cast::<PyString>() {
-        return Ok(Value::String(s.to_str()?.to_string()));
+        return Ok(Value::String(s.to_cow()?.into_owned()));
     }
     if let Ok(d) = obj.cast::<PyDict>() {
         let mut map = serde_json::Map::new();
@@ -99,7 +101,9 @@ pub fn py_to_json(obj: &Bound<'_, PyAny>, what: &str) -> PyResult<serde_json::Va
                 return Ok(Value::from(i));
             }
         }
-        let f: f64 = obj.extract().or_else(|_| obj.call_method0("__float__")?.extract())?;
+        let f: f64 = obj
+            .extract()
+            .or_else(|_| obj.call_method0("__float__")?.extract())?;
         return Ok(serde_json::Number::from_f64(f)
             .map(Value::Number)
             .unwrap_or(Value::Null));

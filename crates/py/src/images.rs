@@ -79,9 +79,7 @@ fn parse_raw(b: &[u8]) -> Result<Raw<'_>, String> {
                 }
             }
             5 => {
-                let value = b
-                    .get(at..at + 4)
-                    .ok_or("protobuf: fixed32 cut off")?;
+                let value = b.get(at..at + 4).ok_or("protobuf: fixed32 cut off")?;
                 let v = u32::from_le_bytes([value[0], value[1], value[2], value[3]]);
                 at += 4;
                 match field {
@@ -111,7 +109,12 @@ fn raw_layout(encoding: &str) -> Option<(usize, bool)> {
 }
 
 /// The shape of a frame (decoding it fully only when it is not a RawImage).
-pub fn shape(schema_name: &str, topic: &str, log_time_ns: u64, bytes: &[u8]) -> Result<Shape, String> {
+pub fn shape(
+    schema_name: &str,
+    topic: &str,
+    log_time_ns: u64,
+    bytes: &[u8],
+) -> Result<Shape, String> {
     if schema_name == "foxglove.RawImage" {
         let raw = parse_raw(bytes)?;
         let (channels, _) = raw_layout(raw.encoding)

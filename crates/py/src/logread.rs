@@ -34,7 +34,10 @@ const MESSAGE_HEADER: usize = 2 + 4 + 8 + 8;
 #[derive(Debug)]
 pub enum ReadError {
     /// The file cannot be opened or read.
-    Io { path: PathBuf, source: std::io::Error },
+    Io {
+        path: PathBuf,
+        source: std::io::Error,
+    },
     /// The file is not MCAP.
     NotMcap { path: PathBuf, reason: String },
 }
@@ -153,7 +156,11 @@ impl FastLog {
 /// A top-level record, in file order.
 enum Item {
     /// A record to interpret (schema, channel, message, metadata, footer...).
-    Record { opcode: u8, body: Vec<u8>, offset: u64 },
+    Record {
+        opcode: u8,
+        body: Vec<u8>,
+        offset: u64,
+    },
     /// The chunk with this index.
     Chunk(usize),
 }
@@ -173,16 +180,7 @@ pub fn read(
     let file_len = file.metadata().map_err(io_error)?.len();
     let (items, chunks, walk_error) = walk(path, &file, file_len)?;
 
-    let mut log = FastLog {
-        path: path.to_path_buf(),
-        file,
-        channels: Vec::new(),
-        metadata: BTreeMap::new(),
-        recovery: Recovery::default(),
-        kept: Vec::new(),
-        refs: Vec::new(),
-        chunks,
-    };
+    let mut acc = Acc::default();
     let mut state = State {
         schemas: HashMap::new(),
         channel_index: HashMap::new(),
@@ -194,19 +192,23 @@ pub fn read(
     let stop = AtomicBool::new(false);
     let pool: Mutex<Vec<Vec<u8>>> = Mutex::new(Vec::new());
     let (tx, rx) = mpsc::channel::<(usize, Result<Vec<u8>, String>)>();
-    let chunk_count = log.chunks.len();
+    let chunk_count = chunks.len();
     let mut error: Option<String> = None;
     std::thread::scope(|scope| {
         for _ in 0..workers.clamp(1, chunk_count.max(1)) {
             let tx = tx.clone();
             let (file, chunks, next_chunk, stop, pool) =
-                (&log.file, &log.chunks, &next_chunk, &stop, &pool);
+                (&file, &chunks, &next_chunk, &stop, &pool);
             scope.spawn(move || {
                 let mut decoder = Decoder::default();
                 loop {
                     // Take a buffer before claiming a chunk, so the chunk the consumer waits
                     // for is never the one that waits for a buffer.
-                    let mut out = pool.lock().ok().and_then(|mut p| p.pop()).unwrap_or_default();
+                    let mut out = pool
+                        .lock()
+                        .ok()
+                        .and_then(|mut p| p.pop())
+                        .unwrap_or_default();
                     let i = next_chunk.fetch_add(1, Ordering::Relaxed);
                     if i >= chunks.len() || stop.load(Ordering::Relaxed) {
                         break;
@@ -228,7 +230,7 @@ pub fn read(
                     opcode,
                     body,
                     offset,
-                } => state.top_level(&mut log, *opcode, body, *offset),
+                } => state.top_level(&mut acc, *opcode, body, *offset),
                 Item::Chunk(i) => {
                     let result = loop {
                         if let Some(r) = waiting.remove(i) {
@@ -243,7 +245,7 @@ pub fn read(
                     };
                     match result {
                         Ok(buf) => {
-                            let outcome = state.chunk(&mut log, *i as u32, &buf);
+                            let outcome = state.chunk(&mut acc, *i as u32, &buf);
                             if let Ok(mut p) = pool.lock() {
                                 p.push(buf);
                             }
@@ -263,13 +265,32 @@ pub fn read(
     });
 
     let error = error.or(walk_error);
-    log.recovery.complete = state.saw_footer && error.is_none();
-    log.recovery.error = match error {
+    acc.recovery.complete = state.saw_footer && error.is_none();
+    acc.recovery.error = match error {
         Some(e) => Some(e),
-        None if !log.recovery.complete => Some("the file ends before its footer".into()),
+        None if !acc.recovery.complete => Some("the file ends before its footer".into()),
         None => None,
     };
-    Ok(log)
+    Ok(FastLog {
+        path: path.to_path_buf(),
+        file,
+        channels: acc.channels,
+        metadata: acc.metadata,
+        recovery: acc.recovery,
+        kept: acc.kept,
+        refs: acc.refs,
+        chunks,
+    })
+}
+
+/// What the consumer has read so far.
+#[derive(Default)]
+struct Acc {
+    channels: Vec<Channel>,
+    metadata: BTreeMap<String, BTreeMap<String, String>>,
+    recovery: Recovery,
+    kept: Vec<Option<Kept>>,
+    refs: Vec<Vec<MessageRef>>,
 }
 
 /// What the consumer knows so far.
@@ -283,7 +304,7 @@ struct State<'k, K> {
 impl<K: Fn(&Channel) -> bool> State<'_, K> {
     fn top_level(
         &mut self,
-        log: &mut FastLog,
+        log: &mut Acc,
         opcode: u8,
         body: &[u8],
         offset: u64,
@@ -304,7 +325,7 @@ impl<K: Fn(&Channel) -> bool> State<'_, K> {
     }
 
     /// A schema or channel record (anything else is ignored).
-    fn definition(&mut self, log: &mut FastLog, record: Record<'_>) {
+    fn definition(&mut self, log: &mut Acc, record: Record<'_>) {
         match record {
             Record::Schema { header, .. } => {
                 self.schemas
@@ -342,7 +363,7 @@ impl<K: Fn(&Channel) -> bool> State<'_, K> {
     /// A message record's body found at `offset` of `source`.
     fn message(
         &mut self,
-        log: &mut FastLog,
+        log: &mut Acc,
         body: &[u8],
         source: Source,
         offset: u64,
@@ -380,7 +401,7 @@ impl<K: Fn(&Channel) -> bool> State<'_, K> {
     }
 
     /// The records of decompressed chunk `index`.
-    fn chunk(&mut self, log: &mut FastLog, index: u32, records: &[u8]) -> Result<(), String> {
+    fn chunk(&mut self, log: &mut Acc, index: u32, records: &[u8]) -> Result<(), String> {
         let mut at = 0usize;
         while at < records.len() {
             let Some(prefix) = records.get(at..at + RECORD_PREFIX) else {
@@ -522,9 +543,7 @@ fn walk(
             items.push(Item::Chunk(chunks.len() - 1));
             let skip = len - header_len;
             pos = body_at + len;
-            reader
-                .seek_relative(skip as i64)
-                .map_err(io_error)?;
+            reader.seek_relative(skip as i64).map_err(io_error)?;
             continue;
         }
         if len > RECORD_LENGTH_LIMIT {
@@ -625,8 +644,8 @@ impl Decoder {
                 }
                 "lz4" => {
                     out.reserve_exact(size);
-                    let mut d = lz4::Decoder::new(&self.compressed[..])
-                        .map_err(|e| format!("lz4: {e}"))?;
+                    let mut d =
+                        lz4::Decoder::new(&self.compressed[..]).map_err(|e| format!("lz4: {e}"))?;
                     d.read_to_end(out).map_err(|e| format!("lz4: {e}"))?;
                 }
                 other => return Err(format!("unsupported chunk compression {other:?}")),

@@ -5,8 +5,8 @@ use std::sync::Mutex;
 
 use detect::{Detector, DetectorConfig, DetectorKind, Frame, PadTemplate};
 use msgs::{PadObservation, PixelFormat};
-use numpy::{PyArrayDyn, PyArrayMethods, PyUntypedArray, PyUntypedArrayMethods, dtype};
 use numpy::prelude::*;
+use numpy::{PyArrayDyn, PyArrayMethods, PyUntypedArray, PyUntypedArrayMethods, dtype};
 use pyo3::exceptions::{PyFileNotFoundError, PyRuntimeError, PyTypeError, PyValueError};
 use pyo3::prelude::*;
 use pyo3::types::PyDict;
@@ -21,6 +21,7 @@ use crate::convert::{guard, py_to_json, to_py, type_name, value_error};
 /// built-in pad (``touchdown pad`` prints it). ``kind``: ``sift`` (default), ``orb``,
 /// ``brisk`` or ``akaze``. ``side_m``: the printed pad's side, metres.
 #[pyclass(module = "touchdown._native", name = "Detector", frozen)]
+#[derive(Debug)]
 pub struct PyDetector {
     detector: Mutex<Detector>,
     last_miss: Mutex<Option<(String, String)>>,
@@ -91,11 +92,8 @@ impl PyDetector {
                     }
                     PadTemplate::from_file(&path, side_m).map_err(value_error)?
                 }
-                None => PadTemplate::generated(
-                    touchdown::config::GENERATED_TEMPLATE_PX,
-                    side_m,
-                )
-                .map_err(value_error)?,
+                None => PadTemplate::generated(touchdown::config::GENERATED_TEMPLATE_PX, side_m)
+                    .map_err(value_error)?,
             };
             let config = DetectorConfig {
                 kind,
@@ -204,6 +202,7 @@ impl PyDetector {
 /// ``preset``: ``paper`` (the original P0, Q, R) or ``responsive`` (noise matched to this
 /// detector).
 #[pyclass(module = "touchdown._native", name = "PadTracker", frozen)]
+#[derive(Debug)]
 pub struct PyPadTracker {
     tracker: Mutex<PadTracker>,
 }
@@ -220,10 +219,13 @@ fn observation_of(obj: &Bound<'_, PyAny>, t_ns: u64) -> PyResult<PadObservation>
     };
     map.entry("t_ns").or_insert(serde_json::Value::from(t_ns));
     map.entry("inliers").or_insert(serde_json::Value::from(0));
-    map.entry("corners_px")
-        .or_insert(serde_json::json!([[0.0, 0.0], [0.0, 0.0], [0.0, 0.0], [0.0, 0.0]]));
-    serde_json::from_value(value)
-        .map_err(|e| PyValueError::new_err(format!("observation: {e}")))
+    map.entry("corners_px").or_insert(serde_json::json!([
+        [0.0, 0.0],
+        [0.0, 0.0],
+        [0.0, 0.0],
+        [0.0, 0.0]
+    ]));
+    serde_json::from_value(value).map_err(|e| PyValueError::new_err(format!("observation: {e}")))
 }
 
 #[pymethods]
@@ -232,14 +234,14 @@ impl PyPadTracker {
     #[pyo3(signature = (preset = "paper"))]
     fn new(preset: &str) -> PyResult<Self> {
         guard(|| {
-            let preset: track::Preset =
-                serde_json::from_value(serde_json::Value::String(preset.to_string())).map_err(
-                    |_| {
-                        PyValueError::new_err(format!(
-                            "unknown tracker preset {preset:?}; expected paper or responsive"
-                        ))
-                    },
-                )?;
+            let preset: track::Preset = serde_json::from_value(serde_json::Value::String(
+                preset.to_string(),
+            ))
+            .map_err(|_| {
+                PyValueError::new_err(format!(
+                    "unknown tracker preset {preset:?}; expected paper or responsive"
+                ))
+            })?;
             let tracker = PadTracker::new(TrackerConfig {
                 preset,
                 ..TrackerConfig::default()

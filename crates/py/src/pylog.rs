@@ -4,7 +4,9 @@ use std::path::PathBuf;
 use std::sync::{Arc, Mutex};
 
 use numpy::{PyArray1, PyArrayDyn, PyArrayMethods};
-use pyo3::exceptions::{PyFileNotFoundError, PyImportError, PyIndexError, PyKeyError, PyValueError};
+use pyo3::exceptions::{
+    PyFileNotFoundError, PyImportError, PyIndexError, PyKeyError, PyValueError,
+};
 use pyo3::prelude::*;
 use pyo3::types::{IntoPyDict, PyDict, PyList};
 
@@ -85,16 +87,14 @@ pub fn read_log(py: Python<'_>, path: PathBuf) -> PyResult<PyLog> {
                 path.display()
             )));
         }
-        let loaded = py
-            .detach(|| load(path.clone()))
-            .map_err(|e| match e {
-                logread::ReadError::Io { ref source, .. }
-                    if source.kind() == std::io::ErrorKind::NotFound =>
-                {
-                    PyFileNotFoundError::new_err(e.to_string())
-                }
-                other => PyValueError::new_err(other.to_string()),
-            })?;
+        let loaded = py.detach(|| load(path.clone())).map_err(|e| match e {
+            logread::ReadError::Io { ref source, .. }
+                if source.kind() == std::io::ErrorKind::NotFound =>
+            {
+                PyFileNotFoundError::new_err(e.to_string())
+            }
+            other => PyValueError::new_err(other.to_string()),
+        })?;
         PyLog::new(py, loaded)
     })
 }
@@ -107,6 +107,7 @@ pub fn read_log(py: Python<'_>, path: PathBuf) -> PyResult<PyLog> {
 /// present in every message are bool, other numbers float64 with NaN where a message lacks the
 /// field or it is null; string fields are lists of str (None where absent).
 #[pyclass(module = "touchdown._native", name = "Table", frozen)]
+#[derive(Debug)]
 pub struct PyTable {
     topic: String,
     schema_name: String,
@@ -191,7 +192,9 @@ impl PyTable {
     }
 
     fn __iter__<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyAny>> {
-        PyList::new(py, &self.names)?.try_iter().map(|i| i.into_any())
+        PyList::new(py, &self.names)?
+            .try_iter()
+            .map(|i| i.into_any())
     }
 
     fn __getitem__<'py>(&self, py: Python<'py>, name: &str) -> PyResult<Bound<'py, PyAny>> {
@@ -211,7 +214,11 @@ impl PyTable {
                     "{} has no field {name:?}; it has {}{}",
                     self.topic,
                     near.join(", "),
-                    if near.len() < self.names.len() { ", …" } else { "" }
+                    if near.len() < self.names.len() {
+                        ", …"
+                    } else {
+                        ""
+                    }
                 )))
             }
         }
@@ -248,6 +255,7 @@ impl PyTable {
 
 /// A log read by :func:`read_log`.
 #[pyclass(module = "touchdown._native", name = "Log", frozen)]
+#[derive(Debug)]
 pub struct PyLog {
     log: FastLog,
     tables: Py<PyDict>,
@@ -356,7 +364,8 @@ impl PyLog {
             Source::Chunk(c) => Some(self.chunk(c)?),
             Source::File => None,
         };
-        let bytes = logread::message_bytes(&self.log.file, r, chunk.as_ref().map(|c| c.as_slice()))?;
+        let bytes =
+            logread::message_bytes(&self.log.file, r, chunk.as_ref().map(|c| c.as_slice()))?;
         let c = &self.log.channels[channel];
         images::decode(&c.schema_name, &c.topic, r.log_time_ns, &bytes)
     }
@@ -538,7 +547,11 @@ impl PyLog {
 
     /// Log times of the frames on ``topic``, ns (int64).
     #[pyo3(signature = (topic = DEFAULT_IMAGE_TOPIC))]
-    fn image_times<'py>(&self, py: Python<'py>, topic: &str) -> PyResult<Bound<'py, PyArray1<i64>>> {
+    fn image_times<'py>(
+        &self,
+        py: Python<'py>,
+        topic: &str,
+    ) -> PyResult<Bound<'py, PyArray1<i64>>> {
         let (_, refs) = self.image_channel(topic)?;
         let times: Vec<i64> = refs.iter().map(|r| r.log_time_ns as i64).collect();
         Ok(PyArray1::from_vec(py, times))
@@ -547,7 +560,12 @@ impl PyLog {
     /// Frame ``i`` of ``topic`` (negative counts from the end), decoded: uint8 (H, W) for gray,
     /// (H, W, 3) RGB for colour.
     #[pyo3(signature = (i, topic = DEFAULT_IMAGE_TOPIC))]
-    fn image<'py>(&self, py: Python<'py>, i: i64, topic: &str) -> PyResult<Bound<'py, PyArrayDyn<u8>>> {
+    fn image<'py>(
+        &self,
+        py: Python<'py>,
+        i: i64,
+        topic: &str,
+    ) -> PyResult<Bound<'py, PyArrayDyn<u8>>> {
         guard(|| {
             let (channel, refs) = self.image_channel(topic)?;
             let n = refs.len() as i64;

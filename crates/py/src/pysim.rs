@@ -7,7 +7,7 @@ use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
 use std::time::{Duration, Instant};
 
 use msgs::{Command, TrackStatus};
-use numpy::{PyArray1, PyArrayMethods, PyReadonlyArray1};
+use numpy::{PyArray1, PyReadonlyArray1};
 use pyo3::exceptions::{PyFileNotFoundError, PyTypeError, PyValueError};
 use pyo3::prelude::*;
 use pyo3::types::{PyDict, PyList, PyString};
@@ -37,10 +37,10 @@ pub fn config_source(config: Option<&Bound<'_, PyAny>>) -> PyResult<ConfigSource
         });
     };
     if let Ok(s) = config.cast::<PyString>() {
-        let s = s.to_str()?;
+        let s = s.to_cow()?;
         if s.contains('\n') {
             return Ok(ConfigSource {
-                text: s.to_string(),
+                text: s.into_owned(),
                 origin: "<config text>".into(),
                 path: None,
             });
@@ -116,7 +116,9 @@ fn floated(v: &toml::Value) -> Option<toml::Value> {
         toml::Value::Integer(i) => Some(toml::Value::Float(*i as f64)),
         toml::Value::Array(a) => {
             let any = a.iter().any(|x| floated(x).is_some());
-            any.then(|| toml::Value::Array(a.iter().map(|x| floated(x).unwrap_or(x.clone())).collect()))
+            any.then(|| {
+                toml::Value::Array(a.iter().map(|x| floated(x).unwrap_or(x.clone())).collect())
+            })
         }
         _ => None,
     }
@@ -144,11 +146,12 @@ pub fn build_config(
                 .as_ref()
                 .map(|v| v.to_string())
                 .unwrap_or_else(|| "None (the default)".into());
-            let attempt = |doc: &mut toml::Table, v: Option<toml::Value>| -> Result<Config, String> {
-                set_key(doc, &key, v)?;
-                let text = toml::to_string(doc).map_err(|e| e.to_string())?;
-                parse(&text).map_err(|e| format!("{e:#}"))
-            };
+            let attempt =
+                |doc: &mut toml::Table, v: Option<toml::Value>| -> Result<Config, String> {
+                    set_key(doc, &key, v)?;
+                    let text = toml::to_string(doc).map_err(|e| e.to_string())?;
+                    parse(&text).map_err(|e| format!("{e:#}"))
+                };
             let mut trial = doc.clone();
             match attempt(&mut trial, value.clone()) {
                 Ok(c) => {
@@ -160,9 +163,10 @@ pub fn build_config(
                     let mut retry = doc.clone();
                     match value.as_ref().and_then(floated) {
                         Some(f) if attempt(&mut retry, Some(f.clone())).is_ok() => {
-                            config = parse(&toml::to_string(&retry).map_err(|e| {
-                                PyValueError::new_err(e.to_string())
-                            })?)
+                            config = parse(
+                                &toml::to_string(&retry)
+                                    .map_err(|e| PyValueError::new_err(e.to_string()))?,
+                            )
                             .map_err(anyhow_error)?;
                             doc = retry;
                         }
@@ -255,10 +259,16 @@ impl Series {
             .push(detected.map(|c| c[1]).unwrap_or(f64::NAN));
         self.track_status.push(serde_name(&r.track.status));
         let tracked = matches!(r.track.status, TrackStatus::Locked | TrackStatus::Coasting);
-        self.track_x_px
-            .push(if tracked { r.track.centre_px[0] } else { f64::NAN });
-        self.track_y_px
-            .push(if tracked { r.track.centre_px[1] } else { f64::NAN });
+        self.track_x_px.push(if tracked {
+            r.track.centre_px[0]
+        } else {
+            f64::NAN
+        });
+        self.track_y_px.push(if tracked {
+            r.track.centre_px[1]
+        } else {
+            f64::NAN
+        });
         let kind = match r.command {
             Command::None => "none",
             Command::Velocity(_) => "velocity",
@@ -292,8 +302,19 @@ impl Series {
         arrays!(t_s);
         strings!(phase);
         arrays!(
-            north_m, east_m, down_m, height_m, height_fcu_m, yaw_rad, roll_rad, pitch_rad,
-            vn_mps, ve_mps, vd_mps, pad_north_m, pad_east_m
+            north_m,
+            east_m,
+            down_m,
+            height_m,
+            height_fcu_m,
+            yaw_rad,
+            roll_rad,
+            pitch_rad,
+            vn_mps,
+            ve_mps,
+            vd_mps,
+            pad_north_m,
+            pad_east_m
         );
         arrays!(in_view);
         arrays!(true_x_px, true_y_px, detected, detect_x_px, detect_y_px);
@@ -317,7 +338,13 @@ pub fn run_episode(
     let episode = loaded.config.scenario.sample(seed);
     let start = Instant::now();
     let mut log = match log_path {
-        Some(path) => Some(RunLog::create(path, &loaded.config, "sim", Some(seed))?),
+        Some(path) => Some(RunLog::create(
+            path,
+            &loaded.config,
+            "sim",
+            Some(seed),
+            None,
+        )?),
         None => None,
     };
     let mut summary = episode::run_observed(
@@ -345,6 +372,7 @@ pub fn run_episode(
 
 /// The result of :func:`simulate`.
 #[pyclass(module = "touchdown._native", name = "SimResult", frozen)]
+#[derive(Debug)]
 pub struct PySimResult {
     summary: Py<PyDict>,
     series: Py<PyDict>,
@@ -438,15 +466,19 @@ pub fn simulate(
         let mut series = Series::default();
         let mut interrupted: Option<PyErr> = None;
         let result = py.detach(|| {
-            run_episode(&loaded, seed, log.as_deref(), Some(&mut series), &mut || {
-                match Python::attach(|py| py.check_signals()) {
+            run_episode(
+                &loaded,
+                seed,
+                log.as_deref(),
+                Some(&mut series),
+                &mut || match Python::attach(|py| py.check_signals()) {
                     Ok(()) => false,
                     Err(e) => {
                         interrupted = Some(e);
                         true
                     }
-                }
-            })
+                },
+            )
         });
         if let Some(e) = interrupted {
             return Err(e);
@@ -557,7 +589,9 @@ pub fn campaign<'py>(
                 .unwrap_or(1),
             Some(w) if w >= 1 => w as usize,
             Some(w) => {
-                return Err(PyValueError::new_err(format!("workers must be ≥ 1, got {w}")));
+                return Err(PyValueError::new_err(format!(
+                    "workers must be ≥ 1, got {w}"
+                )));
             }
         };
         let source = config_source(config)?;
@@ -661,22 +695,22 @@ fn percentile(v: &[f64], p: f64) -> f64 {
     s[idx.min(s.len() - 1)]
 }
 
-fn column<'py, T: numpy::Element>(
+fn column<'py, T: numpy::Element + Clone>(
     table: &Bound<'py, PyAny>,
     name: &str,
     dtype: &str,
 ) -> PyResult<Vec<T>> {
     let py = table.py();
-    let value = table.get_item(name).map_err(|_| {
-        PyValueError::new_err(format!("campaign table has no column {name:?}"))
-    })?;
+    let value = table
+        .get_item(name)
+        .map_err(|_| PyValueError::new_err(format!("campaign table has no column {name:?}")))?;
     let np = py.import("numpy")?;
     let kwargs = PyDict::new(py);
     kwargs.set_item("dtype", dtype)?;
     let array = np.call_method("ascontiguousarray", (value,), Some(&kwargs))?;
-    let array: PyReadonlyArray1<'py, T> = array.extract().map_err(|e| {
-        PyValueError::new_err(format!("campaign table column {name:?}: {e}"))
-    })?;
+    let array: PyReadonlyArray1<'py, T> = array
+        .extract()
+        .map_err(|e| PyValueError::new_err(format!("campaign table column {name:?}: {e}")))?;
     Ok(array.as_array().to_vec())
 }
 
@@ -717,11 +751,7 @@ pub fn campaign_stats<'py>(table: &Bound<'py, PyAny>) -> PyResult<Bound<'py, PyD
         d.set_item("episodes", n)?;
         d.set_item("landed", ok)?;
         d.set_item("success_rate", ok as f64 / n.max(1) as f64)?;
-        for (name, v) in [
-            ("error_x_m", &ex),
-            ("error_y_m", &ey),
-            ("error_m", &e),
-        ] {
+        for (name, v) in [("error_x_m", &ex), ("error_y_m", &ey), ("error_m", &e)] {
             let (m, s) = mean_std(v);
             d.set_item(format!("{name}_mean"), m)?;
             d.set_item(format!("{name}_std"), s)?;

@@ -1,0 +1,586 @@
+//! Run logs through the binary: what `touchdown sim` writes opens with an independent reader
+//! (the Python `mcap` package), survives a SIGKILL, replays bit for bit with its own config and
+//! honestly with another, and `touchdown log info` refuses what is not a log.
+//!
+//! Python: `$TOUCHDOWN_PYTHON`, else `<workspace>/.venv/bin/python` (made by scripts/setup),
+//! with mcap, mcap-protobuf-support, jsonschema, numpy and pillow.
+#![cfg(feature = "sim")]
+#![allow(clippy::unwrap_used, clippy::expect_used)]
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output, Stdio};
+use std::sync::{PoisonError, RwLock, RwLockReadGuard};
+use std::time::{Duration, Instant};
+
+use serde_json::Value;
+
+/// The SIGKILL test measures how fast a run goes: it runs alone, the others side by side.
+static MACHINE: RwLock<()> = RwLock::new(());
+
+fn shared_machine() -> RwLockReadGuard<'static, ()> {
+    MACHINE.read().unwrap_or_else(PoisonError::into_inner)
+}
+
+const PACKAGES: &str = "mcap, mcap-protobuf-support, jsonschema, numpy, pillow";
+
+/// Camera of the short runs: not the default 640×480, so that a size taken from anywhere but
+/// the run's config shows.
+const WIDTH: u32 = 320;
+const HEIGHT: u32 = 240;
+
+/// Every topic a sim log of a landing has.
+const SIM_TOPICS: [&str; 12] = [
+    "/camera/image",
+    "/camera/annotations",
+    "/pipeline/input",
+    "/pipeline/detection",
+    "/pipeline/observation",
+    "/pipeline/track",
+    "/pipeline/command",
+    "/pipeline/phase",
+    "/sim/truth",
+    "/sim/events",
+    "/tf",
+    "/scene",
+];
+
+fn touchdown(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_touchdown"))
+        .args(args)
+        .output()
+        .unwrap()
+}
+
+fn text(bytes: &[u8]) -> String {
+    String::from_utf8_lossy(bytes).into_owned()
+}
+
+fn last_json(out: &Output) -> Value {
+    let stdout = text(&out.stdout);
+    let line = stdout
+        .lines()
+        .last()
+        .unwrap_or_else(|| panic!("no output; stderr: {}", text(&out.stderr)));
+    serde_json::from_str(line).unwrap_or_else(|e| panic!("last line is not JSON ({e}): {line}"))
+}
+
+fn s(path: &Path) -> &str {
+    path.to_str().unwrap()
+}
+
+/// A short landing (2 m up, 0.3–0.6 m off) on a 320×240 camera, plus `extra` TOML.
+fn short_config(dir: &Path, name: &str, extra: &str) -> PathBuf {
+    let path = dir.join(name);
+    std::fs::write(
+        &path,
+        format!(
+            "[camera]\nwidth_px = {WIDTH}\nheight_px = {HEIGHT}\n\n[scenario]\n\
+             start_height_m = [2.0, 2.0]\nstart_offset_m = [0.3, 0.6]\n\
+             start_yaw_deg = [-20.0, 20.0]\ntimeout_s = 40.0\n\n{extra}"
+        ),
+    )
+    .unwrap();
+    path
+}
+
+/// `touchdown sim --json` logging to `log`; returns the summary.
+fn sim(config: &Path, seed: u64, log: &Path) -> Value {
+    let out = touchdown(&[
+        "sim",
+        "--config",
+        s(config),
+        "--seed",
+        &seed.to_string(),
+        "--log",
+        s(log),
+        "--json",
+    ]);
+    let summary = last_json(&out);
+    assert!(out.status.success(), "{summary}\n{}", text(&out.stderr));
+    assert_eq!(summary["log"], s(log), "the summary names the log");
+    summary
+}
+
+fn log_info(log: &Path) -> Value {
+    let out = touchdown(&["log", "info", s(log), "--json"]);
+    assert!(
+        out.status.success(),
+        "log info {}: {}",
+        log.display(),
+        text(&out.stderr)
+    );
+    last_json(&out)
+}
+
+/// Per-topic message counts of a `log info --json` (topics with messages only).
+fn info_counts(info: &Value) -> BTreeMap<String, u64> {
+    info["channels"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|c| {
+            (
+                c["topic"].as_str().unwrap().to_string(),
+                c["count"].as_u64().unwrap(),
+            )
+        })
+        .filter(|(_, n)| *n > 0)
+        .collect()
+}
+
+fn counts(v: &Value) -> BTreeMap<String, u64> {
+    serde_json::from_value(v.clone()).unwrap()
+}
+
+fn python() -> PathBuf {
+    let python = match std::env::var_os("TOUCHDOWN_PYTHON") {
+        Some(p) => PathBuf::from(p),
+        None => Path::new(env!("CARGO_MANIFEST_DIR")).join(".venv/bin/python"),
+    };
+    assert!(
+        python.exists(),
+        "no Python interpreter at {} (set TOUCHDOWN_PYTHON, or run scripts/setup to create the \
+         workspace venv with {PACKAGES})",
+        python.display()
+    );
+    let probe = Command::new(&python)
+        .args(["-c", "import mcap, mcap_protobuf, jsonschema, numpy, PIL"])
+        .output()
+        .unwrap();
+    assert!(
+        probe.status.success(),
+        "{} lacks packages ({PACKAGES}); run scripts/setup: {}",
+        python.display(),
+        text(&probe.stderr)
+    );
+    python
+}
+
+/// tests/py/check_sim_log.py on `log`: its JSON report (panics with its reason if a check fails).
+fn check_sim_log(log: &Path, width: u32, height: u32, non_seeking: bool) -> Value {
+    let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/py/check_sim_log.py");
+    let mut command = Command::new(python());
+    command.arg(&script).arg(log).args([
+        "--width",
+        &width.to_string(),
+        "--height",
+        &height.to_string(),
+    ]);
+    if non_seeking {
+        command.arg("--non-seeking");
+    }
+    let out = command.output().unwrap();
+    assert!(
+        out.status.success(),
+        "check_sim_log.py failed on {}: {}",
+        log.display(),
+        text(&out.stderr)
+    );
+    serde_json::from_slice(&out.stdout).unwrap()
+}
+
+#[test]
+fn sim_logs_read_with_the_python_mcap_package_and_agree_with_log_info() {
+    let _machine = shared_machine();
+    let dir = tempfile::tempdir().unwrap();
+    for (encoding, schema) in [
+        ("raw", "foxglove.RawImage"),
+        ("png", "foxglove.CompressedImage"),
+    ] {
+        let config = short_config(
+            dir.path(),
+            &format!("{encoding}.toml"),
+            &format!("[log.record]\nimage_encoding = \"{encoding}\"\n"),
+        );
+        let log = dir.path().join(format!("{encoding}.mcap"));
+        let summary = sim(&config, 3, &log);
+        let frames = summary["frames"].as_u64().unwrap();
+        assert!(summary["landed"].as_bool().unwrap(), "{summary}");
+
+        let py = check_sim_log(&log, WIDTH, HEIGHT, false);
+        let info = log_info(&log);
+        let topics = counts(&py["topics"]);
+        let ctx = format!("{encoding}: python {py}\nlog info {info}");
+
+        // Both readers, and the file's own summary section, count the same messages.
+        assert_eq!(topics, info_counts(&info), "{ctx}");
+        assert_eq!(counts(&py["summary_topic_counts"]), topics, "{ctx}");
+        assert_eq!(py["messages"], info["messages"], "{ctx}");
+        assert_eq!(py["summary_message_count"], info["messages"], "{ctx}");
+        assert_eq!(info["complete"], true, "{ctx}");
+        for topic in SIM_TOPICS {
+            assert!(
+                topics.get(topic).is_some_and(|n| *n > 0),
+                "{topic} missing: {ctx}"
+            );
+        }
+        // Every message passed a check: JSON validated against its schema, protobuf decoded.
+        let checked =
+            py["json_validated"].as_u64().unwrap() + py["protobuf_decoded"].as_u64().unwrap();
+        assert_eq!(checked, py["messages"].as_u64().unwrap(), "{ctx}");
+        // Every frame logged, and every image decoded to the camera's size.
+        for topic in [
+            "/camera/image",
+            "/pipeline/input",
+            "/pipeline/command",
+            "/sim/truth",
+        ] {
+            assert_eq!(topics[topic], frames, "{topic}: {ctx}");
+        }
+        assert_eq!(py["images_checked"].as_u64().unwrap(), frames, "{ctx}");
+        assert_eq!(py["schemas"]["/camera/image"], schema, "{ctx}");
+        assert_eq!(
+            py["schemas"]["/pipeline/input"], "touchdown.FrameInput",
+            "{ctx}"
+        );
+        // The last frame was at (frames − 1) camera periods.
+        let last_ns = py["last_log_time_ns"]["/pipeline/input"].as_u64().unwrap();
+        assert_eq!(last_ns, (frames - 1) * 100_000_000, "{ctx}");
+        assert!(
+            (info["duration_s"].as_f64().unwrap() - last_ns as f64 * 1e-9).abs() < 1e-6,
+            "{ctx}"
+        );
+
+        // The metadata: the run, its seed, its config, and the summary the run printed.
+        let run = &py["metadata"]["touchdown"];
+        assert_eq!(run["seed"], "3", "{ctx}");
+        assert_eq!(run["run"], "sim", "{ctx}");
+        assert_eq!(run["version"], env!("CARGO_PKG_VERSION"), "{ctx}");
+        assert!(
+            run["command_line"].as_str().unwrap().contains(s(&log)),
+            "{ctx}"
+        );
+        let logged: Value =
+            serde_json::from_str(py["metadata"]["summary"]["json"].as_str().unwrap()).unwrap();
+        for key in ["frames", "frames_hash", "landed", "error_m", "phases"] {
+            assert_eq!(logged[key], summary[key], "{key}: {ctx}");
+        }
+    }
+}
+
+/// Copies the growing `log` to `copy` and reads the copy: frames (`/pipeline/input` messages)
+/// already on disk at the time of the copy.
+fn frames_on_disk(log: &Path, copy: &Path) -> u64 {
+    std::fs::copy(log, copy).unwrap();
+    let info = log_info(copy);
+    info_counts(&info)
+        .get("/pipeline/input")
+        .copied()
+        .unwrap_or(0)
+}
+
+/// A SIGKILLed `touchdown sim` leaves a log that reads up to about a second before the kill.
+///
+/// The run is a long one (the pad never in view, a 10-minute timeout) so it is still flying
+/// when killed; big chunks leave the flush timer (`flush_interval_s` = 0.5 s) as the only
+/// thing that puts data on disk. Lockstep runs faster than real time at a pace that depends
+/// on the machine's load, so the pace is measured on this very run, from the file: copies of
+/// the growing file taken right after a flush, 1.5 s apart (A and B), give the frames on disk
+/// then; `pace = (N_B − N_A) / (t_B − t_A)` frames per wall second. The run is killed 2 s after
+/// B. Losing at most ~1 s (the flush interval, plus the writer's lag and chunk compression)
+/// means the killed file has the frames up to about `t_kill − 1 s`; the check allows 1.5 s:
+/// `N_kill ≥ N_B + pace × (t_kill − t_B − 1.5 s)`. A writer that stopped flushing after B
+/// fails it; a run that slows down to half its measured pace after B still passes.
+#[test]
+fn a_killed_sim_leaves_a_log_readable_up_to_about_a_second_before_the_kill() {
+    let _machine = MACHINE.write().unwrap_or_else(PoisonError::into_inner);
+    let dir = tempfile::tempdir().unwrap();
+    let config = dir.path().join("long.toml");
+    std::fs::write(
+        &config,
+        format!(
+            "[camera]\nwidth_px = {WIDTH}\nheight_px = {HEIGHT}\n\n[scenario]\n\
+             start_height_m = [3.0, 3.0]\nstart_offset_m = [40.0, 40.0]\ntimeout_s = 600.0\n\n\
+             [log.record]\nflush_interval_s = 0.5\nchunk_size_bytes = 67108864\n"
+        ),
+    )
+    .unwrap();
+    let log = dir.path().join("killed.mcap");
+    let spawned = Instant::now();
+    let mut child = Command::new(env!("CARGO_BIN_EXE_touchdown"))
+        .args([
+            "sim",
+            "--config",
+            s(&config),
+            "--seed",
+            "1",
+            "--log",
+            s(&log),
+            "--json",
+        ])
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+
+    // Waits for the file to grow (a flush) and to stay put for a poll (the chunk written
+    // whole); returns when it grew.
+    let next_flush = |deadline: Duration| -> Instant {
+        let size = || std::fs::metadata(&log).map_or(0, |m| m.len());
+        let before = size();
+        loop {
+            assert!(spawned.elapsed() < deadline, "no flush within {deadline:?}");
+            std::thread::sleep(Duration::from_millis(10));
+            let now = size();
+            if now > before {
+                let grew = Instant::now();
+                std::thread::sleep(Duration::from_millis(20));
+                if size() == now {
+                    return grew;
+                }
+            }
+        }
+    };
+    // A: the first flush with frames in it (the first flush holds only the header and config
+    // when the run starts slowly).
+    let (t_a, n_a) = loop {
+        let t = next_flush(Duration::from_secs(20));
+        let n = frames_on_disk(&log, &dir.path().join("a.mcap"));
+        if n > 0 {
+            break (t, n);
+        }
+    };
+    std::thread::sleep(Duration::from_millis(1500).saturating_sub(t_a.elapsed()));
+    let t_b = next_flush(Duration::from_secs(30));
+    let n_b = frames_on_disk(&log, &dir.path().join("b.mcap"));
+    std::thread::sleep(Duration::from_secs(2).saturating_sub(t_b.elapsed()));
+    assert!(
+        child.try_wait().unwrap().is_none(),
+        "the run ended before the kill: make it longer"
+    );
+    let t_kill = Instant::now();
+    child.kill().unwrap(); // SIGKILL
+    let status = child.wait().unwrap();
+    use std::os::unix::process::ExitStatusExt;
+    assert_eq!(status.signal(), Some(9), "{status:?}");
+
+    let info = log_info(&log);
+    let topics = info_counts(&info);
+    let n_kill = topics.get("/pipeline/input").copied().unwrap_or(0);
+    let pace = (n_b - n_a) as f64 / (t_b - t_a).as_secs_f64();
+    let since_b_s = (t_kill - t_b).as_secs_f64();
+    let needed = n_b as f64 + pace * (since_b_s - 1.5);
+    let ctx = format!(
+        "A {n_a} frames, B {n_b} frames {:.2} s later ({pace:.1} frames per wall second), \
+         killed {since_b_s:.2} s after B with {n_kill} frames readable (need {needed:.0}); {info}",
+        (t_b - t_a).as_secs_f64()
+    );
+    assert_eq!(info["complete"], false, "{ctx}");
+    assert!(info["error"].is_string(), "{ctx}");
+    assert!(info["messages"].as_u64().unwrap() > 0, "{ctx}");
+    assert!(pace > 5.0, "the run barely moved: {ctx}");
+    assert!(n_kill as f64 >= needed, "{ctx}");
+    // The metadata at the front survived; the summary (written at the end) never came.
+    assert_eq!(info["metadata"]["touchdown"]["seed"], "1", "{ctx}");
+    assert!(info["metadata"].get("summary").is_none(), "{ctx}");
+
+    // The Python stream reader reads the same prefix and stops at the cut.
+    let py = check_sim_log(&log, WIDTH, HEIGHT, true);
+    assert_eq!(counts(&py["topics"]), topics, "python {py}\n{ctx}");
+    assert!(py["error"].is_string(), "the cut is reported: {py}");
+    // The readable frames are the first n, 10 Hz apart.
+    assert_eq!(
+        py["last_log_time_ns"]["/pipeline/input"].as_u64(),
+        Some((n_kill - 1) * 100_000_000),
+        "{py}"
+    );
+}
+
+#[test]
+fn replay_reproduces_a_sim_log_with_its_config_and_compares_honestly_with_orb() {
+    let _machine = shared_machine();
+    let dir = tempfile::tempdir().unwrap();
+    let config = short_config(dir.path(), "short.toml", "");
+    let log = dir.path().join("run.mcap");
+    let summary = sim(&config, 4, &log);
+    let frames = summary["frames"].as_u64().unwrap();
+
+    let out = touchdown(&["replay", s(&log), "--json"]);
+    let own = last_json(&out);
+    assert!(out.status.success(), "{own}\n{}", text(&out.stderr));
+    assert_eq!(own["identical"], true, "{own}");
+    assert!(own["first_difference"].is_null(), "{own}");
+    assert_eq!(own["differences"], 0, "{own}");
+    assert_eq!(own["frames"].as_u64(), Some(frames), "{own}");
+    assert_eq!(own["log_complete"], true, "{own}");
+    assert_eq!(own["frames_without_image"], 0, "{own}");
+    assert_eq!(own["config"], "log", "{own}");
+    // The same outputs give the same metrics, and the logged ones agree with the run's summary.
+    assert_eq!(own["logged"], own["replayed"], "{own}");
+    let rmse = own["logged"]["detection_rmse_px"].as_f64().unwrap();
+    assert!(
+        (rmse - summary["detection_rmse_px"].as_f64().unwrap()).abs() < 1e-9,
+        "{own}\n{summary}"
+    );
+
+    let orb = dir.path().join("orb.toml");
+    std::fs::write(&orb, "[detector]\nkind = \"orb\"\n").unwrap();
+    let out = touchdown(&["replay", s(&log), "--config", s(&orb), "--json"]);
+    let r = last_json(&out);
+    assert!(
+        out.status.success(),
+        "another config is a comparison, not a failure: {r}"
+    );
+    assert_eq!(r["identical"], false, "{r}");
+    assert!(r["differences"].as_u64().unwrap() > 0, "{r}");
+    let first = &r["first_difference"];
+    assert!(
+        first["topic"].as_str().unwrap().starts_with("/pipeline/"),
+        "{r}"
+    );
+    assert!(first["t_ns"].is_u64(), "{r}");
+    assert_ne!(first["logged"], first["replayed"], "{r}");
+    assert_eq!(r["config"], s(&orb), "{r}");
+    // Same frames, both columns measured against the truth, and they differ.
+    let (logged, replayed) = (&r["logged"], &r["replayed"]);
+    assert_eq!(
+        logged, &own["logged"],
+        "the logged column is the log's, whatever the config"
+    );
+    assert_eq!(replayed["frames"].as_u64(), Some(frames), "{r}");
+    for key in [
+        "detection_rate",
+        "detection_rmse_px",
+        "track_rmse_px",
+        "mean_speed_command_mps",
+    ] {
+        for side in [logged, replayed] {
+            let v = side[key].as_f64();
+            assert!(v.is_some_and(f64::is_finite), "{key} not finite: {r}");
+        }
+    }
+    assert_ne!(logged, replayed, "ORB and SIFT gave the same metrics: {r}");
+    assert_ne!(logged["detection_rate"], replayed["detection_rate"], "{r}");
+    // Text mode prints the same table.
+    let out = touchdown(&["replay", s(&log), "--config", s(&orb)]);
+    assert!(out.status.success());
+    let table = text(&out.stdout);
+    assert!(
+        table.contains("detection rmse (truth), px") && table.contains("differences"),
+        "{table}"
+    );
+}
+
+#[test]
+fn a_log_cut_at_sixty_percent_replays_its_readable_part() {
+    let _machine = shared_machine();
+    let dir = tempfile::tempdir().unwrap();
+    let config = short_config(dir.path(), "short.toml", "");
+    let log = dir.path().join("run.mcap");
+    let summary = sim(&config, 5, &log);
+    let frames = summary["frames"].as_u64().unwrap();
+    let bytes = std::fs::read(&log).unwrap();
+    let cut = dir.path().join("cut.mcap");
+    std::fs::write(&cut, &bytes[..bytes.len() * 6 / 10]).unwrap();
+
+    let info = log_info(&cut);
+    assert_eq!(info["complete"], false, "{info}");
+    let readable = info_counts(&info)
+        .get("/pipeline/input")
+        .copied()
+        .unwrap_or(0);
+    assert!(
+        readable > 0 && readable < frames,
+        "{readable} of {frames}: {info}"
+    );
+
+    let out = touchdown(&["replay", s(&cut), "--json"]);
+    let r = last_json(&out);
+    assert!(out.status.success(), "{r}\n{}", text(&out.stderr));
+    assert_eq!(r["log_complete"], false, "{r}");
+    // Every readable frame with its image replayed, and reproduced.
+    let replayed = r["frames"].as_u64().unwrap();
+    assert!(replayed > 0, "{r}");
+    assert_eq!(
+        replayed + r["frames_without_image"].as_u64().unwrap(),
+        readable,
+        "{r}"
+    );
+    assert_eq!(r["identical"], true, "{r}");
+    let stderr = text(&out.stderr);
+    assert!(
+        stderr.contains("incomplete") && stderr.contains(s(&cut)),
+        "{stderr}"
+    );
+}
+
+#[test]
+fn log_info_refuses_what_is_not_a_log_and_names_the_file() {
+    let _machine = shared_machine();
+    let dir = tempfile::tempdir().unwrap();
+    let text_file = dir.path().join("notes.mcap");
+    std::fs::write(&text_file, "this is not an MCAP file\n").unwrap();
+    let empty = dir.path().join("empty.mcap");
+    std::fs::write(&empty, "").unwrap();
+    let missing = dir.path().join("no-such-run.mcap");
+    for file in [&text_file, &empty, &missing] {
+        for args in [
+            vec!["log", "info", s(file)],
+            vec!["log", "info", s(file), "--json"],
+            vec!["replay", s(file)],
+        ] {
+            let out = touchdown(&args);
+            let err = text(&out.stderr);
+            assert!(!out.status.success(), "{args:?} succeeded");
+            assert!(
+                out.stdout.is_empty(),
+                "{args:?} printed {}",
+                text(&out.stdout)
+            );
+            assert!(err.contains(s(file)), "{args:?}: {err}");
+        }
+    }
+    let err = text(&touchdown(&["log", "info", s(&text_file)]).stderr);
+    assert!(err.contains("not an MCAP file"), "{err}");
+}
+
+/// DESIGN/issue 6: a run finishes its log on SIGINT/SIGTERM. Lockstep `sim` has no signal
+/// handler yet (daemon, camera and sim --sitl do), so its log is left without a summary.
+#[test]
+#[ignore = "touchdown sim does not finish its log on SIGTERM yet (lockstep has no signal handler)"]
+fn a_terminated_sim_finishes_its_log() {
+    let _machine = shared_machine();
+    let dir = tempfile::tempdir().unwrap();
+    let config = dir.path().join("long.toml");
+    std::fs::write(
+        &config,
+        "[camera]\nwidth_px = 320\nheight_px = 240\n[scenario]\nstart_offset_m = [40.0, 40.0]\n\
+         timeout_s = 600.0\n",
+    )
+    .unwrap();
+    let log = dir.path().join("terminated.mcap");
+    let child = Command::new(env!("CARGO_BIN_EXE_touchdown"))
+        .args([
+            "sim",
+            "--config",
+            s(&config),
+            "--seed",
+            "1",
+            "--log",
+            s(&log),
+            "--json",
+        ])
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    std::thread::sleep(Duration::from_secs(2));
+    let pid = child.id().to_string();
+    assert!(
+        Command::new("kill")
+            .args(["-TERM", &pid])
+            .status()
+            .unwrap()
+            .success()
+    );
+    let out = child.wait_with_output().unwrap();
+    assert!(
+        out.status.code().is_some(),
+        "killed by the signal: {:?}",
+        out.status
+    );
+    let info = log_info(&log);
+    assert_eq!(info["complete"], true, "{info}");
+    assert!(info["metadata"].get("summary").is_some(), "{info}");
+}
