@@ -353,10 +353,10 @@ impl Actor {
     ) {
         if self.output == OutputMode::LandingTarget {
             // The autopilot lands by itself: it gets the pad's direction and distance only.
-            if track.status == TrackStatus::Locked {
-                if let Some(target) = landing_target(config, track) {
-                    link.send_landing_target(&target);
-                }
+            if track.status == TrackStatus::Locked
+                && let Some(target) = landing_target(config, track)
+            {
+                link.send_landing_target(&target);
             }
             return;
         }

@@ -365,10 +365,10 @@ impl Outputs {
         if let Some(o) = observation {
             self.detections.push((t, o.centre_px));
         }
-        if let Some(tr) = track {
-            if matches!(tr.status, TrackStatus::Locked | TrackStatus::Coasting) {
-                self.tracks.push((t, tr.centre_px));
-            }
+        if let Some(tr) = track
+            && matches!(tr.status, TrackStatus::Locked | TrackStatus::Coasting)
+        {
+            self.tracks.push((t, tr.centre_px));
         }
         if let msgs::Command::Velocity(v) = command.command {
             self.speeds.push(v.vx_mps.hypot(v.vy_mps));

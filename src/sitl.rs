@@ -214,12 +214,12 @@ pub fn run(loaded: &LoadedConfig, options: &SitlOptions) -> Result<Summary> {
             pending_obs.insert(o.t_ns, o);
         }
         while let Ok(Some(track)) = tracks.receive() {
-            if let Some((truth, scored)) = truths.get_mut(&track.t_ns) {
-                if !*scored {
-                    let obs = pending_obs.remove(&track.t_ns);
-                    scorer.scored(truth, true, obs.as_ref(), &track);
-                    *scored = true;
-                }
+            if let Some((truth, scored)) = truths.get_mut(&track.t_ns)
+                && !*scored
+            {
+                let obs = pending_obs.remove(&track.t_ns);
+                scorer.scored(truth, true, obs.as_ref(), &track);
+                *scored = true;
             }
             pending_obs.retain(|t, _| *t > track.t_ns);
         }
@@ -231,7 +231,7 @@ pub fn run(loaded: &LoadedConfig, options: &SitlOptions) -> Result<Summary> {
         if touchdown_at.is_some() {
             break "landed".to_string();
         }
-        if sequence % 10 == 0 {
+        if sequence.is_multiple_of(10) {
             let s = vehicle.state();
             bar.set_message(format!(
                 "t {:5.1} s  {:?}  height {:4.2} m",
