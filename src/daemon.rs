@@ -401,21 +401,22 @@ impl Actor {
     }
 }
 
-/// The pad as LANDING_TARGET describes it: angles of its centre off the camera axis along the
-/// body's forward and right axes, the distance along the ray, and its angular size.
+/// The pad as LANDING_TARGET describes it: the angles of its centre off the optical axis along
+/// the image's x (right) and y (down) axes, as PX4's landing-target estimator and ArduPilot's
+/// companion precision landing read them (the camera's mounting is the autopilot's parameter:
+/// PX4 LTEST_SENS_ROT, ArduPilot PLND_YAW_ALIGN), the distance along the ray from the pad's
+/// apparent size, and its angular size.
 pub fn landing_target(config: &Config, track: &TrackState) -> Option<LandingTarget> {
     let camera = &config.camera;
     let f = camera.focal_px();
     let [cx, cy] = camera.principal_point_px();
-    let offset_img = [track.centre_px[0] - cx, track.centre_px[1] - cy];
-    let [fwd, right] = control::mapping::image_to_body(camera, offset_img);
+    let (tx, ty) = ((track.centre_px[0] - cx) / f, (track.centre_px[1] - cy) / f);
     let height = control::mapping::vision_height_m(camera, config.pad.side_m, track.width_px)?;
-    let (angle_x, angle_y) = ((fwd / f).atan(), (right / f).atan());
-    let distance = height * (1.0 + (fwd / f).powi(2) + (right / f).powi(2)).sqrt();
+    let distance = height * (1.0 + tx * tx + ty * ty).sqrt();
     Some(LandingTarget {
         time_usec: track.t_ns / 1000,
-        angle_x_rad: angle_x as f32,
-        angle_y_rad: angle_y as f32,
+        angle_x_rad: tx.atan() as f32,
+        angle_y_rad: ty.atan() as f32,
         distance_m: distance as f32,
         size_x_rad: (track.width_px / f).atan() as f32,
         size_y_rad: (track.height_px / f).atan() as f32,
@@ -558,4 +559,50 @@ pub fn print_summary(out: &mut impl std::io::Write, s: &DaemonSummary) -> Result
         writeln!(out, "  log {}", log.display())?;
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    #![allow(clippy::unwrap_used)]
+    use super::*;
+
+    fn track_at(centre_px: [f64; 2], width_px: f64) -> TrackState {
+        TrackState {
+            centre_px,
+            width_px,
+            height_px: width_px,
+            status: TrackStatus::Locked,
+            t_ns: 2_500_000_000,
+            ..crate::pipeline::uninitialised_track(0)
+        }
+    }
+
+    #[test]
+    fn landing_target_angles_follow_the_image_axes() {
+        let config = Config::default();
+        let f = config.camera.focal_px();
+        let [cx, cy] = config.camera.principal_point_px();
+        // The pad 90 px wide: f · 0.9 m / 90 px ≈ 2.06 m below.
+        let centred = landing_target(&config, &track_at([cx, cy], 90.0)).unwrap();
+        assert_eq!((centred.angle_x_rad, centred.angle_y_rad), (0.0, 0.0));
+        assert!((f64::from(centred.distance_m) - f * 0.9 / 90.0).abs() < 1e-4);
+        assert_eq!(centred.time_usec, 2_500_000);
+        // Right of centre and below: positive x, positive y; 45° when the offset equals f.
+        let off = landing_target(&config, &track_at([cx + f, cy + 0.5 * f], 90.0)).unwrap();
+        assert!((f64::from(off.angle_x_rad) - std::f64::consts::FRAC_PI_4).abs() < 1e-6);
+        assert!((f64::from(off.angle_y_rad) - 0.5f64.atan()).abs() < 1e-6);
+        assert!(off.distance_m > centred.distance_m);
+        // No usable width: no distance, no message.
+        assert!(landing_target(&config, &track_at([cx, cy], 0.0)).is_none());
+    }
+
+    #[test]
+    fn the_frame_clock_continues_between_frames() {
+        let mut clock = FrameClock::default();
+        let t0 = Instant::now();
+        assert_eq!(clock.now_ns(t0), None);
+        clock.on_frame(5_000, t0);
+        assert_eq!(clock.now_ns(t0), Some(5_000));
+        assert_eq!(clock.now_ns(t0 + Duration::from_millis(3)), Some(3_005_000));
+    }
 }
