@@ -92,6 +92,18 @@ pub struct Config {
     pub scenario: Option<toml::Value>,
 }
 
+/// Lays `given` over `base`: tables merge key by key, anything else replaces.
+fn overlay(base: &mut toml::Table, given: toml::Table) {
+    for (key, value) in given {
+        match (base.get_mut(&key), value) {
+            (Some(toml::Value::Table(b)), toml::Value::Table(g)) => overlay(b, g),
+            (_, value) => {
+                base.insert(key, value);
+            }
+        }
+    }
+}
+
 /// A loaded config and where it came from.
 #[derive(Debug, Clone)]
 pub struct LoadedConfig {
@@ -112,9 +124,19 @@ impl LoadedConfig {
 
 impl Config {
     /// Parses TOML text; `origin` names the source in errors.
+    ///
+    /// A key the file leaves out takes its value in [`Config::default`], also inside a section
+    /// the file does give in part (`[control.pid_y]` with only `kp` keeps the default `kd`):
+    /// the file is laid over the defaults before it is read.
     pub fn from_toml(text: &str, origin: &str) -> Result<Self> {
-        let config: Config =
+        let given: toml::Table =
             toml::from_str(text).with_context(|| format!("config {origin} is not valid"))?;
+        let mut merged = toml::Table::try_from(Config::default())
+            .context("the built-in defaults do not serialise")?;
+        overlay(&mut merged, given);
+        let config: Config = toml::Value::Table(merged)
+            .try_into()
+            .with_context(|| format!("config {origin} is not valid"))?;
         config
             .validate()
             .with_context(|| format!("config {origin} is not valid"))?;
@@ -224,6 +246,16 @@ mod tests {
         assert!(format!("{err:#}").contains("hfov_rad"), "{err:#}");
         let err = Config::from_toml("[control.descent]\nmode = \"fast\"\n", "x.toml").unwrap_err();
         assert!(format!("{err:#}").contains("fast"), "{err:#}");
+    }
+
+    #[test]
+    fn a_partial_section_keeps_the_other_defaults() {
+        let c = Config::from_toml("[control.pid_y]\nkp = 0.123\n", "x.toml").unwrap();
+        let d = Config::default();
+        assert_eq!(c.control.pid_y.kp, 0.123);
+        assert_eq!(c.control.pid_y.kd, d.control.pid_y.kd);
+        assert_eq!(c.control.pid_y.output_limit, d.control.pid_y.output_limit);
+        assert_eq!(c.control.pid_x, d.control.pid_x);
     }
 
     #[test]
