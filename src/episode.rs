@@ -309,6 +309,23 @@ pub fn renderer_for(config: &Config, template: &detect::PadTemplate) -> Result<R
         .context("setting up the camera renderer")
 }
 
+/// Set by SIGINT/SIGTERM (once [`watch_signals`] has run): the running episodes stop at the
+/// next frame, with the reason "interrupted", so that their logs are finished.
+pub fn interrupted() -> &'static std::sync::Arc<std::sync::atomic::AtomicBool> {
+    static FLAG: std::sync::OnceLock<std::sync::Arc<std::sync::atomic::AtomicBool>> =
+        std::sync::OnceLock::new();
+    FLAG.get_or_init(Default::default)
+}
+
+/// Makes SIGINT and SIGTERM set [`interrupted`] instead of killing the process.
+pub fn watch_signals() -> Result<()> {
+    for signal in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
+        signal_hook::flag::register(signal, std::sync::Arc::clone(interrupted()))
+            .context("installing the signal handler")?;
+    }
+    Ok(())
+}
+
 /// Runs one landing. `on_frame` is called after every frame (for a progress line); `log`
 /// records the run.
 pub fn run(
@@ -378,6 +395,10 @@ pub fn run_observed(
     }
 
     for k in 0..max_frames {
+        if interrupted().load(std::sync::atomic::Ordering::Relaxed) {
+            reason = "interrupted (SIGINT/SIGTERM)".into();
+            break;
+        }
         let t_ns = vehicle.time_ns();
         let state = vehicle.state();
         let pad = episode.pad_at(t_ns as f64 * 1e-9);

@@ -404,6 +404,8 @@ fn run(command: Command) -> Result<std::process::ExitCode> {
             if args.episodes == 0 {
                 bail!("--episodes must be at least 1");
             }
+            // Ctrl-C stops every episode at its next frame; the table shows what finished.
+            touchdown::episode::watch_signals()?;
             let workers = args
                 .workers
                 .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()));
@@ -436,6 +438,10 @@ fn run(command: Command) -> Result<std::process::ExitCode> {
 #[cfg(feature = "sim")]
 fn run_sim(args: SimArgs) -> Result<std::process::ExitCode> {
     let mut loaded = Config::load(args.config.as_deref())?;
+    if !args.sitl {
+        // Ctrl-C or SIGTERM ends the landing at the next frame and still finishes its log.
+        touchdown::episode::watch_signals()?;
+    }
     let tag = format!("seed{}", args.seed);
     let summary = if args.sitl {
         let sitl = &mut loaded.config.sitl;

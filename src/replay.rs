@@ -64,7 +64,8 @@ pub struct ReplayReport {
     pub replayed: Metrics,
     /// The log was complete (false: cut short, e.g. a killed run; the readable part was used).
     pub log_complete: bool,
-    /// Frames the log has inputs for but no image (dropped or subsampled when recording).
+    /// Frames the log has inputs for but no image (dropped or subsampled when recording), or no
+    /// results (a log cut inside the frame): not replayed.
     pub frames_without_image: u64,
 }
 
@@ -96,7 +97,7 @@ enum Step<'a> {
 
 /// Replays `path` (with `other_config` instead of the logged one, if given).
 pub fn replay(path: &Path, other_config: Option<&Path>) -> Result<ReplayReport> {
-    let log = record::read(path).with_context(|| format!("reading the log {}", path.display()))?;
+    let log = record::read(path).context("reading the log")?;
     if !log.recovery.complete {
         tracing::warn!(
             "{} is incomplete ({}): replaying the {} messages that were readable",
@@ -167,11 +168,17 @@ pub fn replay(path: &Path, other_config: Option<&Path>) -> Result<ReplayReport> 
                         .with_context(|| {
                             format!("logged frame {} is not usable", input.sequence)
                         })?;
+                let t = input.t_ns;
+                let seq = Some(input.sequence);
+                // A log cut inside a frame (its input and image written, its results not):
+                // that frame has nothing to compare with.
+                if !log.recovery.complete && logged.get(topics::COMMAND, t, seq) == Value::Null {
+                    report.frames_without_image += 1;
+                    continue;
+                }
                 let result = pipeline.on_frame(&frame, input);
                 report.frames += 1;
                 let (detection, observation, track, command) = runlog::records_of(&result);
-                let t = input.t_ns;
-                let seq = Some(input.sequence);
                 let mine = [
                     (topics::DETECTION, to_value(&detection)?),
                     (topics::OBSERVATION, opt_value(observation.as_ref())?),
@@ -509,7 +516,7 @@ pub struct ChannelLine {
 }
 
 pub fn info(path: &Path) -> Result<LogInfo> {
-    let log = record::read(path).with_context(|| format!("reading the log {}", path.display()))?;
+    let log = record::read(path).context("reading the log")?;
     let (first, last) = log.messages.iter().fold((u64::MAX, 0u64), |(lo, hi), m| {
         (lo.min(m.log_time_ns), hi.max(m.log_time_ns))
     });

@@ -259,6 +259,19 @@ fn sim_logs_read_with_the_python_mcap_package_and_agree_with_log_info() {
     }
 }
 
+/// A child process that is killed if the test ends first (a failed assertion must not leave a
+/// 10-minute simulation running).
+struct Reaped(std::process::Child);
+
+impl Drop for Reaped {
+    fn drop(&mut self) {
+        if self.0.try_wait().is_ok_and(|status| status.is_none()) {
+            let _ = self.0.kill();
+            let _ = self.0.wait();
+        }
+    }
+}
+
 /// Copies the growing `log` to `copy` and reads the copy: frames (`/pipeline/input` messages)
 /// already on disk at the time of the copy.
 fn frames_on_disk(log: &Path, copy: &Path) -> u64 {
@@ -270,18 +283,93 @@ fn frames_on_disk(log: &Path, copy: &Path) -> u64 {
         .unwrap_or(0)
 }
 
+/// Watches a growing file: when its size changed, polled every 5 ms.
+struct Growth<'a> {
+    path: &'a Path,
+    started: Instant,
+    size: u64,
+    /// When the size changed, and to what.
+    changes: Vec<(Instant, u64)>,
+}
+
+impl<'a> Growth<'a> {
+    fn new(path: &'a Path) -> Self {
+        Self {
+            path,
+            started: Instant::now(),
+            size: 0,
+            changes: Vec::new(),
+        }
+    }
+
+    fn poll(&mut self) {
+        let size = std::fs::metadata(self.path).map_or(0, |m| m.len());
+        if size != self.size {
+            self.size = size;
+            self.changes.push((Instant::now(), size));
+        }
+        std::thread::sleep(Duration::from_millis(5));
+    }
+
+    fn watch_until(&mut self, until: Instant) {
+        while Instant::now() < until {
+            self.poll();
+        }
+    }
+
+    /// Waits for the next flush: the file grows, then stays put for 20 ms (the chunk is
+    /// whole). Returns when it grew.
+    fn next_flush(&mut self) -> Instant {
+        let before = self.size;
+        loop {
+            assert!(
+                self.started.elapsed() < Duration::from_secs(30),
+                "{} stopped growing at {} bytes",
+                self.path.display(),
+                self.size
+            );
+            self.poll();
+            if self.size > before {
+                let (grew, size) = *self.changes.last().unwrap();
+                while grew.elapsed() < Duration::from_millis(20) {
+                    self.poll();
+                }
+                if self.size == size {
+                    return grew;
+                }
+            }
+        }
+    }
+
+    /// Flush times: size changes less than 50 ms apart are one chunk written in pieces.
+    fn flushes(&self) -> Vec<Instant> {
+        let mut out: Vec<Instant> = Vec::new();
+        for (t, _) in &self.changes {
+            if out
+                .last()
+                .is_none_or(|last| *t - *last > Duration::from_millis(50))
+            {
+                out.push(*t);
+            }
+        }
+        out
+    }
+}
+
 /// A SIGKILLed `touchdown sim` leaves a log that reads up to about a second before the kill.
 ///
-/// The run is a long one (the pad never in view, a 10-minute timeout) so it is still flying
-/// when killed; big chunks leave the flush timer (`flush_interval_s` = 0.5 s) as the only
-/// thing that puts data on disk. Lockstep runs faster than real time at a pace that depends
-/// on the machine's load, so the pace is measured on this very run, from the file: copies of
-/// the growing file taken right after a flush, 1.5 s apart (A and B), give the frames on disk
-/// then; `pace = (N_B − N_A) / (t_B − t_A)` frames per wall second. The run is killed 2 s after
-/// B. Losing at most ~1 s (the flush interval, plus the writer's lag and chunk compression)
-/// means the killed file has the frames up to about `t_kill − 1 s`; the check allows 1.5 s:
-/// `N_kill ≥ N_B + pace × (t_kill − t_B − 1.5 s)`. A writer that stopped flushing after B
-/// fails it; a run that slows down to half its measured pace after B still passes.
+/// The run is a long one (the pad never in view, a 10-minute timeout) so that it is still
+/// flying when killed; big chunks leave the flush timer (`flush_interval_s` = 0.5 s) as the
+/// only thing that puts data on disk. Lockstep runs faster than real time, at a pace that
+/// depends on the machine's load, so the pace is measured on this very run, from the file:
+/// copies of the growing file taken right after a flush, ≈ 1.5 s apart (A and B), give the
+/// frames on disk then, and `pace = (N_B − N_A) / (t_B − t_A)` frames per wall second. The run
+/// is killed 2 s after B. Losing at most about a second means the killed file has the frames
+/// up to about `t_kill − 1 s`; the check allows 1.5 s: `N_kill ≥ N_B + pace × (t_kill − t_B −
+/// 1.5 s)`. A writer that stopped flushing, or fell seconds behind, fails it; a run that slows
+/// to a third of its measured pace after B (0.5 s flushes) still passes. Besides, watching the
+/// file's size shows the flushes themselves: every 0.5 s (checked: none more than 1.5 s apart,
+/// the last one less than 1.5 s before the kill).
 #[test]
 fn a_killed_sim_leaves_a_log_readable_up_to_about_a_second_before_the_kill() {
     let _machine = MACHINE.write().unwrap_or_else(PoisonError::into_inner);
@@ -297,61 +385,45 @@ fn a_killed_sim_leaves_a_log_readable_up_to_about_a_second_before_the_kill() {
     )
     .unwrap();
     let log = dir.path().join("killed.mcap");
-    let spawned = Instant::now();
-    let mut child = Command::new(env!("CARGO_BIN_EXE_touchdown"))
-        .args([
-            "sim",
-            "--config",
-            s(&config),
-            "--seed",
-            "1",
-            "--log",
-            s(&log),
-            "--json",
-        ])
-        .stdout(Stdio::null())
-        .stderr(Stdio::null())
-        .spawn()
-        .unwrap();
+    let mut child = Reaped(
+        Command::new(env!("CARGO_BIN_EXE_touchdown"))
+            .args([
+                "sim",
+                "--config",
+                s(&config),
+                "--seed",
+                "1",
+                "--log",
+                s(&log),
+                "--json",
+            ])
+            .stdout(Stdio::null())
+            .stderr(Stdio::null())
+            .spawn()
+            .unwrap(),
+    );
+    let mut growth = Growth::new(&log);
 
-    // Waits for the file to grow (a flush) and to stay put for a poll (the chunk written
-    // whole); returns when it grew.
-    let next_flush = |deadline: Duration| -> Instant {
-        let size = || std::fs::metadata(&log).map_or(0, |m| m.len());
-        let before = size();
-        loop {
-            assert!(spawned.elapsed() < deadline, "no flush within {deadline:?}");
-            std::thread::sleep(Duration::from_millis(10));
-            let now = size();
-            if now > before {
-                let grew = Instant::now();
-                std::thread::sleep(Duration::from_millis(20));
-                if size() == now {
-                    return grew;
-                }
-            }
-        }
-    };
-    // A: the first flush with frames in it (the first flush holds only the header and config
-    // when the run starts slowly).
+    // A: the first flush with frames in it (the file starts with the header and the config,
+    // written before the first frame).
     let (t_a, n_a) = loop {
-        let t = next_flush(Duration::from_secs(20));
+        let t = growth.next_flush();
         let n = frames_on_disk(&log, &dir.path().join("a.mcap"));
         if n > 0 {
             break (t, n);
         }
     };
-    std::thread::sleep(Duration::from_millis(1500).saturating_sub(t_a.elapsed()));
-    let t_b = next_flush(Duration::from_secs(30));
+    growth.watch_until(t_a + Duration::from_millis(1500));
+    let t_b = growth.next_flush();
     let n_b = frames_on_disk(&log, &dir.path().join("b.mcap"));
-    std::thread::sleep(Duration::from_secs(2).saturating_sub(t_b.elapsed()));
+    growth.watch_until(t_b + Duration::from_secs(2));
     assert!(
-        child.try_wait().unwrap().is_none(),
+        child.0.try_wait().unwrap().is_none(),
         "the run ended before the kill: make it longer"
     );
     let t_kill = Instant::now();
-    child.kill().unwrap(); // SIGKILL
-    let status = child.wait().unwrap();
+    child.0.kill().unwrap(); // SIGKILL
+    let status = child.0.wait().unwrap();
     use std::os::unix::process::ExitStatusExt;
     assert_eq!(status.signal(), Some(9), "{status:?}");
 
@@ -361,16 +433,34 @@ fn a_killed_sim_leaves_a_log_readable_up_to_about_a_second_before_the_kill() {
     let pace = (n_b - n_a) as f64 / (t_b - t_a).as_secs_f64();
     let since_b_s = (t_kill - t_b).as_secs_f64();
     let needed = n_b as f64 + pace * (since_b_s - 1.5);
+    let flushes: Vec<f64> = growth
+        .flushes()
+        .iter()
+        .filter_map(|t| t.checked_duration_since(t_a))
+        .map(|d| d.as_secs_f64())
+        .collect();
+    let kill_s = (t_kill - t_a).as_secs_f64();
     let ctx = format!(
         "A {n_a} frames, B {n_b} frames {:.2} s later ({pace:.1} frames per wall second), \
-         killed {since_b_s:.2} s after B with {n_kill} frames readable (need {needed:.0}); {info}",
+         killed {since_b_s:.2} s after B with {n_kill} frames readable (need {needed:.0}); \
+         flushes at {flushes:.2?} s after A, the kill at {kill_s:.2} s",
         (t_b - t_a).as_secs_f64()
     );
+    eprintln!("{ctx}");
+    let ctx = format!("{ctx}\n{info}");
     assert_eq!(info["complete"], false, "{ctx}");
     assert!(info["error"].is_string(), "{ctx}");
     assert!(info["messages"].as_u64().unwrap() > 0, "{ctx}");
     assert!(pace > 5.0, "the run barely moved: {ctx}");
+    assert!(
+        n_kill >= n_b,
+        "frames on disk before the kill were lost: {ctx}"
+    );
     assert!(n_kill as f64 >= needed, "{ctx}");
+    // Flushes every 0.5 s; 1.5 s allows for a machine so busy that the writer thread waits.
+    let gaps = flushes.windows(2).map(|w| w[1] - w[0]);
+    assert!(gaps.into_iter().all(|gap| gap < 1.5), "{ctx}");
+    assert!(kill_s - flushes.last().unwrap() < 1.5, "{ctx}");
     // The metadata at the front survived; the summary (written at the end) never came.
     assert_eq!(info["metadata"]["touchdown"]["seed"], "1", "{ctx}");
     assert!(info["metadata"].get("summary").is_none(), "{ctx}");
@@ -535,10 +625,8 @@ fn log_info_refuses_what_is_not_a_log_and_names_the_file() {
     assert!(err.contains("not an MCAP file"), "{err}");
 }
 
-/// DESIGN/issue 6: a run finishes its log on SIGINT/SIGTERM. Lockstep `sim` has no signal
-/// handler yet (daemon, camera and sim --sitl do), so its log is left without a summary.
+/// DESIGN/issue 6: a run finishes its log on SIGINT/SIGTERM.
 #[test]
-#[ignore = "touchdown sim does not finish its log on SIGTERM yet (lockstep has no signal handler)"]
 fn a_terminated_sim_finishes_its_log() {
     let _machine = shared_machine();
     let dir = tempfile::tempdir().unwrap();
@@ -550,23 +638,25 @@ fn a_terminated_sim_finishes_its_log() {
     )
     .unwrap();
     let log = dir.path().join("terminated.mcap");
-    let child = Command::new(env!("CARGO_BIN_EXE_touchdown"))
-        .args([
-            "sim",
-            "--config",
-            s(&config),
-            "--seed",
-            "1",
-            "--log",
-            s(&log),
-            "--json",
-        ])
-        .stdout(Stdio::null())
-        .stderr(Stdio::null())
-        .spawn()
-        .unwrap();
+    let mut child = Reaped(
+        Command::new(env!("CARGO_BIN_EXE_touchdown"))
+            .args([
+                "sim",
+                "--config",
+                s(&config),
+                "--seed",
+                "1",
+                "--log",
+                s(&log),
+                "--json",
+            ])
+            .stdout(Stdio::null())
+            .stderr(Stdio::null())
+            .spawn()
+            .unwrap(),
+    );
     std::thread::sleep(Duration::from_secs(2));
-    let pid = child.id().to_string();
+    let pid = child.0.id().to_string();
     assert!(
         Command::new("kill")
             .args(["-TERM", &pid])
@@ -574,12 +664,8 @@ fn a_terminated_sim_finishes_its_log() {
             .unwrap()
             .success()
     );
-    let out = child.wait_with_output().unwrap();
-    assert!(
-        out.status.code().is_some(),
-        "killed by the signal: {:?}",
-        out.status
-    );
+    let status = child.0.wait().unwrap();
+    assert!(status.code().is_some(), "killed by the signal: {status:?}");
     let info = log_info(&log);
     assert_eq!(info["complete"], true, "{info}");
     assert!(info["metadata"].get("summary").is_some(), "{info}");

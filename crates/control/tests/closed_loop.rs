@@ -188,13 +188,15 @@ fn fly(config: ControlConfig, start: (f64, f64, f64), pad_yaw_deg: f64) -> Landi
             if let Some(e) = out.event {
                 phases.push(e.to);
             }
-            if first_velocity.is_none() && matches!(out.phase, Phase::Acquire)
-                && let Command::Velocity(v) = command {
-                    // The step that enters Acquire still sends zero; take the first real one.
-                    if v.vx_mps != 0.0 || v.vy_mps != 0.0 || v.yaw_rate_radps != 0.0 {
-                        first_velocity = Some(v);
-                    }
+            if first_velocity.is_none()
+                && matches!(out.phase, Phase::Acquire)
+                && let Command::Velocity(v) = command
+            {
+                // The step that enters Acquire still sends zero; take the first real one.
+                if v.vx_mps != 0.0 || v.vy_mps != 0.0 || v.yaw_rate_radps != 0.0 {
+                    first_velocity = Some(v);
                 }
+            }
             if out.phase == Phase::Landed {
                 landed_at = Some(t_ns as f64 * 1e-9);
                 break;

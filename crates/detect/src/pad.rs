@@ -68,9 +68,10 @@ fn pad_is_white(u: f64, v: f64) -> bool {
         };
         if band(d)
             && let Some(k) = along(t)
-                && code >> k & 1 == 1 {
-                    return false;
-                }
+            && code >> k & 1 == 1
+        {
+            return false;
+        }
     }
     // Centre: a small triangle pointing up.
     if (0.455..0.545).contains(&v) {

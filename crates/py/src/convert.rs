@@ -96,10 +96,11 @@ pub fn py_to_json(obj: &Bound<'_, PyAny>, what: &str) -> PyResult<serde_json::Va
         return Ok(Value::Array(out));
     }
     if obj.is_instance_of::<PyFloat>() || obj.hasattr("__float__")? {
-        if obj.hasattr("__index__")? && !obj.is_instance_of::<PyFloat>() {
-            if let Ok(i) = obj.call_method0("__index__")?.extract::<i64>() {
-                return Ok(Value::from(i));
-            }
+        if obj.hasattr("__index__")?
+            && !obj.is_instance_of::<PyFloat>()
+            && let Ok(i) = obj.call_method0("__index__")?.extract::<i64>()
+        {
+            return Ok(Value::from(i));
         }
         let f: f64 = obj
             .extract()
@@ -164,7 +165,7 @@ pub fn value_error(e: impl std::fmt::Display) -> PyErr {
 
 /// `anyhow::Error` → ValueError (FileNotFoundError when the root cause is a missing file).
 pub fn anyhow_error(e: anyhow::Error) -> PyErr {
-    let text = format!("{e:#}");
+    let text = format!("{e:#}").trim_end().to_string();
     let missing = e.chain().any(|c| {
         c.downcast_ref::<std::io::Error>()
             .is_some_and(|io| io.kind() == std::io::ErrorKind::NotFound)

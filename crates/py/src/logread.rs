@@ -439,13 +439,13 @@ fn le8(b: &[u8]) -> [u8; 8] {
     out
 }
 
+/// The top-level records in order, the chunks, and why the walk stopped early (None: at the
+/// end magic).
+type Walk = (Vec<Item>, Vec<ChunkInfo>, Option<String>);
+
 /// Walks the top-level records: returns them in order (chunks by index), the chunks, and the
 /// reason the walk stopped early (None: it reached the end magic).
-fn walk(
-    path: &Path,
-    file: &File,
-    file_len: u64,
-) -> Result<(Vec<Item>, Vec<ChunkInfo>, Option<String>), ReadError> {
+fn walk(path: &Path, file: &File, file_len: u64) -> Result<Walk, ReadError> {
     let io_error = |source| ReadError::Io {
         path: path.to_path_buf(),
         source,
@@ -689,6 +689,307 @@ pub fn message_bytes<'a>(
             file.read_exact_at(&mut v, r.offset)
                 .map_err(|e| format!("reading a message: {e}"))?;
             Ok(std::borrow::Cow::Owned(v))
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    #![allow(clippy::unwrap_used, clippy::expect_used)]
+    use super::*;
+    use msgs::{LandedState, PixelFormat, Telemetry};
+    use record::{ImageEncoding, RecordConfig, Recorder};
+
+    /// Writes a log like a run's: frames (gray, or `format`) and two JSON topics, in chunks
+    /// small enough that there are many.
+    fn write_log(path: &Path, frames: u64, format: PixelFormat, encoding: ImageEncoding) {
+        let config = RecordConfig {
+            chunk_size_bytes: 16 << 10,
+            queue_capacity: 1000,
+            image_encoding: encoding,
+            ..RecordConfig::default()
+        };
+        let mut metadata = BTreeMap::new();
+        metadata.insert("config".to_string(), "[pad]\nside_m = 0.9\n".to_string());
+        metadata.insert("seed".to_string(), "7".to_string());
+        let rec = Recorder::create(path, &config, &metadata).unwrap();
+        let (w, h) = (64u32, 48u32);
+        let bpp = format.bytes_per_pixel();
+        for k in 0..frames {
+            let t_ns = k * 100_000_000;
+            let pixels: Vec<u8> = (0..(w * h) as usize * bpp)
+                .map(|i| ((i as u64 * 31 + k * 7) % 251) as u8)
+                .collect();
+            assert!(rec.image(
+                "/camera/image",
+                t_ns,
+                "camera",
+                w,
+                h,
+                w * bpp as u32,
+                format,
+                &pixels
+            ));
+            let telemetry = Telemetry {
+                t_ns,
+                link_ok: true,
+                armed: k % 2 == 0,
+                offboard: false,
+                landed: LandedState::InAir,
+                height_m: (k % 3 != 0).then_some(k as f64 * 0.5),
+                roll_rad: 0.01 * k as f64,
+                pitch_rad: 0.0,
+                yaw_rad: -0.5,
+                velocity_body_mps: Some([1.0, 2.0, k as f64]),
+            };
+            rec.json("/telemetry", t_ns, &telemetry).unwrap();
+            if k % 4 == 0 {
+                rec.json("/sparse", t_ns, &telemetry).unwrap();
+            }
+        }
+        rec.attach_summary(&serde_json::json!({"frames": frames}))
+            .unwrap();
+        rec.finish().unwrap();
+    }
+
+    fn json(c: &Channel) -> bool {
+        c.message_encoding == "json"
+    }
+
+    /// Everything `record::read` found, as `read` found it.
+    fn assert_same(path: &Path) {
+        let expected = record::read(path).unwrap();
+        let got = read(path, 2, json).unwrap();
+        assert_eq!(
+            got.recovery.complete, expected.recovery.complete,
+            "{path:?}"
+        );
+        assert_eq!(
+            got.recovery.messages, expected.recovery.messages,
+            "{path:?}"
+        );
+        assert_eq!(
+            got.recovery.error.is_some(),
+            expected.recovery.error.is_some()
+        );
+        assert_eq!(got.metadata, expected.metadata);
+        assert_eq!(got.channels.len(), expected.channels.len());
+        let mut decoder = Decoder::default();
+        let mut chunk = Vec::new();
+        for (i, (g, e)) in got.channels.iter().zip(&expected.channels).enumerate() {
+            assert_eq!(
+                (&g.topic, &g.schema_name, &g.message_encoding, g.count),
+                (&e.topic, &e.schema_name, &e.message_encoding, e.count)
+            );
+            let messages: Vec<&record::LogMessage> = expected
+                .messages
+                .iter()
+                .filter(|m| m.channel == i)
+                .collect();
+            match &got.kept[i] {
+                Some(kept) => {
+                    assert_eq!(kept.len(), messages.len());
+                    for ((bytes, t), m) in kept.messages().zip(&kept.log_time_ns).zip(&messages) {
+                        assert_eq!((bytes, *t), (m.data.as_slice(), m.log_time_ns));
+                    }
+                }
+                None => {
+                    assert_eq!(got.refs[i].len(), messages.len());
+                    for (r, m) in got.refs[i].iter().zip(&messages) {
+                        let loaded = match r.source {
+                            Source::Chunk(c) => {
+                                decoder
+                                    .load(&got.file, &got.chunks[c as usize], &mut chunk)
+                                    .unwrap();
+                                Some(chunk.as_slice())
+                            }
+                            Source::File => None,
+                        };
+                        let bytes = message_bytes(&got.file, r, loaded).unwrap();
+                        assert_eq!((&*bytes, r.log_time_ns), (m.data.as_slice(), m.log_time_ns));
+                    }
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn a_complete_log_reads_like_record_read() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("run.mcap");
+        write_log(&path, 40, PixelFormat::Gray8, ImageEncoding::Raw);
+        let log = read(&path, 2, json).unwrap();
+        assert!(log.recovery.complete && log.recovery.error.is_none());
+        assert!(log.chunks.len() > 5, "{} chunks", log.chunks.len());
+        let telemetry = log.channel_index("/telemetry").unwrap();
+        assert_eq!(log.kept[telemetry].as_ref().unwrap().len(), 40);
+        assert_eq!(
+            log.refs[log.channel_index("/camera/image").unwrap()].len(),
+            40
+        );
+        assert_same(&path);
+        // One thread reads the same.
+        let one = read(&path, 1, json).unwrap();
+        assert_eq!(one.recovery, log.recovery);
+        assert_eq!(one.kept, log.kept);
+    }
+
+    #[test]
+    fn truncated_logs_recover_what_record_read_recovers() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("run.mcap");
+        write_log(&path, 30, PixelFormat::Gray8, ImageEncoding::Raw);
+        let bytes = std::fs::read(&path).unwrap();
+        let cut_path = dir.path().join("cut.mcap");
+        let mut recovered = Vec::new();
+        let n = bytes.len();
+        let mut cuts: Vec<usize> = (1..24).map(|i| i * n / 24).collect();
+        cuts.extend([9, 100, n - 1, n - 8, n - 9, n - 30]);
+        for cut in cuts {
+            std::fs::write(&cut_path, &bytes[..cut]).unwrap();
+            assert_same(&cut_path);
+            let log = read(&cut_path, 2, json).unwrap();
+            assert!(
+                !log.recovery.complete && log.recovery.error.is_some(),
+                "cut at {cut}"
+            );
+            recovered.push(log.recovery.messages);
+        }
+        // Cutting later never recovers less, and most cuts recover something.
+        assert!(
+            recovered[..23].windows(2).all(|w| w[0] <= w[1]),
+            "{recovered:?}"
+        );
+        assert!(recovered[5] > 0, "{recovered:?}");
+    }
+
+    #[test]
+    fn a_damaged_chunk_stops_the_read_there() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("run.mcap");
+        write_log(&path, 30, PixelFormat::Gray8, ImageEncoding::Raw);
+        let log = read(&path, 2, json).unwrap();
+        let mut bytes = std::fs::read(&path).unwrap();
+        // Flip bytes in the middle of the fifth chunk's compressed data.
+        let c = &log.chunks[4];
+        let at = (c.data_offset + c.compressed_size / 2) as usize;
+        for b in &mut bytes[at..at + 16] {
+            *b ^= 0x5a;
+        }
+        let bad = dir.path().join("bad.mcap");
+        std::fs::write(&bad, &bytes).unwrap();
+        assert_same(&bad);
+        let damaged = read(&bad, 2, json).unwrap();
+        assert!(!damaged.recovery.complete);
+        assert!(damaged.recovery.messages < log.recovery.messages);
+        assert!(damaged.recovery.messages > 0);
+    }
+
+    #[test]
+    fn not_mcap_is_an_error_and_a_missing_file_too() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("x.mcap");
+        std::fs::write(&path, b"hello world, not mcap").unwrap();
+        assert!(matches!(
+            read(&path, 2, json),
+            Err(ReadError::NotMcap { .. })
+        ));
+        std::fs::write(&path, b"\x89MC").unwrap();
+        assert!(matches!(
+            read(&path, 2, json),
+            Err(ReadError::NotMcap { .. })
+        ));
+        assert!(matches!(
+            read(&dir.path().join("none.mcap"), 2, json),
+            Err(ReadError::Io { .. })
+        ));
+    }
+
+    /// Frames decode to what was written, raw (gray, RGB, BGR → RGB) and PNG alike, and the
+    /// in-place RawImage path agrees with the record crate's decoder.
+    #[test]
+    fn frames_decode_to_the_pixels_written() {
+        let dir = tempfile::tempdir().unwrap();
+        for (format, encoding) in [
+            (PixelFormat::Gray8, ImageEncoding::Raw),
+            (PixelFormat::Rgb8, ImageEncoding::Raw),
+            (PixelFormat::Bgr8, ImageEncoding::Raw),
+            (PixelFormat::Gray8, ImageEncoding::Png),
+            (PixelFormat::Bgr8, ImageEncoding::Png),
+        ] {
+            let path = dir.path().join(format!("{format:?}-{encoding:?}.mcap"));
+            write_log(&path, 6, format, encoding);
+            let log = read(&path, 2, json).unwrap();
+            let ch = log.channel_index("/camera/image").unwrap();
+            let schema = &log.channels[ch].schema_name;
+            let expected = record::read(&path).unwrap();
+            let decoded: Vec<record::DecodedImage> = expected
+                .images("/camera/image")
+                .map(|r| r.unwrap())
+                .collect();
+            let mut decoder = Decoder::default();
+            let mut chunk = Vec::new();
+            for (k, (r, want)) in log.refs[ch].iter().zip(&decoded).enumerate() {
+                let Source::Chunk(c) = r.source else { panic!() };
+                decoder
+                    .load(&log.file, &log.chunks[c as usize], &mut chunk)
+                    .unwrap();
+                let bytes = message_bytes(&log.file, r, Some(&chunk)).unwrap();
+                let (shape, pixels) =
+                    crate::images::decode(schema, "/camera/image", r.log_time_ns, &bytes).unwrap();
+                assert_eq!((shape.width_px, shape.height_px), (64, 48));
+                let mut rgb = want.data.clone();
+                if want.format == PixelFormat::Bgr8 {
+                    for px in rgb.chunks_exact_mut(3) {
+                        px.swap(0, 2);
+                    }
+                }
+                assert_eq!(pixels, rgb, "{format:?} {encoding:?} frame {k}");
+                // What was written, RGB for colour.
+                let bpp = format.bytes_per_pixel();
+                let mut written: Vec<u8> = (0..64 * 48 * bpp)
+                    .map(|i| ((i as u64 * 31 + k as u64 * 7) % 251) as u8)
+                    .collect();
+                if format == PixelFormat::Bgr8 {
+                    for px in written.chunks_exact_mut(3) {
+                        px.swap(0, 2);
+                    }
+                }
+                assert_eq!(pixels, written);
+                let mut out = vec![0u8; shape.bytes()];
+                crate::images::decode_into(schema, "/camera/image", 0, &bytes, shape, &mut out)
+                    .unwrap();
+                assert_eq!(out, pixels);
+                let other = crate::images::Shape {
+                    width_px: 32,
+                    ..shape
+                };
+                let mut small = vec![0u8; other.bytes()];
+                assert!(
+                    crate::images::decode_into(
+                        schema,
+                        "/camera/image",
+                        0,
+                        &bytes,
+                        other,
+                        &mut small
+                    )
+                    .is_err()
+                );
+            }
+        }
+    }
+
+    #[test]
+    fn garbage_image_messages_are_errors_not_panics() {
+        for bytes in [
+            &b""[..],
+            &b"\xff\xff\xff"[..],
+            &b"\x32\xff\x01"[..],
+            &[0x15, 1, 2][..],
+        ] {
+            assert!(crate::images::decode("foxglove.RawImage", "/x", 0, bytes).is_err());
+            assert!(crate::images::decode("foxglove.CompressedImage", "/x", 0, bytes).is_err());
         }
     }
 }

@@ -62,10 +62,12 @@ fn frame_of(frame: &Bound<'_, PyAny>) -> PyResult<(Vec<u8>, u32, u32, PixelForma
     }
     let typed = array.cast::<PyArrayDyn<u8>>()?;
     let ro = typed.readonly();
-    let pixels: Vec<u8> = match ro.as_slice() {
-        Ok(s) => s.to_vec(),
-        // Strided views (a crop, a transposed array): gather in C order.
-        Err(_) => ro.as_array().iter().copied().collect(),
+    let view = ro.as_array();
+    // ndarray's slice exists only for C order; anything else (a crop, a transposed or
+    // Fortran-ordered array) is gathered in C order.
+    let pixels: Vec<u8> = match view.as_slice() {
+        Some(s) => s.to_vec(),
+        None => view.iter().copied().collect(),
     };
     Ok((pixels, w as u32, h as u32, format))
 }

@@ -375,7 +375,7 @@ impl PyLog {
         let refs = &self.log.refs[channel];
         let c = &self.log.channels[channel];
         // Work units: the frames of one chunk (or one frame outside chunks).
-        let mut units: Vec<(Option<u32>, Vec<(MessageRef, &mut [u8])>)> = Vec::new();
+        let mut units: Vec<Unit<'_>> = Vec::new();
         for (r, slot) in refs.iter().zip(out.chunks_exact_mut(shape.bytes())) {
             let source = match r.source {
                 Source::Chunk(i) => Some(i),
@@ -442,6 +442,9 @@ impl PyLog {
         }
     }
 }
+
+/// The frames of one chunk (None: frames outside chunks, one each) and where each goes.
+type Unit<'a> = (Option<u32>, Vec<(MessageRef, &'a mut [u8])>);
 
 fn frame_dims(n: Option<usize>, shape: Shape) -> Vec<usize> {
     let mut dims: Vec<usize> = n.into_iter().collect();

@@ -150,7 +150,7 @@ pub fn build_config(
                 |doc: &mut toml::Table, v: Option<toml::Value>| -> Result<Config, String> {
                     set_key(doc, &key, v)?;
                     let text = toml::to_string(doc).map_err(|e| e.to_string())?;
-                    parse(&text).map_err(|e| format!("{e:#}"))
+                    parse(&text).map_err(|e| format!("{e:#}").trim_end().to_string())
                 };
             let mut trial = doc.clone();
             match attempt(&mut trial, value.clone()) {

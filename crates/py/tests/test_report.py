@@ -76,6 +76,17 @@ def test_command_line_writes_html_and_pdf(logs, tmp_path):
     assert str(out) in done.stdout and str(pdf) in done.stdout
 
 
+def test_a_truncated_log_still_makes_a_report(logs, tmp_path):
+    # A run killed mid-flight: no summary, no index, the last messages cut.
+    data = logs[0][0].read_bytes()
+    cut = tmp_path / "killed.mcap"
+    cut.write_bytes(data[: len(data) * 6 // 10])
+    out = write_report([cut], out=tmp_path / "killed.html")[0]
+    text = out.read_text()
+    assert "no summary" in text and "Table I" in text and "<img" in text
+    assert "Table III" not in text  # nothing to say about a touchdown that is not logged
+
+
 def test_command_line_names_a_missing_log(tmp_path):
     done = subprocess.run([sys.executable, "-m", "touchdown.report", str(tmp_path / "gone.mcap"),
                            "--out", str(tmp_path / "x.html")], capture_output=True, text=True,

@@ -30,6 +30,35 @@ def touchdown_bin() -> Path:
     return path
 
 
+def binary_defaults() -> dict:
+    done = subprocess.run([str(touchdown_bin()), "config"], capture_output=True, text=True,
+                          timeout=60)
+    assert done.returncode == 0, done.stderr
+    return tomllib.loads(done.stdout)
+
+
+def test_baseline_values_are_the_defaults_under_the_base_file(tmp_path):
+    params = {"control.pid_x.kp": (0.0, 1.0), "control.pid_yaw.kd": (0.0, 1.0)}
+    defaults = binary_defaults()
+    # Written out, the resolved defaults are the defaults.
+    written = write_config(tmp_path / "defaults.toml", {}, tree=tune_mod.resolved_config(None))
+    done = subprocess.run([str(touchdown_bin()), "config", "--config", str(written)],
+                          capture_output=True, text=True, timeout=60)
+    assert done.returncode == 0, done.stderr
+    assert tomllib.loads(done.stdout) == defaults
+    assert tune_mod._baseline_values(list(params), params, tune_mod.resolved_config()) == {
+        "control.pid_x.kp": defaults["control"]["pid_x"]["kp"],
+        "control.pid_yaw.kd": defaults["control"]["pid_yaw"]["kd"]}
+    base = tmp_path / "base.toml"
+    base.write_text("[control.pid_x]\nkp = 0.25\n")
+    tree = tune_mod.resolved_config(base)
+    assert tune_mod._baseline_values(list(params), params, tree) == {
+        "control.pid_x.kp": 0.25, "control.pid_yaw.kd": defaults["control"]["pid_yaw"]["kd"]}
+    # A base value outside the range searched is no baseline.
+    assert tune_mod._baseline_values(["control.pid_x.kp"], {"control.pid_x.kp": (0.5, 1.0)},
+                                     tree) is None
+
+
 def test_toml_writer_round_trips():
     tree = {
         "title": 'quotes " and \\ backslash\nnewline',
@@ -63,21 +92,36 @@ def test_written_config_is_what_the_binary_loads(tmp_path):
     assert effective["control"]["pid_yaw"]["kd"] == 0.002
     assert effective["scenario"]["timeout_s"] == 25.0
     assert effective["pad"]["side_m"] == 1.2  # the base config's own value is kept
+    # Keys not overridden keep their defaults, also beside an override in the same section
+    # (the file holds every key: the loader's defaults for a partly given section differ).
+    defaults = binary_defaults()
+    assert effective["control"]["pid_yaw"]["kp"] == defaults["control"]["pid_yaw"]["kp"]
+    assert effective["control"]["pid_yaw"]["output_limit"] == \
+        defaults["control"]["pid_yaw"]["output_limit"]
 
 
 def test_relative_template_of_the_base_stays_pointing_at_the_same_file(tmp_path):
     (tmp_path / "pads").mkdir()
+    done = subprocess.run([str(touchdown_bin()), "pad", "--out", str(tmp_path / "pads" / "p.png"),
+                           "--pixels", "256"], capture_output=True, text=True, timeout=60)
+    assert done.returncode == 0, done.stderr
     base = tmp_path / "pads" / "base.toml"
-    base.write_text('[pad]\ntemplate = "my_pad.png"\n')
-    tree = tune_mod.config_with({}, base)
-    assert tree["pad"]["template"] == str((tmp_path / "pads" / "my_pad.png").resolve())
+    base.write_text('[pad]\ntemplate = "p.png"\nside_m = 0.5\n')
+    out = write_config(tmp_path / "elsewhere" / "tuned.toml", {"scenario.timeout_s": 0.5},
+                       base_config=base)
+    tree = tomllib.loads(out.read_text())
+    assert tree["pad"]["template"] == str((tmp_path / "pads" / "p.png").resolve())
+    assert tree["pad"]["side_m"] == 0.5
+    # It flies from anywhere.
+    summary = touchdown.simulate(config=str(out), seed=1).summary
+    assert summary["frames"] >= 1
 
 
 def test_bad_override_keys_and_constraints_are_refused():
     with pytest.raises(ValueError, match="dotted"):
-        tune_mod.config_with({"control..kp": 1.0})
+        tune_mod.config_with({"control..kp": 1.0}, tree={})
     with pytest.raises(ValueError, match="is a value"):
-        tune_mod.config_with({"a": 1, "a.b": 2})
+        tune_mod.config_with({"a": 1, "a.b": 2}, tree={})
     with pytest.raises(ValueError, match="operator"):
         tune({"control.pid_x.kp": (0.001, 0.01)}, constraints={"success_rate": ("=>", 1.0)})
 
@@ -120,8 +164,7 @@ def test_campaign_metrics_from_a_table():
 def test_a_short_study_keeps_or_improves_and_writes_a_config_that_loads(tmp_path):
     pytest.importorskip("optuna", reason="optuna is not installed (pip install optuna)")
     base = tmp_path / "base.toml"
-    base.write_text("[scenario]\ntimeout_s = 30.0\n\n[control.pid_x]\nkp = 0.005\n\n"
-                    "[control.pid_y]\nkp = 0.006\n")
+    base.write_text("[scenario]\ntimeout_s = 30.0\n\n[control.pid_x]\nkp = 0.005\n")
     params = {"control.pid_x.kp": (0.003, 0.008), "control.pid_y.kp": (0.004, 0.008)}
     episodes, seed = 2, 11
     result = tune(params, objective="time_s", trials=3, episodes=episodes, seed=seed,
@@ -131,6 +174,7 @@ def test_a_short_study_keeps_or_improves_and_writes_a_config_that_loads(tmp_path
     # Trial 0 is the base config itself: the same campaign run directly gives the same value.
     direct = campaign_metrics(touchdown.campaign(episodes, seed=seed, config=str(base)))
     assert table.loc[0, "control.pid_x.kp"] == 0.005
+    assert table.loc[0, "control.pid_y.kp"] == binary_defaults()["control"]["pid_y"]["kp"]
     assert table.loc[0, "value"] == pytest.approx(direct["time_s"], rel=1e-12)
     if direct["success_rate"] >= 1.0:
         assert result.feasible and result.best_value <= direct["time_s"]

@@ -14,7 +14,8 @@ pub enum RecordError {
         reason: String,
     },
     /// The log file could not be created, opened or written.
-    #[error("{}: {source}", path.display())]
+    // The source is the error's cause (thiserror): printed once by whoever walks the chain.
+    #[error("{}", path.display())]
     Io {
         /// The log file.
         path: PathBuf,
@@ -22,7 +23,7 @@ pub enum RecordError {
         source: std::io::Error,
     },
     /// The MCAP writer failed.
-    #[error("{}: writing MCAP: {source}", path.display())]
+    #[error("{}: writing MCAP", path.display())]
     Mcap {
         /// The log file.
         path: PathBuf,
@@ -30,7 +31,7 @@ pub enum RecordError {
         source: mcap::McapError,
     },
     /// A message could not be serialised to JSON.
-    #[error("topic {topic}: serialising JSON: {source}")]
+    #[error("topic {topic}: serialising JSON")]
     Serialize {
         /// The topic the message was for.
         topic: String,

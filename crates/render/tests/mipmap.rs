@@ -49,7 +49,13 @@ fn high_pass_energy(image: &GrayImage, rows: std::ops::Range<u32>) -> f64 {
 fn mipmapping_removes_checkerboard_moire() {
     let n = 1024usize;
     let checker: Vec<u8> = (0..n * n)
-        .map(|i| if (i % n + i / n).is_multiple_of(2) { 0 } else { 255 })
+        .map(|i| {
+            if (i % n + i / n).is_multiple_of(2) {
+                0
+            } else {
+                255
+            }
+        })
         .collect();
     let pad = GrayImage::new(n as u32, n as u32, checker).unwrap();
     let camera = CameraModel {

@@ -32,7 +32,7 @@ from __future__ import annotations
 import math
 import os
 from pathlib import Path
-from typing import Any, Dict, Iterable, List, Mapping, Optional, Sequence, Tuple, Union
+from typing import Any, Dict, List, Mapping, Optional, Sequence, Tuple, Union
 
 import numpy as np
 
@@ -573,8 +573,8 @@ _SUMMARY_COLUMNS = ("seed", "landed", "reason", "time_s", "error_x_m", "error_y_
 
 
 def _campaign_columns(table: Any) -> Dict[str, List[Any]]:
-    """A campaign as columns, from a ``touchdown.campaign`` table, a DataFrame, summaries or
-    logs (their summaries)."""
+    """A campaign as columns, from a ``touchdown.campaign`` table, a DataFrame, summaries,
+    logs or :class:`touchdown.SimResult` objects (their summaries)."""
     if hasattr(table, "to_dict") and hasattr(table, "columns") and not isinstance(table, Mapping):
         return {str(k): list(v) for k, v in table.to_dict(orient="list").items()}
     if isinstance(table, Mapping) and "landed" in table:

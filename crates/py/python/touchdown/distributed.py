@@ -125,7 +125,7 @@ def run_campaign(episodes: int, seed: int = 1, overrides: Optional[Mapping[str, 
             local.
         workers: local threads, or the CPUs of a Ray instance this call starts.
         overrides: dotted config keys → values, as for :func:`touchdown.campaign`.
-        config: a TOML file (on Ray: readable at that path on every node).
+        config: a TOML file (on Ray: readable at that path on every node) or TOML text.
     """
     if episodes < 0:
         raise ValueError(f"episodes must be ≥ 0, got {episodes}")

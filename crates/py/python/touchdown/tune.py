@@ -37,7 +37,7 @@ except ImportError:  # pragma: no cover - Python 3.9/3.10
         _toml = None  # type: ignore[assignment]
 
 __all__ = ["tune", "TuneResult", "campaign_metrics", "write_config", "config_with",
-           "DEFAULT_CONSTRAINTS"]
+           "resolved_config", "dumps_toml", "DEFAULT_CONSTRAINTS"]
 
 #: Land nearly always, and within 5 cm at the 95th percentile.
 DEFAULT_CONSTRAINTS: Dict[str, Tuple[str, float]] = {
@@ -112,15 +112,18 @@ class TuneResult:
     with ``trial``, the parameters, ``value`` (the objective), ``feasible``, ``violation``
     and every metric (``metric.<name>``). ``best_params`` / ``best_value``: of the best
     feasible trial (if no trial is feasible: the one closest to feasible, and ``feasible`` is
-    False). ``base_config``: the config the overrides apply to; ``fixed``: the overrides of
-    every trial. ``study``: the Optuna study.
+    False). ``base_config``: the config the overrides apply to, ``base_tree`` every key of
+    it as the trials ran it; ``fixed``: the overrides of every trial. ``study``: the Optuna
+    study.
     """
 
     def __init__(self, rows: List[Dict[str, Any]], params: Sequence[str], objective: str,
                  direction: str, base_config: Optional[str], study: Any,
-                 fixed: Optional[Mapping[str, Any]] = None):
+                 fixed: Optional[Mapping[str, Any]] = None,
+                 base_tree: Optional[Mapping[str, Any]] = None):
         self.rows = rows
         self.fixed: Dict[str, Any] = dict(fixed or {})
+        self.base_tree: Optional[Dict[str, Any]] = None if base_tree is None else dict(base_tree)
         self.params = list(params)
         self.objective = objective
         self.direction = direction
@@ -155,8 +158,7 @@ class TuneResult:
         """
         chosen = dict(self.fixed)
         chosen.update(self.best_params if params is None else params)
-        return write_config(path, chosen,
-                            base_config=self.base_config,
+        return write_config(path, chosen, base_config=self.base_config, tree=self.base_tree,
                             comment=f"tuned by touchdown.tune: {self.objective} = "
                                     f"{self.best_value:.6g} (trial {self.best_trial}, "
                                     f"{'feasible' if self.feasible else 'NOT feasible'})")
@@ -234,8 +236,9 @@ def tune(params: Mapping[str, ParamSpec], objective: str = "time_s",
             ``params`` (when they are known and inside the ranges), so the result is never
             worse than what you started from.
         sampler_seed: seed of the TPE sampler (None: random).
-        runner: ``runner(episodes, seed, overrides, workers, config) -> campaign table``;
-            default :func:`touchdown.campaign` (see :mod:`touchdown.distributed` for Ray).
+        runner: ``runner(episodes, seed, overrides, workers, config) -> campaign table``
+            (``config``: the whole base config as TOML text); default
+            :func:`touchdown.campaign` (see :mod:`touchdown.distributed` for Ray).
         study: an existing Optuna study to continue (its sampler and direction are used).
     """
     if not params:
@@ -272,8 +275,12 @@ def tune(params: Mapping[str, ParamSpec], objective: str = "time_s",
         direction = "maximize" if study.direction == optuna.study.StudyDirection.MAXIMIZE \
             else "minimize"
 
+    # Every trial runs the whole effective config (as TOML text) with its overrides: the same
+    # config that write_config writes, and no file needed where the campaign runs (Ray).
+    base_tree = resolved_config(config)
+    trial_config = dumps_toml(base_tree)
     if include_baseline:
-        baseline = _baseline_values(names, params, config)
+        baseline = _baseline_values(names, params, base_tree)
         if baseline is not None:
             study.enqueue_trial(baseline, skip_if_exists=True)
 
@@ -281,7 +288,7 @@ def tune(params: Mapping[str, ParamSpec], objective: str = "time_s",
         values = {name: _suggest(trial, name, params[name]) for name in names}
         overrides = dict(fixed)
         overrides.update(values)
-        table = runner(episodes, seed, overrides, workers, config)
+        table = runner(episodes, seed, overrides, workers, trial_config)
         metrics = campaign_metrics(table)
         if objective not in metrics:
             raise KeyError(f"objective {objective!r} is not a campaign metric; "
@@ -319,13 +326,13 @@ def tune(params: Mapping[str, ParamSpec], objective: str = "time_s",
                            catch=())
     finally:
         optuna.logging.set_verbosity(verbosity)
-    return TuneResult(rows, names, objective, direction, config, study, fixed)
+    return TuneResult(rows, names, objective, direction, config, study, fixed, base_tree)
 
 
 def _baseline_values(names: Sequence[str], params: Mapping[str, ParamSpec],
-                     config: Optional[str]) -> Optional[Dict[str, Any]]:
-    """The base config's values of ``names`` if all are known and inside their ranges."""
-    tree = _base_tree(config)
+                     tree: Mapping[str, Any]) -> Optional[Dict[str, Any]]:
+    """The values of ``names`` in the config ``tree`` if all are there and inside their
+    ranges."""
     values: Dict[str, Any] = {}
     for name in names:
         node: Any = tree
@@ -346,41 +353,71 @@ def _baseline_values(names: Sequence[str], params: Mapping[str, ParamSpec],
     return values
 
 
-def _base_tree(config: Optional[str]) -> Dict[str, Any]:
-    """The base config as a nested dict: the file's keys over the defaults (when known)."""
-    tree: Dict[str, Any] = {}
-    defaults = _default_config_text()
-    if defaults and _toml is not None:
-        tree = _toml.loads(defaults)
+def resolved_config(base_config: Optional[Union[str, os.PathLike]] = None) -> Dict[str, Any]:
+    """Every key of the effective config: the defaults with ``base_config``'s values over them,
+    as a nested dict, a relative ``pad.template`` made absolute (so that the tree points at the
+    same image wherever it is written).
+
+    Written out whole, the config means the same to the Rust loader whatever its defaults for a
+    partly given section are (a ``[control.pid_y]`` with only ``kp`` takes the other gains from
+    the PID's own defaults, not pid_y's). If the native module cannot resolve it (a config that
+    only flies SITL), the file's own keys, with a warning.
+    """
+    config = None if base_config is None else os.fspath(base_config)
+    text, probe = _resolved_config_text(config)
+    if text is not None and _toml is not None:
+        tree = _toml.loads(text)
+        if probe:
+            # The probe flew one frame: its timeout is not the config's. The file's own value,
+            # or none (the loader's default; a plain number, so leaving it out is safe).
+            own = _load_toml(Path(config)).get("scenario", {}) if config is not None else {}
+            scenario = tree.get("scenario", {})
+            if isinstance(own, dict) and "timeout_s" in own:
+                scenario["timeout_s"] = own["timeout_s"]
+            else:
+                scenario.pop("timeout_s", None)
+    else:
+        warnings.warn(f"cannot resolve the config {config or '<defaults>'} through touchdown; "
+                      "using its own keys only", RuntimeWarning, stacklevel=2)
+        tree = _load_toml(Path(config)) if config is not None else {}
     if config is not None:
-        _merge(tree, _load_toml(Path(config)))
+        pad = tree.get("pad")
+        if isinstance(pad, dict) and isinstance(pad.get("template"), str):
+            template = Path(pad["template"])
+            if not template.is_absolute():
+                pad["template"] = str((Path(config).parent / template).resolve())
     return tree
 
 
-def _default_config_text() -> Optional[str]:
-    """The built-in defaults as TOML, from the native module (None if it cannot say)."""
+def _resolved_config_text(config: Optional[str]) -> Tuple[Optional[str], bool]:
+    """(the effective config as TOML or None, whether it came from a probe flight).
+
+    From ``touchdown.default_config`` when the native module has it; otherwise from the log of a
+    one-frame simulation (``scenario.timeout_s`` = 0.1), whose metadata records the full config
+    (about half a second).
+    """
     try:
         import touchdown
     except ImportError:
-        return None
-    for name in ("default_config", "default_config_toml", "config_toml"):
-        f = getattr(touchdown, name, None)
-        if callable(f):
-            try:
-                text = f()
-            except TypeError:
-                continue
+        return None, False
+    f = getattr(touchdown, "default_config", None)
+    if callable(f):
+        try:
+            text = f(config) if config is not None else f()
             if isinstance(text, str):
-                return text
-    return None
+                return text, False
+        except Exception:  # noqa: BLE001 - an older signature: fall through to the probe
+            pass
+    import tempfile
 
-
-def _merge(into: Dict[str, Any], other: Mapping[str, Any]) -> None:
-    for k, v in other.items():
-        if isinstance(v, Mapping) and isinstance(into.get(k), dict):
-            _merge(into[k], v)
-        else:
-            into[k] = v
+    try:
+        with tempfile.TemporaryDirectory(prefix="touchdown-config-") as d:
+            path = os.path.join(d, "config.mcap")
+            touchdown.simulate(config=config, seed=0, log=path, **{"scenario.timeout_s": 0.1})
+            text = touchdown.read_log(path).config
+        return (text, True) if isinstance(text, str) and text.strip() else (None, False)
+    except Exception:  # noqa: BLE001 - e.g. a config that only flies SITL: no resolution
+        return None, False
 
 
 # ---------------------------------------------------------------------------------------------
@@ -395,33 +432,26 @@ def _load_toml(path: Path) -> Dict[str, Any]:
 
 
 def config_with(overrides: Mapping[str, Any],
-                base_config: Optional[Union[str, os.PathLike]] = None) -> Dict[str, Any]:
-    """The base config file's tree (``{}`` for the defaults) with dotted ``overrides`` set.
+                base_config: Optional[Union[str, os.PathLike]] = None,
+                tree: Optional[Mapping[str, Any]] = None) -> Dict[str, Any]:
+    """The config (``tree``, else :func:`resolved_config` of ``base_config``) with the dotted
+    ``overrides`` set, as a new nested dict."""
+    import copy
 
-    A relative ``pad.template`` of the base file is made absolute, so that the tree still
-    points at the same image wherever it is written.
-    """
-    tree: Dict[str, Any] = {}
-    if base_config is not None:
-        base = Path(base_config)
-        tree = _load_toml(base)
-        pad = tree.get("pad")
-        if isinstance(pad, dict) and isinstance(pad.get("template"), str):
-            template = Path(pad["template"])
-            if not template.is_absolute():
-                pad["template"] = str((base.parent / template).resolve())
+    out: Dict[str, Any] = copy.deepcopy(dict(tree)) if tree is not None \
+        else resolved_config(base_config)
     for key, value in overrides.items():
-        parts = str(key).split(".")
+        parts = str(key).replace("__", ".").split(".")
         if not all(parts):
             raise ValueError(f"override key {key!r} is not a dotted config path")
-        node = tree
+        node = out
         for part in parts[:-1]:
             child = node.setdefault(part, {})
             if not isinstance(child, dict):
                 raise ValueError(f"override {key!r}: {part!r} is a value, not a table")
             node = child
         node[parts[-1]] = _plain(value)
-    return tree
+    return out
 
 
 def _plain(value: Any) -> Any:
@@ -437,26 +467,22 @@ def _plain(value: Any) -> Any:
 
 def write_config(path: Union[str, os.PathLike], overrides: Mapping[str, Any],
                  base_config: Optional[Union[str, os.PathLike]] = None,
-                 comment: Optional[str] = None) -> Path:
-    """Writes ``base_config`` with ``overrides`` applied as a TOML file; returns its path."""
-    text = _config_text(base_config, overrides, comment)
-    out = Path(path)
-    if out.parent and not out.parent.exists():
-        out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(text, encoding="utf-8")
-    return out
-
-
-def _config_text(base_config: Optional[Union[str, os.PathLike]],
-                 overrides: Mapping[str, Any], comment: Optional[str] = None) -> str:
-    tree = config_with(overrides, base_config)
+                 comment: Optional[str] = None,
+                 tree: Optional[Mapping[str, Any]] = None) -> Path:
+    """Writes the whole effective config (``tree``, else :func:`resolved_config` of
+    ``base_config``) with ``overrides`` applied as a TOML file; returns its path. It loads with
+    ``touchdown sim --config FILE`` and ``touchdown.simulate(config=FILE)``."""
     header = "# touchdown configuration"
     if base_config is not None:
         header += f": {base_config} with overrides"
-    header += "\n# Every key left out takes its default (touchdown config --config FILE prints all).\n"
+    header += " (every key; `touchdown config --config FILE` prints what it resolves to)\n"
     if comment:
         header += "".join(f"# {line}\n" for line in comment.splitlines())
-    return header + dumps_toml(tree)
+    text = header + dumps_toml(config_with(overrides, base_config, tree))
+    out = Path(path)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.write_text(text, encoding="utf-8")
+    return out
 
 
 _BARE_KEY = re.compile(r"^[A-Za-z0-9_-]+$")
