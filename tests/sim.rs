@@ -24,10 +24,11 @@ fn last_json(out: &std::process::Output) -> Value {
     serde_json::from_str(line).unwrap_or_else(|e| panic!("last line is not JSON ({e}): {line}"))
 }
 
-/// A short landing: 2 m up, 0.3–0.6 m off.
+/// A short landing: 2 m up, 0.3–0.6 m off; its logs go into `dir`.
 fn short_config(dir: &std::path::Path) -> std::path::PathBuf {
     let path = dir.join("short.toml");
-    std::fs::write(&path, "[scenario]\nstart_height_m = [2.0, 2.0]\nstart_offset_m = [0.3, 0.6]\nstart_yaw_deg = [-20.0, 20.0]\ntimeout_s = 40.0\n").unwrap();
+    let logs = dir.join("runs");
+    std::fs::write(&path, format!("[scenario]\nstart_height_m = [2.0, 2.0]\nstart_offset_m = [0.3, 0.6]\nstart_yaw_deg = [-20.0, 20.0]\ntimeout_s = 40.0\n[log]\ndir = {:?}\n", logs.display().to_string())).unwrap();
     path
 }
 
@@ -88,9 +89,11 @@ fn one_seed_one_landing_bit_for_bit() {
         "--json",
     ]));
     let strip = |mut v: Value| {
-        // Wall-clock measurements are the only fields allowed to differ.
+        // Wall-clock measurements (and the log's file name) are the only fields allowed to
+        // differ.
         v.as_object_mut().unwrap().remove("wall_s");
         v.as_object_mut().unwrap().remove("frame_ms");
+        v.as_object_mut().unwrap().remove("log");
         v
     };
     assert_eq!(strip(a.clone()), strip(b), "same seed, different landing");

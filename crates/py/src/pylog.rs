@@ -15,9 +15,6 @@ use crate::convert::{guard, json_to_py};
 use crate::images::{self, Shape};
 use crate::logread::{self, Decoder, FastLog, MessageRef, Source};
 
-/// Camera topic of touchdown's logs.
-pub const DEFAULT_IMAGE_TOPIC: &str = "/camera/image";
-
 /// Threads that decompress a log.
 fn workers() -> usize {
     std::thread::available_parallelism()
@@ -540,7 +537,7 @@ impl PyLog {
     }
 
     /// Frames on ``topic`` (0 if the log has no such channel).
-    #[pyo3(signature = (topic = DEFAULT_IMAGE_TOPIC))]
+    #[pyo3(signature = (topic = "/camera/image"))]
     fn image_count(&self, topic: &str) -> usize {
         self.log
             .channel_index(topic)
@@ -549,7 +546,7 @@ impl PyLog {
     }
 
     /// Log times of the frames on ``topic``, ns (int64).
-    #[pyo3(signature = (topic = DEFAULT_IMAGE_TOPIC))]
+    #[pyo3(signature = (topic = "/camera/image"))]
     fn image_times<'py>(
         &self,
         py: Python<'py>,
@@ -562,7 +559,7 @@ impl PyLog {
 
     /// Frame ``i`` of ``topic`` (negative counts from the end), decoded: uint8 (H, W) for gray,
     /// (H, W, 3) RGB for colour.
-    #[pyo3(signature = (i, topic = DEFAULT_IMAGE_TOPIC))]
+    #[pyo3(signature = (i, topic = "/camera/image"))]
     fn image<'py>(
         &self,
         py: Python<'py>,
@@ -589,7 +586,7 @@ impl PyLog {
 
     /// Every frame of ``topic`` as one uint8 array (N, H, W) or (N, H, W, 3), decoded on all
     /// cores. The frames must share one size.
-    #[pyo3(signature = (topic = DEFAULT_IMAGE_TOPIC))]
+    #[pyo3(signature = (topic = "/camera/image"))]
     fn images<'py>(&self, py: Python<'py>, topic: &str) -> PyResult<Bound<'py, PyArrayDyn<u8>>> {
         guard(|| {
             let (channel, refs) = self.image_channel(topic)?;
