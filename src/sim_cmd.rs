@@ -141,7 +141,8 @@ pub struct CampaignStats {
     pub png: String,
 }
 
-fn mean_std(v: &[f64]) -> (f64, f64) {
+/// Mean and (population) standard deviation; NaN for no values.
+pub fn mean_std(v: &[f64]) -> (f64, f64) {
     if v.is_empty() {
         return (f64::NAN, f64::NAN);
     }
@@ -151,7 +152,8 @@ fn mean_std(v: &[f64]) -> (f64, f64) {
     (m, var.sqrt())
 }
 
-fn percentile(v: &[f64], p: f64) -> f64 {
+/// The `p`-th percentile (nearest rank on `p/100 · (n − 1)`, rounded); NaN for no values.
+pub fn percentile(v: &[f64], p: f64) -> f64 {
     if v.is_empty() {
         return f64::NAN;
     }

@@ -607,8 +607,8 @@ mod tests {
     }
 
     #[test]
-    fn header_is_plain_32_bytes() {
-        assert_eq!(std::mem::size_of::<FrameHeader>(), 32);
+    fn header_is_plain_40_bytes() {
+        assert_eq!(std::mem::size_of::<FrameHeader>(), 40);
         assert_eq!(std::mem::align_of::<FrameHeader>(), 8);
     }
 

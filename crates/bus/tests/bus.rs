@@ -420,7 +420,14 @@ fn frames_cross_processes_intact_and_in_order() {
             .receive_timeout(TIMEOUT)
             .unwrap()
             .expect("no frame within the timeout");
-        assert_eq!(frame.header(), want);
+        // Stamped at send with the publisher's CLOCK_MONOTONIC, which is ours too.
+        let stamp = frame.header().published_mono_ns;
+        assert!(stamp > 0 && stamp <= bus::monotonic_ns(), "stamp {stamp}");
+        let header = bus::FrameHeader {
+            published_mono_ns: want.published_mono_ns,
+            ..*frame.header()
+        };
+        assert_eq!(&header, want);
         assert_eq!(frame.format(), want.pixel_format().unwrap());
         assert_eq!(frame.pixels().len(), frame_len(want));
         assert_eq!(

@@ -14,6 +14,7 @@ use pyo3::types::{PyDict, PyList, PyString};
 use touchdown::config::{Config, LoadedConfig};
 use touchdown::episode::{self, FrameSample, Summary};
 use touchdown::runlog::RunLog;
+use touchdown::sim_cmd::{mean_std, percentile};
 
 use crate::convert::{anyhow_error, guard, py_to_toml, to_py, type_name};
 
@@ -673,26 +674,6 @@ fn run_campaign(
         .enumerate()
         .map(|(i, s)| s.ok_or_else(|| PyValueError::new_err(format!("episode {i} did not run"))))
         .collect()
-}
-
-fn mean_std(v: &[f64]) -> (f64, f64) {
-    if v.is_empty() {
-        return (f64::NAN, f64::NAN);
-    }
-    let n = v.len() as f64;
-    let m = v.iter().sum::<f64>() / n;
-    let var = v.iter().map(|x| (x - m).powi(2)).sum::<f64>() / n;
-    (m, var.sqrt())
-}
-
-fn percentile(v: &[f64], p: f64) -> f64 {
-    if v.is_empty() {
-        return f64::NAN;
-    }
-    let mut s = v.to_vec();
-    s.sort_by(f64::total_cmp);
-    let idx = ((p / 100.0) * (s.len() - 1) as f64).round() as usize;
-    s[idx.min(s.len() - 1)]
 }
 
 fn column<'py, T: numpy::Element + Clone>(
