@@ -176,8 +176,11 @@ impl RunLog {
         };
         #[cfg(not(feature = "live"))]
         let recorder = Recorder::create(path, &config.log.record, &metadata);
-        let recorder =
+        let mut recorder =
             recorder.with_context(|| format!("cannot create the log {}", path.display()))?;
+        // Lockstep runs are not tied to the clock: they wait for the writer rather than drop
+        // frames, so that their logs replay whole. Real-time runs (daemon, SITL) drop.
+        recorder.wait_when_full(matches!(what, "sim" | "campaign"));
         Ok(Self {
             recorder,
             path: path.to_path_buf(),

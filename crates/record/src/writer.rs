@@ -176,6 +176,8 @@ pub struct Recorder {
     thread: Option<JoinHandle<()>>,
     shared: Arc<Shared>,
     topics: Mutex<HashMap<String, Topic>>,
+    /// Wait for room in the queue instead of dropping a frame ([`Recorder::wait_when_full`]).
+    wait_when_full: bool,
 }
 
 /// A `File` that counts the bytes it has written.
@@ -291,7 +293,15 @@ impl Recorder {
             thread: Some(thread),
             shared,
             topics: Mutex::new(HashMap::new()),
+            wait_when_full: false,
         })
+    }
+
+    /// A run that is not tied to the clock (the lockstep simulator) can afford to wait for the
+    /// writer, and its replay needs every frame: with `true`, [`Recorder::image`] waits for room
+    /// in the queue instead of dropping the frame. A real-time loop leaves it off.
+    pub fn wait_when_full(&mut self, wait: bool) {
+        self.wait_when_full = wait;
     }
 
     /// The file being written.
@@ -389,7 +399,8 @@ impl Recorder {
     /// Offers a camera frame; returns whether it was queued. `false`: left out by
     /// `image_every_n` (counted as skipped), the queue already held `queue_capacity` frames or
     /// the writer has stopped (dropped), or the sizes do not add up (rejected, logged). Never
-    /// blocks; frames that are kept are copied (tightly packed) before it returns.
+    /// blocks (unless told to [`Recorder::wait_when_full`]); frames that are kept are copied
+    /// (tightly packed) before it returns.
     #[allow(clippy::too_many_arguments)]
     pub fn image(
         &self,
@@ -426,15 +437,21 @@ impl Recorder {
             return false;
         }
         let capacity = self.config.queue_capacity;
-        if counters
-            .images_in_flight
-            .fetch_update(Ordering::AcqRel, Ordering::Acquire, |n| {
-                (n < capacity).then_some(n + 1)
-            })
-            .is_err()
-        {
-            counters.images_dropped.fetch_add(1, Ordering::Relaxed);
-            return false;
+        loop {
+            let reserved = counters
+                .images_in_flight
+                .fetch_update(Ordering::AcqRel, Ordering::Acquire, |n| {
+                    (n < capacity).then_some(n + 1)
+                })
+                .is_ok();
+            if reserved {
+                break;
+            }
+            if !self.wait_when_full || counters.failed.load(Ordering::Acquire) {
+                counters.images_dropped.fetch_add(1, Ordering::Relaxed);
+                return false;
+            }
+            std::thread::sleep(std::time::Duration::from_micros(200));
         }
         let data = match image_codec::tight_copy(width_px, height_px, stride_bytes, format, data) {
             Ok(data) => data,
