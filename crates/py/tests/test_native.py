@@ -393,7 +393,11 @@ LONG = "{'scenario.timeout_s': 60.0, 'scenario.start_height_m': [30.0, 30.0]}"
 
 def test_ctrl_c_interrupts_simulate():
     code = textwrap.dedent(f"""
+        import signal
         import touchdown
+        # A child started from a background job inherits SIGINT ignored, and Python then never
+        # turns it into KeyboardInterrupt: give it Python's own handler.
+        signal.signal(signal.SIGINT, signal.default_int_handler)
         print("started", flush=True)
         try:
             touchdown.simulate(seed=1, **{LONG})
@@ -409,7 +413,11 @@ def test_ctrl_c_interrupts_simulate():
 
 def test_ctrl_c_interrupts_a_campaign():
     code = textwrap.dedent(f"""
+        import signal
         import touchdown
+        # A child started from a background job inherits SIGINT ignored, and Python then never
+        # turns it into KeyboardInterrupt: give it Python's own handler.
+        signal.signal(signal.SIGINT, signal.default_int_handler)
         print("started", flush=True)
         try:
             touchdown.campaign(8, seed=1, workers=2, overrides={LONG})
