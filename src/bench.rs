@@ -681,7 +681,7 @@ pub fn frame_echo() -> Result<()> {
 /// against a Unix socket (the frame's bytes written and read), 640×480, Gray8 and RGB8,
 /// alternating rounds so that both see the same machine.
 fn bench_frame_transport(frames: usize, bar: &ProgressBar) -> Result<BenchResult> {
-    use bus::hop::{Transport, measure_format};
+    use bus::hop::{Transport, measure_format, measure_polled};
     use msgs::PixelFormat;
     let exe = std::env::current_exe().context("finding the touchdown binary for the echo child")?;
     let child = || {
@@ -692,18 +692,21 @@ fn bench_frame_transport(frames: usize, bar: &ProgressBar) -> Result<BenchResult
     // Round trips per round; several rounds so that a burst of noise hits both transports.
     let per_round = 100u32;
     let rounds = (frames / 10).clamp(3, 10);
-    // Per format: (one-way, round trip) medians of each round, iceoryx2 then the socket.
+    // Per format: one-way medians of each round with the receiver polling (the transport's
+    // own cost) and sleeping until woken (plus the kernel's wake-up), iceoryx2 then the socket.
     type Rounds = (Vec<f64>, Vec<f64>);
     let mut results: Vec<(Rounds, Rounds)> = Vec::new();
     for format in [PixelFormat::Gray8, PixelFormat::Rgb8] {
         let (mut iox, mut unix): (Rounds, Rounds) = Default::default();
         for _ in 0..rounds {
+            let a = measure_polled(Transport::Iceoryx2, child(), 640, 480, format, per_round)?;
+            let b = measure_polled(Transport::UnixSocket, child(), 640, 480, format, per_round)?;
+            iox.0.push(a.one_way_median_us);
+            unix.0.push(b.one_way_median_us);
             let a = measure_format(Transport::Iceoryx2, child(), 640, 480, format, per_round)?;
             let b = measure_format(Transport::UnixSocket, child(), 640, 480, format, per_round)?;
-            iox.0.push(a.one_way_median_us);
-            iox.1.push(a.median_us);
-            unix.0.push(b.one_way_median_us);
-            unix.1.push(b.median_us);
+            iox.1.push(a.one_way_median_us);
+            unix.1.push(b.one_way_median_us);
         }
         results.push((iox, unix));
     }
@@ -715,12 +718,12 @@ fn bench_frame_transport(frames: usize, bar: &ProgressBar) -> Result<BenchResult
     Ok(BenchResult {
         name: "frame_transport",
         median_ns: m,
-        baseline: "the same 640×480 Gray8 frame over a Unix socket, one way (publish → frame in the subscriber's hands, CLOCK_MONOTONIC at both ends)",
+        baseline: "the same 640×480 Gray8 frame over a Unix socket, one way (publish → frame in the polling receiver's hands, CLOCK_MONOTONIC at both ends)",
         baseline_median_ns: b,
         ratio: m / b,
-        samples: rounds * per_round as usize,
+        samples: rounds * per_round as usize * 2,
         note: Some(format!(
-            "one way: iceoryx2 {:.1}× faster for Gray8; RGB8 (921,600 B) {:.1} vs {:.1} µs, {:.1}×. Round trip with a 16-byte ack: Gray8 {:.1} vs {:.1} µs ({:.1}×), RGB8 {:.1} vs {:.1} µs ({:.1}×)",
+            "receiver polling: iceoryx2 {:.1}× faster for Gray8; RGB8 (921,600 B) {:.1} vs {:.1} µs, {:.1}×. Receiver sleeping until woken (adds the kernel's wake-up): Gray8 {:.1} vs {:.1} µs ({:.1}×), RGB8 {:.1} vs {:.1} µs ({:.1}×)",
             b / m,
             us(&rgb_iox.0),
             us(&rgb_unix.0),

@@ -44,6 +44,9 @@ use crate::{Bus, BusError, CAMERA, FrameHeader, IpcService, Qos};
 pub const ENV_TRANSPORT: &str = "TOUCHDOWN_HOP_TRANSPORT";
 /// Environment variable through which [`measure`] tells the child the channel name.
 pub const ENV_NAME: &str = "TOUCHDOWN_HOP_NAME";
+/// Environment variable that makes the child poll for frames instead of sleeping until one
+/// arrives ([`measure_polled`]).
+pub const ENV_POLL: &str = "TOUCHDOWN_HOP_POLL";
 
 /// Sequence number of the frame that tells the child to stop.
 const STOP_SEQUENCE: u64 = u64::MAX;
@@ -170,10 +173,26 @@ pub fn echo_params_from_env() -> Result<(Transport, String), BusError> {
 /// Child side: answers every frame on `name` with an ack until the parent sends its stop
 /// frame (Ok) or nothing arrives for 30 s (an error: the parent is gone).
 pub fn run_echo(transport: Transport, name: &str) -> Result<(), BusError> {
+    let poll = std::env::var(ENV_POLL).is_ok_and(|v| v == "1");
     match transport {
-        Transport::Iceoryx2 => echo_iceoryx2(name),
-        Transport::UnixSocket => echo_unix(name),
+        Transport::Iceoryx2 => echo_iceoryx2(name, poll),
+        Transport::UnixSocket => echo_unix(name, poll),
     }
+}
+
+/// As [`measure_format`], with the child polling for frames (a busy loop) instead of sleeping
+/// until woken: the one-way figure is then the transport's own cost, without the kernel's
+/// wake-up, which on a virtual machine varies more than the transports differ.
+pub fn measure_polled(
+    transport: Transport,
+    mut child: Command,
+    width: u32,
+    height: u32,
+    format: PixelFormat,
+    frames: u32,
+) -> Result<HopStats, BusError> {
+    child.env(ENV_POLL, "1");
+    measure_format(transport, child, width, height, format, frames)
 }
 
 /// Parent side, Gray8 frames: spawns `child` (told what to do through the environment; its
@@ -442,12 +461,26 @@ impl AckReceiver {
     }
 }
 
-fn echo_iceoryx2(name: &str) -> Result<(), BusError> {
+fn echo_iceoryx2(name: &str, poll: bool) -> Result<(), BusError> {
     let bus = Bus::open_namespaced("touchdown-hop-echo", name)?;
     let mut frames = bus.frame_subscriber(CAMERA)?;
     let acks = AckSender::create(&bus)?;
     loop {
-        let Some(frame) = frames.receive_timeout(IDLE_TIMEOUT)? else {
+        let next = if poll {
+            let idle_since = Instant::now();
+            loop {
+                if let Some(frame) = frames.receive()? {
+                    break Some(frame);
+                }
+                if idle_since.elapsed() > IDLE_TIMEOUT {
+                    break None;
+                }
+                std::hint::spin_loop();
+            }
+        } else {
+            frames.receive_timeout(IDLE_TIMEOUT)?
+        };
+        let Some(frame) = next else {
             return Err(BusError::Hop(format!(
                 "no frame on {:?} for {IDLE_TIMEOUT:?}: parent gone?",
                 frames.service_name()
@@ -598,17 +631,44 @@ fn decode_prefix(bytes: &[u8; PREFIX_BYTES]) -> (FrameHeader, u64) {
     )
 }
 
-fn echo_unix(name: &str) -> Result<(), BusError> {
+/// `read_exact` on a non-blocking socket, polling: WouldBlock means try again.
+fn read_exact_polled(stream: &mut UnixStream, mut buf: &mut [u8]) -> std::io::Result<()> {
+    let idle_since = Instant::now();
+    while !buf.is_empty() {
+        match stream.read(buf) {
+            Ok(0) => return Err(ErrorKind::UnexpectedEof.into()),
+            Ok(n) => buf = &mut buf[n..],
+            Err(e) if e.kind() == ErrorKind::WouldBlock || e.kind() == ErrorKind::Interrupted => {
+                if idle_since.elapsed() > IDLE_TIMEOUT {
+                    return Err(ErrorKind::TimedOut.into());
+                }
+                std::hint::spin_loop();
+            }
+            Err(e) => return Err(e),
+        }
+    }
+    Ok(())
+}
+
+fn echo_unix(name: &str, poll: bool) -> Result<(), BusError> {
     let path = socket_path(name);
     let what = format!("echo socket {}", path.display());
     let mut stream = UnixStream::connect(&path).map_err(io_error(format!("connecting {what}")))?;
     stream
         .set_read_timeout(Some(IDLE_TIMEOUT))
+        .and_then(|()| stream.set_nonblocking(poll))
         .map_err(io_error(format!("configuring {what}")))?;
+    let read_exact = |stream: &mut UnixStream, buf: &mut [u8]| {
+        if poll {
+            read_exact_polled(stream, buf)
+        } else {
+            stream.read_exact(buf)
+        }
+    };
     let mut buf = Vec::new();
     loop {
         let mut prefix = [0u8; PREFIX_BYTES];
-        match stream.read_exact(&mut prefix) {
+        match read_exact(&mut stream, &mut prefix) {
             Ok(()) => {}
             // The parent closed the connection: done.
             Err(e) if e.kind() == ErrorKind::UnexpectedEof => return Ok(()),
@@ -621,7 +681,7 @@ fn echo_unix(name: &str) -> Result<(), BusError> {
             source,
         })?;
         buf.resize(len, 0);
-        stream.read_exact(&mut buf).map_err(io_error(format!(
+        read_exact(&mut stream, &mut buf).map_err(io_error(format!(
             "reading frame {} from {what}",
             header.sequence
         )))?;
@@ -634,9 +694,19 @@ fn echo_unix(name: &str) -> Result<(), BusError> {
         ack[0..8].copy_from_slice(&header.sequence.to_le_bytes());
         ack[8..16].copy_from_slice(&sample_checksum(&buf).to_le_bytes());
         ack[16..24].copy_from_slice(&one_way_ns.to_le_bytes());
-        stream
-            .write_all(&ack)
-            .map_err(io_error(format!("writing the ack to {what}")))?;
+        // `write_all`, but a non-blocking socket may say WouldBlock: try again.
+        let mut rest = &ack[..];
+        while !rest.is_empty() {
+            match stream.write(rest) {
+                Ok(n) => rest = &rest[n..],
+                Err(e)
+                    if e.kind() == ErrorKind::WouldBlock || e.kind() == ErrorKind::Interrupted =>
+                {
+                    std::hint::spin_loop();
+                }
+                Err(e) => return Err(io_error(format!("writing the ack to {what}"))(e)),
+            }
+        }
     }
 }
 

@@ -695,6 +695,14 @@ fn hop_benchmark_runs_over_both_transports() {
             assert!(stats.min_us > 0.0);
             assert!(stats.min_us <= stats.median_us && stats.median_us <= stats.p95_us);
             assert!(stats.p95_us <= stats.max_us);
+            // One way is part of the round trip (same clock at both ends).
+            assert!(stats.one_way_median_us > 0.0);
+            assert!(stats.one_way_median_us <= stats.p95_us, "{stats:?}");
+            // The child polling instead of sleeping: the same frames, acked the same way.
+            let child = child_command("hop_echo", "unused");
+            let polled = bus::hop::measure_polled(transport, child, 64, 48, format, 10).unwrap();
+            assert_eq!((polled.frames, polled.frame_bytes), (10, stats.frame_bytes));
+            assert!(polled.one_way_median_us > 0.0 && polled.one_way_median_us <= polled.p95_us);
         }
     }
 }
