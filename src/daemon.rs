@@ -177,6 +177,11 @@ pub fn run(loaded: &LoadedConfig, options: &DaemonOptions) -> Result<DaemonSumma
             break "timed out".to_string();
         }
         for event in link.drain_events() {
+            if let LinkEvent::CommandResult { id, .. } = &event
+                && actor.pending == Some(*id)
+            {
+                actor.pending = None;
+            }
             let text = describe_link_event(&event);
             tracing::info!("link: {text}");
             summary.link_events.push(text.clone());
@@ -300,6 +305,24 @@ pub fn run(loaded: &LoadedConfig, options: &DaemonOptions) -> Result<DaemonSumma
         was_armed = telemetry.armed;
     };
     link.stop_stream();
+    // A land (hold, RTL) just asked for must reach the FCU before the link closes: wait for
+    // its result, as long as its retries can take.
+    if let Some(id) = actor.pending {
+        let attempts = f64::from(config.link.command_retries + 1);
+        let deadline = Instant::now()
+            + Duration::from_secs_f64(config.link.command_timeout_s * attempts + 0.5);
+        'wait: while Instant::now() < deadline {
+            for event in link.drain_events() {
+                let text = describe_link_event(&event);
+                summary.link_events.push(text.clone());
+                if matches!(&event, LinkEvent::CommandResult { id: done, .. } if *done == id) {
+                    tracing::info!("link: {text}");
+                    break 'wait;
+                }
+            }
+            std::thread::sleep(Duration::from_millis(5));
+        }
+    }
     summary.reason = end_reason;
     summary.latency = latency.stats();
     summary.max_rss_mb = proc_status_mb("VmHWM:").unwrap_or(f64::NAN);
@@ -330,6 +353,9 @@ struct Actor {
     streaming: bool,
     output: OutputMode,
     engage: Engage,
+    /// The last mode request (land, hold, RTL), until its result is known: the daemon does not
+    /// exit with it unsent.
+    pending: Option<mavlink_link::RequestId>,
 }
 
 impl Actor {
@@ -340,6 +366,7 @@ impl Actor {
             streaming: false,
             output: config.link.output,
             engage: config.daemon.engage,
+            pending: None,
         }
     }
 
@@ -382,11 +409,11 @@ impl Actor {
             Command::Land | Command::Hold | Command::ReturnToLaunch => {
                 self.stop(link);
                 if self.previous != *command {
-                    link.request(match command {
+                    self.pending = Some(link.request(match command {
                         Command::Land => Request::Land,
                         Command::Hold => Request::Hold,
                         _ => Request::ReturnToLaunch,
-                    });
+                    }));
                 }
             }
         }

@@ -23,6 +23,10 @@ use crate::daemon::DaemonEvent;
 use crate::episode::{self, Scorer, Summary, Truth};
 use crate::runlog::RunLog;
 
+/// How far the simulation may fall behind the clock before it slows down instead, ns of
+/// simulated time: a few physics steps.
+const MAX_LAG_NS: u64 = 20_000_000;
+
 /// `[sitl]`: the simulated vehicle as a process.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -136,6 +140,11 @@ pub fn run(loaded: &LoadedConfig, options: &SitlOptions) -> Result<Summary> {
     let mut airborne = !vehicle.state().landed;
     let start_ns = vehicle.time_ns();
     let wall0 = Instant::now();
+    // Simulated time given up when the process fell behind the clock (starved of CPU): the
+    // simulation slows down rather than racing to catch up, which would let simulated time
+    // pass with no setpoints arriving (a false offboard loss) and frames come in bursts.
+    let mut slipped_ns = 0u64;
+    let mut slips = 0u64;
     let reason = loop {
         if stop.load(Ordering::Relaxed) {
             break "stopped by a signal".to_string();
@@ -145,7 +154,20 @@ pub fn run(loaded: &LoadedConfig, options: &SitlOptions) -> Result<Summary> {
             break "timed out".to_string();
         }
         // Real time (times the speed factor): wait while the simulation is ahead of the clock.
-        let due_ns = start_ns + (wall0.elapsed().as_nanos() as f64 * sitl.speed) as u64;
+        let mut due_ns = (start_ns + (wall0.elapsed().as_nanos() as f64 * sitl.speed) as u64)
+            .saturating_sub(slipped_ns);
+        if due_ns > t_ns + MAX_LAG_NS {
+            let lag = due_ns - t_ns;
+            slipped_ns += lag;
+            due_ns = t_ns;
+            slips += 1;
+            if slips == 1 || slips.is_power_of_two() {
+                tracing::warn!(
+                    "the simulation fell {:.0} ms behind real time (starved of CPU): it slows down instead of catching up ({slips} times so far)",
+                    lag as f64 * 1e-6
+                );
+            }
+        }
         if t_ns > due_ns {
             link.poll(&mut vehicle);
             let ahead = Duration::from_nanos(((t_ns - due_ns) as f64 / sitl.speed) as u64);
@@ -252,6 +274,15 @@ pub fn run(loaded: &LoadedConfig, options: &SitlOptions) -> Result<Summary> {
         config.detector.symmetry_deg,
     );
     summary.wall_s = wall0.elapsed().as_secs_f64();
+    if slips > 0 {
+        summary.fcu_events.push((
+            vehicle.time_ns() as f64 * 1e-9,
+            format!(
+                "the simulation fell behind real time {slips} times and slowed down by {:.2} s in all",
+                slipped_ns as f64 * 1e-9 / sitl.speed
+            ),
+        ));
+    }
     summary.log = options.log_path.clone();
     if let Some(log) = log {
         log.finish(&summary)?;

@@ -236,6 +236,6 @@ fn stopped_camera_makes_the_daemon_hold_then_abort() {
     let events = fcu_events(&flown);
     assert!(
         events.iter().any(|e| e.contains("Land (requested)")),
-        "{events:?}"
+        "{events:?}\n{daemon_summary:#}"
     );
 }
