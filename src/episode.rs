@@ -61,6 +61,33 @@ pub struct Summary {
     pub log: Option<std::path::PathBuf>,
 }
 
+impl Summary {
+    /// The row of an episode that could not run (`touchdown campaign` and the wheel record it
+    /// so that the table still has every seed).
+    pub fn failed(seed: u64, error: &str) -> Summary {
+        Summary {
+            seed,
+            landed: false,
+            reason: format!("error: {error}"),
+            time_s: f64::NAN,
+            error_x_m: f64::NAN,
+            error_y_m: f64::NAN,
+            error_m: f64::NAN,
+            heading_error_deg: f64::NAN,
+            centroid_rmse_px: f64::NAN,
+            detection_rmse_px: f64::NAN,
+            detection_rate: 0.0,
+            frames: 0,
+            frames_hash: String::new(),
+            phases: vec![],
+            wall_s: 0.0,
+            frame_ms: FrameTimes::default(),
+            fcu_events: vec![],
+            log: None,
+        }
+    }
+}
+
 /// Where a frame's wall time goes, ms.
 #[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
 pub struct FrameTimes {

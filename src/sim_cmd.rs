@@ -229,26 +229,7 @@ pub fn campaign(
     for (i, r) in results.into_iter().enumerate() {
         match r {
             Some(Ok(s)) => summaries.push(s),
-            Some(Err(e)) => summaries.push(Summary {
-                seed: seed.wrapping_add(i as u64),
-                landed: false,
-                reason: format!("error: {e}"),
-                time_s: f64::NAN,
-                error_x_m: f64::NAN,
-                error_y_m: f64::NAN,
-                error_m: f64::NAN,
-                heading_error_deg: f64::NAN,
-                centroid_rmse_px: f64::NAN,
-                detection_rmse_px: f64::NAN,
-                detection_rate: 0.0,
-                frames: 0,
-                frames_hash: String::new(),
-                phases: vec![],
-                wall_s: 0.0,
-                frame_ms: Default::default(),
-                fcu_events: vec![],
-                log: None,
-            }),
+            Some(Err(e)) => summaries.push(Summary::failed(seed.wrapping_add(i as u64), &e)),
             None => anyhow::bail!("episode {i} did not run"),
         }
     }

@@ -495,30 +495,6 @@ pub fn simulate(
     })
 }
 
-/// The row of an episode that failed to run (as `touchdown campaign` records it).
-fn error_summary(seed: u64, e: String) -> Summary {
-    Summary {
-        seed,
-        landed: false,
-        reason: format!("error: {e}"),
-        time_s: f64::NAN,
-        error_x_m: f64::NAN,
-        error_y_m: f64::NAN,
-        error_m: f64::NAN,
-        heading_error_deg: f64::NAN,
-        centroid_rmse_px: f64::NAN,
-        detection_rmse_px: f64::NAN,
-        detection_rate: 0.0,
-        frames: 0,
-        frames_hash: String::new(),
-        phases: vec![],
-        wall_s: 0.0,
-        frame_ms: Default::default(),
-        fcu_events: vec![],
-        log: None,
-    }
-}
-
 /// The campaign table's columns.
 const FLOAT_COLUMNS: [&str; 8] = [
     "time_s",
@@ -640,7 +616,8 @@ fn run_campaign(
                         if stop.load(Ordering::Relaxed) {
                             break;
                         }
-                        let s = r.unwrap_or_else(|e| error_summary(episode_seed, format!("{e:#}")));
+                        let s =
+                            r.unwrap_or_else(|e| Summary::failed(episode_seed, &format!("{e:#}")));
                         if let Ok(mut all) = results.lock() {
                             all[i] = Some(s);
                         }
