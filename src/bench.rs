@@ -288,6 +288,8 @@ fn bench_control(batches: usize, bar: &ProgressBar) -> Result<BenchResult> {
         pitch_rad: -0.02,
         yaw_rad: 0.0,
         velocity_body_mps: None,
+        position_ned_m: None,
+        fcu_landing: false,
     };
     let mut k_ctl = 1u64;
     let mut k_trk = 1u64;

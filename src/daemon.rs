@@ -157,7 +157,9 @@ pub fn run(loaded: &LoadedConfig, options: &DaemonOptions) -> Result<DaemonSumma
         ..DaemonSummary::default()
     };
     let mut actor = Actor::new(config);
+    let mut precland = PrecisionLanding::default();
     let mut clock = FrameClock::default();
+    let mut refused: Option<String> = None;
     let mut last_tick = Instant::now();
     let tick = Duration::from_secs_f64(1.0 / config.daemon.tick_hz);
     let mut latency = LatencySamples::default();
@@ -182,6 +184,9 @@ pub fn run(loaded: &LoadedConfig, options: &DaemonOptions) -> Result<DaemonSumma
             {
                 actor.pending = None;
             }
+            if let LinkEvent::AutopilotRefused { reason } = &event {
+                refused = Some(reason.clone());
+            }
             let text = describe_link_event(&event);
             tracing::info!("link: {text}");
             summary.link_events.push(text.clone());
@@ -189,6 +194,9 @@ pub fn run(loaded: &LoadedConfig, options: &DaemonOptions) -> Result<DaemonSumma
             if let Some(log) = &mut log {
                 log.event(clock.now_ns(Instant::now()).unwrap_or(0), "link", &text);
             }
+        }
+        if let Some(reason) = &refused {
+            break format!("refused to fly: {reason}");
         }
         // The newest frame: after a slow step, older frames are stale and skipped.
         let received = frames.receive_latest();
@@ -223,9 +231,14 @@ pub fn run(loaded: &LoadedConfig, options: &DaemonOptions) -> Result<DaemonSumma
                     telemetry,
                 };
                 let t0 = Instant::now();
-                let result = pipeline.on_frame(&frame, &input);
+                let mut result = pipeline.on_frame(&frame, &input);
                 let t1 = Instant::now();
                 actor.act(&link, &result.command, &telemetry, &result.track, config);
+                if actor.output == OutputMode::LandingTarget {
+                    // The autopilot flies the landing: its progress is the run's phase.
+                    result.event = precland.step(&link, config, &telemetry, &result.track);
+                    result.phase = precland.phase;
+                }
                 let t2 = Instant::now();
                 summary.frames += 1;
                 summary.detections += u64::from(result.observation.is_some());
@@ -264,7 +277,12 @@ pub fn run(loaded: &LoadedConfig, options: &DaemonOptions) -> Result<DaemonSumma
                         if let Some(log) = &mut log {
                             log.tick(t_ns, &telemetry, &out);
                         }
-                        Some((out.phase, out.event, telemetry))
+                        if actor.output == OutputMode::LandingTarget {
+                            let event = precland.step(&link, config, &telemetry, &track);
+                            Some((precland.phase, event, telemetry))
+                        } else {
+                            Some((out.phase, out.event, telemetry))
+                        }
                     }
                     _ => {
                         // Nothing to do: poll again soon (well under a millisecond, so
@@ -301,6 +319,7 @@ pub fn run(loaded: &LoadedConfig, options: &DaemonOptions) -> Result<DaemonSumma
             summary.landed |= phase == Phase::Landed;
             pipeline = Pipeline::new(config, &template)?;
             actor = Actor::new(config);
+            precland = PrecisionLanding::default();
         }
         was_armed = telemetry.armed;
     };
@@ -333,6 +352,9 @@ pub fn run(loaded: &LoadedConfig, options: &DaemonOptions) -> Result<DaemonSumma
         log.finish(&summary)?;
     }
     link.close();
+    if let Some(reason) = refused {
+        anyhow::bail!("{reason} (the daemon commanded nothing)");
+    }
     Ok(summary)
 }
 
@@ -381,7 +403,7 @@ impl Actor {
         if self.output == OutputMode::LandingTarget {
             // The autopilot lands by itself: it gets the pad's direction and distance only.
             if track.status == TrackStatus::Locked
-                && let Some(target) = landing_target(config, track)
+                && let Some(target) = landing_target(config, track, telemetry)
             {
                 link.send_landing_target(&target);
             }
@@ -432,14 +454,26 @@ impl Actor {
 /// the image's x (right) and y (down) axes, as PX4's landing-target estimator and ArduPilot's
 /// companion precision landing read them (the camera's mounting is the autopilot's parameter:
 /// PX4 LTEST_SENS_ROT, ArduPilot PLND_YAW_ALIGN), the distance along the ray from the pad's
-/// apparent size, and its angular size.
-pub fn landing_target(config: &Config, track: &TrackState) -> Option<LandingTarget> {
+/// apparent size, and its angular size. With the vehicle's local position and attitude it
+/// also carries the pad's position in the FCU's local NED frame (what PX4's precision landing
+/// takes): the ray through the pad's centre, followed down to the pad's height below the camera.
+pub fn landing_target(
+    config: &Config,
+    track: &TrackState,
+    telemetry: &Telemetry,
+) -> Option<LandingTarget> {
     let camera = &config.camera;
     let f = camera.focal_px();
     let [cx, cy] = camera.principal_point_px();
     let (tx, ty) = ((track.centre_px[0] - cx) / f, (track.centre_px[1] - cy) / f);
     let height = control::mapping::vision_height_m(camera, config.pad.side_m, track.width_px)?;
     let distance = height * (1.0 + tx * tx + ty * ty).sqrt();
+    let attitude = [telemetry.roll_rad, telemetry.pitch_rad, telemetry.yaw_rad];
+    let position_ned_m = telemetry.position_ned_m.and_then(|body| {
+        let camera_ned = control::mapping::camera_position_ned(camera, body, attitude);
+        control::mapping::ground_point_ned(camera, track.centre_px, attitude, camera_ned, height)
+            .map(|p| p.map(|v| v as f32))
+    });
     Some(LandingTarget {
         time_usec: track.t_ns / 1000,
         angle_x_rad: tx.atan() as f32,
@@ -447,7 +481,91 @@ pub fn landing_target(config: &Config, track: &TrackState) -> Option<LandingTarg
         distance_m: distance as f32,
         size_x_rad: (track.width_px / f).atan() as f32,
         size_y_rad: (track.height_px / f).atan() as f32,
+        position_ned_m,
     })
+}
+
+/// The autopilot's own precision landing (`link.output = "landing_target"`): the daemon feeds
+/// it the pad and, with `engage = "request_offboard"`, asks for the landing once the pad is
+/// locked (PX4 AUTO.PRECLAND, ArduPilot LAND); the autopilot flies it. Its progress is the
+/// run's phase: Idle → Final (the autopilot is landing) → Landed, or Yielded when the pilot
+/// switches away.
+#[derive(Debug, Default)]
+struct PrecisionLanding {
+    phase: Phase,
+    locked_frames: u32,
+    requested: bool,
+    /// When the FCU was last seen out of its landing mode while landing, ns.
+    out_of_mode_since_ns: Option<u64>,
+}
+
+/// How long the FCU may show another mode while landing before it counts as the pilot's.
+const LEFT_LANDING_GRACE_NS: u64 = 1_000_000_000;
+
+impl PrecisionLanding {
+    fn step(
+        &mut self,
+        link: &Link,
+        config: &Config,
+        tel: &Telemetry,
+        track: &TrackState,
+    ) -> Option<PhaseEvent> {
+        let t = tel.t_ns;
+        let next = match self.phase {
+            Phase::Idle => {
+                self.locked_frames = if track.status == TrackStatus::Locked {
+                    self.locked_frames.saturating_add(1)
+                } else {
+                    0
+                };
+                let flying = tel.link_ok && tel.armed && tel.landed != LandedState::OnGround;
+                if flying && tel.fcu_landing {
+                    Some((
+                        Phase::Final,
+                        "the FCU flies its precision landing on the pad".to_string(),
+                    ))
+                } else {
+                    let wanted = config.daemon.engage == Engage::RequestOffboard
+                        && flying
+                        && self.locked_frames >= config.control.phases.acquire_locked_frames;
+                    if wanted && !self.requested {
+                        self.requested = true;
+                        tracing::info!("pad locked: asking the FCU for its precision landing");
+                        link.request(Request::PrecisionLand);
+                    }
+                    None
+                }
+            }
+            Phase::Final => {
+                if tel.landed == LandedState::OnGround || !tel.armed {
+                    Some((Phase::Landed, "touchdown reported by the FCU".to_string()))
+                } else if !tel.link_ok {
+                    Some((Phase::Yielded, "FCU link lost".to_string()))
+                } else if tel.fcu_landing {
+                    self.out_of_mode_since_ns = None;
+                    None
+                } else {
+                    let since = *self.out_of_mode_since_ns.get_or_insert(t);
+                    (t.saturating_sub(since) >= LEFT_LANDING_GRACE_NS).then(|| {
+                        (
+                            Phase::Yielded,
+                            "the FCU left its landing mode (pilot took over)".to_string(),
+                        )
+                    })
+                }
+            }
+            _ => None,
+        };
+        let (to, reason) = next?;
+        let event = PhaseEvent {
+            t_ns: t,
+            from: self.phase,
+            to,
+            reason,
+        };
+        self.phase = to;
+        Some(event)
+    }
 }
 
 fn describe_link_event(event: &LinkEvent) -> String {
@@ -465,12 +583,29 @@ fn describe_link_event(event: &LinkEvent) -> String {
         LinkEvent::Armed => "armed".into(),
         LinkEvent::Disarmed => "disarmed".into(),
         LinkEvent::CommandResult {
+            request: Request::MessageInterval { message_id, .. },
+            result,
+            ..
+        } => match result {
+            Ok(()) => format!("stream of message {message_id} requested"),
+            Err(e) => format!("stream of message {message_id} not granted: {e}"),
+        },
+        LinkEvent::CommandResult {
             request, result, ..
         } => match result {
             Ok(()) => format!("{request:?} accepted"),
             Err(e) => format!("{request:?} failed: {e}"),
         },
         LinkEvent::StatusText { severity, text } => format!("FCU says ({severity}): {text}"),
+        LinkEvent::AutopilotRefused { reason } => format!("refused: {reason}"),
+        LinkEvent::TelemetryRequested { messages } => format!(
+            "the FCU did not stream {} by itself: asked for them (MAV_CMD_SET_MESSAGE_INTERVAL)",
+            messages.join(", ")
+        ),
+        LinkEvent::TelemetryMissing {
+            message,
+            consequence,
+        } => format!("the FCU sends no {message} although asked: {consequence}"),
     }
 }
 
@@ -610,17 +745,23 @@ mod tests {
         let f = config.camera.focal_px();
         let [cx, cy] = config.camera.principal_point_px();
         // The pad 90 px wide: f · 0.9 m / 90 px ≈ 2.06 m below.
-        let centred = landing_target(&config, &track_at([cx, cy], 90.0)).unwrap();
+        let centred =
+            landing_target(&config, &track_at([cx, cy], 90.0), &Telemetry::default()).unwrap();
         assert_eq!((centred.angle_x_rad, centred.angle_y_rad), (0.0, 0.0));
         assert!((f64::from(centred.distance_m) - f * 0.9 / 90.0).abs() < 1e-4);
         assert_eq!(centred.time_usec, 2_500_000);
         // Right of centre and below: positive x, positive y; 45° when the offset equals f.
-        let off = landing_target(&config, &track_at([cx + f, cy + 0.5 * f], 90.0)).unwrap();
+        let off = landing_target(
+            &config,
+            &track_at([cx + f, cy + 0.5 * f], 90.0),
+            &Telemetry::default(),
+        )
+        .unwrap();
         assert!((f64::from(off.angle_x_rad) - std::f64::consts::FRAC_PI_4).abs() < 1e-6);
         assert!((f64::from(off.angle_y_rad) - 0.5f64.atan()).abs() < 1e-6);
         assert!(off.distance_m > centred.distance_m);
         // No usable width: no distance, no message.
-        assert!(landing_target(&config, &track_at([cx, cy], 0.0)).is_none());
+        assert!(landing_target(&config, &track_at([cx, cy], 0.0), &Telemetry::default()).is_none());
     }
 
     #[test]

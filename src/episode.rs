@@ -160,11 +160,21 @@ impl Default for Scorer {
 impl Scorer {
     /// A rendered frame (before the pipeline saw it).
     pub fn rendered(&mut self, pixels: &[u8], state: &sim::VehicleState) {
+        self.frame(pixels);
+        if state.on_ground_contact && self.frames > 1 {
+            self.contact(state.t_ns);
+        }
+    }
+
+    /// A rendered frame, for a vehicle whose ground contact is reported by [`Scorer::contact`].
+    pub fn frame(&mut self, pixels: &[u8]) {
         self.frames += 1;
         self.hash = fnv1a(self.hash, pixels);
-        if state.on_ground_contact && self.contact_ns.is_none() && self.frames > 1 {
-            self.contact_ns = Some(state.t_ns);
-        }
+    }
+
+    /// The vehicle touched the ground at `t_ns` (only the first contact counts).
+    pub fn contact(&mut self, t_ns: u64) {
+        self.contact_ns.get_or_insert(t_ns);
     }
 
     /// What the pipeline made of a frame with ground truth `truth`.
@@ -217,6 +227,32 @@ impl Scorer {
         episode: &Episode,
         symmetry_deg: f64,
     ) -> Summary {
+        let pose = |s: &sim::VehicleState| ScoredPose {
+            t_ns: s.t_ns,
+            position_ned_m: s.position_ned_m,
+            yaw_rad: s.yaw_rad,
+        };
+        self.finish_at(
+            seed,
+            reason,
+            touchdown_at.as_ref().map(pose),
+            pose(&end),
+            episode,
+            symmetry_deg,
+        )
+    }
+
+    /// [`Scorer::finish`] for any vehicle: its pose when it landed (None: it did not) and at
+    /// the end, times on the episode's clock (the pad moves on it).
+    pub fn finish_at(
+        self,
+        seed: u64,
+        reason: String,
+        touchdown_at: Option<ScoredPose>,
+        end: ScoredPose,
+        episode: &Episode,
+        symmetry_deg: f64,
+    ) -> Summary {
         let end = touchdown_at.unwrap_or(end);
         let pad = episode.pad_at(end.t_ns as f64 * 1e-9);
         let (ex, ey, e) = horizontal_error(&end.position_ned_m, pad.centre_ned_m);
@@ -261,23 +297,48 @@ impl Scorer {
     }
 }
 
+/// Where a vehicle was, for scoring.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ScoredPose {
+    pub t_ns: u64,
+    /// Body origin, NED, m.
+    pub position_ned_m: [f64; 3],
+    pub yaw_rad: f64,
+}
+
 /// The camera's view and the ground truth of the scene for the vehicle's state now.
 pub fn view_of(
     camera: &msgs::CameraModel,
     state: &sim::VehicleState,
     pad: &crate::scenario::PadPose,
 ) -> View {
+    view_at(
+        camera,
+        &state.position_ned_m,
+        &state.body_to_ned,
+        state.velocity_ned_mps,
+        state.angular_rate_body_radps,
+        pad,
+    )
+}
+
+/// The camera's view from a vehicle at `position_ned_m` with attitude `body_to_ned` (velocity
+/// and body rates for motion blur).
+pub fn view_at(
+    camera: &msgs::CameraModel,
+    position_ned_m: &[f64; 3],
+    body_to_ned: &[[f64; 3]; 3],
+    velocity_ned_mps: [f64; 3],
+    angular_rate_body_radps: [f64; 3],
+    pad: &crate::scenario::PadPose,
+) -> View {
     View {
-        camera_position_ned_m: camera_position(
-            &state.position_ned_m,
-            &state.body_to_ned,
-            camera.mount_offset_m,
-        ),
-        body_to_ned: state.body_to_ned,
+        camera_position_ned_m: camera_position(position_ned_m, body_to_ned, camera.mount_offset_m),
+        body_to_ned: *body_to_ned,
         pad_centre_ned_m: pad.centre_ned_m,
         pad_yaw_rad: pad.yaw_rad,
-        velocity_ned_mps: state.velocity_ned_mps,
-        angular_rate_body_radps: state.angular_rate_body_radps,
+        velocity_ned_mps,
+        angular_rate_body_radps,
     }
 }
 
@@ -571,7 +632,7 @@ fn sq_dist(a: [f64; 2], b: [f64; 2]) -> f64 {
     (a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2)
 }
 
-fn horizontal_error(p: &[f64; 3], pad: [f64; 2]) -> (f64, f64, f64) {
+pub fn horizontal_error(p: &[f64; 3], pad: [f64; 2]) -> (f64, f64, f64) {
     let (ex, ey) = (p[0] - pad[0], p[1] - pad[1]);
     (ex, ey, ex.hypot(ey))
 }

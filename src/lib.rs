@@ -1,6 +1,8 @@
 //! The `touchdown` binary's library half: configuration and the subcommands, so that the
 //! integration tests can reach them.
 
+#[cfg(feature = "sim")]
+pub mod autopilot_sitl;
 pub mod bench;
 #[cfg(feature = "sim")]
 pub mod bench_log;

@@ -123,6 +123,17 @@ fn parse_kind(s: &str) -> Result<DetectorKind, String> {
     s.parse()
 }
 
+fn parse_param(s: &str) -> Result<(String, f64), String> {
+    let (name, value) = s
+        .split_once('=')
+        .ok_or_else(|| format!("`{s}`: expected NAME=VALUE"))?;
+    let value: f64 = value
+        .trim()
+        .parse()
+        .map_err(|_| format!("`{s}`: `{value}` is not a number"))?;
+    Ok((name.trim().to_string(), value))
+}
+
 #[derive(Args, Debug)]
 struct PadArgs {
     /// Where to write the PNG.
@@ -171,6 +182,27 @@ struct SimArgs {
     /// failure, to watch the daemon's failsafes).
     #[arg(long, requires = "sitl")]
     camera_stop_s: Option<f64>,
+    /// SITL with a real autopilot (px4 or ardupilot) running its own SITL: no vehicle is
+    /// simulated; touchdown renders the camera from the autopilot's ground truth, takes off
+    /// to the scenario's start and holds there for the daemon, and scores the landing.
+    #[arg(long, requires = "sitl", value_name = "px4|ardupilot")]
+    autopilot: Option<mavlink_link::Autopilot>,
+    /// --autopilot: the pilot's MAVLink link to it (overrides sitl.autopilot.px4_gcs or
+    /// sitl.autopilot.ardupilot): udpin:HOST:PORT or tcp:HOST:PORT.
+    #[arg(long, requires = "autopilot", value_name = "URL")]
+    fcu: Option<String>,
+    /// --autopilot px4: where PX4 SIH's ground truth arrives (overrides
+    /// sitl.autopilot.px4_truth).
+    #[arg(long, requires = "autopilot", value_name = "URL")]
+    truth: Option<String>,
+    /// --autopilot: how long the autopilot may refuse to arm, s (overrides
+    /// sitl.autopilot.ready_timeout_s).
+    #[arg(long, requires = "autopilot")]
+    ready_timeout: Option<f64>,
+    /// --autopilot: set a parameter before arming, NAME=VALUE (repeatable; ArduPilot is
+    /// rebooted when one changed), e.g. --param PLND_ENABLED=1 --param PLND_TYPE=1.
+    #[arg(long = "param", requires = "autopilot", value_name = "NAME=VALUE", value_parser = parse_param)]
+    params: Vec<(String, f64)>,
     #[command(flatten)]
     log: LogArgs,
 }
@@ -457,6 +489,33 @@ fn run_sim(args: SimArgs) -> Result<std::process::ExitCode> {
         if let Some(p) = args.bus_prefix {
             sitl.bus_prefix = p;
         }
+        if let Some(autopilot) = args.autopilot {
+            let ap = &mut sitl.autopilot;
+            if let Some(url) = args.fcu {
+                match autopilot {
+                    mavlink_link::Autopilot::Px4 => ap.px4_gcs = url,
+                    mavlink_link::Autopilot::ArduPilot => ap.ardupilot = url,
+                }
+            }
+            if let Some(url) = args.truth {
+                ap.px4_truth = url;
+            }
+            if let Some(t) = args.ready_timeout {
+                ap.ready_timeout_s = t;
+            }
+            ap.params.extend(args.params);
+            loaded.config.validate().context("command-line overrides")?;
+            let options = touchdown::autopilot_sitl::Options {
+                autopilot,
+                seed: args.seed,
+                timeout_s: args.timeout,
+                progress: !args.json,
+                log_path: args.log.path(&loaded.config, "sitl", &tag),
+                live_port: args.log.live,
+            };
+            let summary = touchdown::autopilot_sitl::run(&loaded, &options)?;
+            return print_sim_summary(&summary, args.json);
+        }
         let options = touchdown::sitl::SitlOptions {
             seed: args.seed,
             timeout_s: args.timeout,
@@ -476,12 +535,20 @@ fn run_sim(args: SimArgs) -> Result<std::process::ExitCode> {
             args.log.live,
         )?
     };
+    print_sim_summary(&summary, args.json)
+}
+
+#[cfg(feature = "sim")]
+fn print_sim_summary(
+    summary: &touchdown::episode::Summary,
+    json: bool,
+) -> Result<std::process::ExitCode> {
     let stdout = std::io::stdout();
     let mut out = stdout.lock();
-    if args.json {
-        writeln!(out, "{}", serde_json::to_string(&summary)?)?;
+    if json {
+        writeln!(out, "{}", serde_json::to_string(summary)?)?;
     } else {
-        touchdown::sim_cmd::print_summary(&mut out, &summary)?;
+        touchdown::sim_cmd::print_summary(&mut out, summary)?;
     }
     Ok(if summary.landed {
         std::process::ExitCode::SUCCESS

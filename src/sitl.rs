@@ -37,6 +37,8 @@ pub struct SitlConfig {
     pub speed: f64,
     /// Name prefix of the iceoryx2 services it publishes (`<prefix>/camera`).
     pub bus_prefix: String,
+    /// A real autopilot's SITL instead of the built-in vehicle (`--autopilot`).
+    pub autopilot: crate::autopilot_sitl::AutopilotSitlConfig,
 }
 
 impl Default for SitlConfig {
@@ -45,6 +47,7 @@ impl Default for SitlConfig {
             mavlink: VehicleLinkConfig::default(),
             speed: 1.0,
             bus_prefix: "touchdown".into(),
+            autopilot: Default::default(),
         }
     }
 }
@@ -55,6 +58,7 @@ impl SitlConfig {
             bail!("sitl.speed = {} must be within [0.05, 20]", self.speed);
         }
         bus::validate_namespace(&self.bus_prefix).context("sitl.bus_prefix")?;
+        self.autopilot.validate()?;
         Ok(())
     }
 }

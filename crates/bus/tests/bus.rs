@@ -136,6 +136,8 @@ fn telemetry() -> Vec<Telemetry> {
             pitch_rad: -0.02,
             yaw_rad: 3.0,
             velocity_body_mps: Some([0.1, 0.2, -0.3]),
+            position_ned_m: None,
+            fcu_landing: false,
         },
     ]
 }

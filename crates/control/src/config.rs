@@ -18,12 +18,41 @@ pub enum DescentMode {
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum AltitudeSource {
-    /// The FCU's height when it has one, the pad's apparent size otherwise.
+    /// The FCU's rangefinder when it has one, the pad's apparent size otherwise, the FCU's
+    /// local position (height above its origin) when neither.
     Auto,
-    /// Only the FCU (rangefinder or local position).
+    /// The FCU: its rangefinder, else its local position.
     Fcu,
-    /// Only the pad's apparent size (no rangefinder indoors).
+    /// Only the pad's apparent size (no rangefinder indoors), the FCU's local position when
+    /// the pad is out of view.
     Vision,
+}
+
+/// `[control.height_check]`: when the height is known well enough to descend fast. A
+/// rangefinder in range is (it measures the ground itself), unless the pad's apparent size
+/// disagrees with it; without one, the pad's size is when the FCU's height above its local
+/// origin agrees with it. Anything else (one source alone, or sources that disagree) is
+/// unconfirmed and never drives a fast descent: a frozen or wrong height near the ground is
+/// how a vehicle hits it.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct HeightCheckConfig {
+    /// Two heights agree when they differ by at most this much, m ...
+    pub tolerance_m: f64,
+    /// ... or by this fraction of the height used, whichever is larger.
+    pub tolerance_fraction: f64,
+    /// Fastest descent while the height is unconfirmed, m/s.
+    pub unconfirmed_descent_mps: f64,
+}
+
+impl Default for HeightCheckConfig {
+    fn default() -> Self {
+        Self {
+            tolerance_m: 0.3,
+            tolerance_fraction: 0.2,
+            unconfirmed_descent_mps: 0.3,
+        }
+    }
 }
 
 /// What to do below the final height.
@@ -187,6 +216,9 @@ pub struct ControlConfig {
     pub descent: DescentConfig,
     pub phases: PhaseConfig,
     pub failsafe: FailsafeConfig,
+    pub height_check: HeightCheckConfig,
+    /// The pad's velocity in the FCU's frame fed forward into every velocity command.
+    pub feedforward: crate::motion::FeedforwardConfig,
 }
 
 /// The paper's gains (kp, kd, ki; limit): x 0.005, 0.0008, 0.00005, ±0.75 m/s;
@@ -320,6 +352,17 @@ impl ControlConfig {
             )));
         }
         non_negative("failsafe.blind_commit_height_m", f.blind_commit_height_m)?;
+        let ff = &self.feedforward;
+        positive("feedforward.time_constant_s", ff.time_constant_s)?;
+        non_negative("feedforward.max_mps", ff.max_mps)?;
+        positive("feedforward.hold_s", ff.hold_s)?;
+        let h = &self.height_check;
+        non_negative("height_check.tolerance_m", h.tolerance_m)?;
+        non_negative("height_check.tolerance_fraction", h.tolerance_fraction)?;
+        positive(
+            "height_check.unconfirmed_descent_mps",
+            h.unconfirmed_descent_mps,
+        )?;
         Ok(())
     }
 }
@@ -344,6 +387,8 @@ impl Default for ControlConfig {
             descent: DescentConfig::default(),
             phases: PhaseConfig::default(),
             failsafe: FailsafeConfig::default(),
+            height_check: HeightCheckConfig::default(),
+            feedforward: crate::motion::FeedforwardConfig::default(),
         }
     }
 }

@@ -10,6 +10,7 @@ use serde::{Deserialize, Serialize};
 use crate::config::{AbortAction, AltitudeSource, ControlConfig, DescentMode, FinalAction};
 use crate::error::ControlError;
 use crate::mapping::{centre_setpoint_px, image_to_body, level_image_point, vision_height_m};
+use crate::motion::{MotionSample, PadMotion};
 use crate::pid::Pid;
 
 /// Everything one step looks at.
@@ -34,8 +35,19 @@ pub struct Diagnostics {
     pub height_vision_m: Option<f64>,
     /// Height from the FCU.
     pub height_fcu_m: Option<f64>,
+    /// Height above the FCU's local origin (−z of its local position).
+    #[serde(default)]
+    pub height_local_m: Option<f64>,
     /// Height the controller used (per `altitude_source`, or dead-reckoned).
     pub height_used_m: Option<f64>,
+    /// A second source agreed with the height used (see `[control.height_check]`); an
+    /// unconfirmed height keeps the descent slow.
+    #[serde(default)]
+    pub height_confirmed: bool,
+    /// The pad's velocity in the FCU's frame, fed forward into the command (body forward,
+    /// right), m/s.
+    #[serde(default)]
+    pub feedforward_mps: Option<[f64; 2]>,
 }
 
 /// One step's result.
@@ -80,6 +92,12 @@ pub struct Controller {
     held_from: Option<Phase>,
     /// When the vehicle reached the final height without being centred.
     final_wait_since_ns: Option<u64>,
+    /// This step's height is confirmed by a second source.
+    height_confirmed: bool,
+    /// The pad's velocity in the FCU's frame, fed forward.
+    motion: PadMotion,
+    /// This step's feed-forward, body (forward, right), m/s.
+    feedforward_mps: [f64; 2],
 }
 
 type Step = (Command, Option<(Phase, String)>);
@@ -103,6 +121,7 @@ impl Controller {
             )));
         }
         Ok(Self {
+            motion: PadMotion::new(config.feedforward),
             pid_x: Pid::new(config.pid_x),
             pid_y: Pid::new(config.pid_y),
             pid_yaw: Pid::new(config.pid_yaw),
@@ -119,6 +138,8 @@ impl Controller {
             last_vz_mps: 0.0,
             held_from: None,
             final_wait_since_ns: None,
+            height_confirmed: false,
+            feedforward_mps: [0.0, 0.0],
         })
     }
 
@@ -164,10 +185,28 @@ impl Controller {
         // Only a Locked track measures the height: a coasting one extrapolates the width.
         let height_vision_m =
             view.and_then(|v| vision_height_m(&self.camera, self.pad_side_m, v.width_px));
+        let height_local_m = tel.height_local_m();
         let measured = match self.config.altitude_source {
             AltitudeSource::Fcu => height_fcu_m,
             AltitudeSource::Vision => height_vision_m,
             AltitudeSource::Auto => height_fcu_m.or(height_vision_m),
+        }
+        .or(height_local_m);
+        self.height_confirmed = {
+            let c = &self.config.height_check;
+            let agree = |a: f64, b: f64| {
+                (a - b).abs() <= c.tolerance_m.max(c.tolerance_fraction * a.min(b))
+            };
+            match (height_fcu_m, height_vision_m, height_local_m) {
+                // The rangefinder measures the ground itself; the pad's size must agree with
+                // it when both are there (a disagreement is something wrong).
+                (Some(r), Some(v), _) => agree(r, v),
+                (Some(_), None, _) => true,
+                // Without one, the pad's size needs the FCU's height above its origin to agree
+                // (that height drifts with the barometer, so it only confirms, never decides).
+                (None, Some(v), Some(l)) => agree(v, l),
+                _ => false,
+            }
         };
         self.height_estimate_m = match measured {
             Some(h) => Some(h),
@@ -176,10 +215,30 @@ impl Controller {
                 .height_estimate_m
                 .map(|h| (h - self.last_vz_mps * dt_s).max(0.0)),
         };
+        if let (Some(v), Some(h), Some(vb)) = (view, self.height_estimate_m, tel.velocity_body_mps)
+        {
+            let sp = centre_setpoint_px(&self.camera, Some(h));
+            self.motion.update(
+                &self.camera,
+                &MotionSample {
+                    t_ns: t,
+                    centre_error_px: [v.centre_px[0] - sp[0], v.centre_px[1] - sp[1]],
+                    height_m: h,
+                    roll_rad: tel.roll_rad,
+                    pitch_rad: tel.pitch_rad,
+                    yaw_rad: tel.yaw_rad,
+                    velocity_body_mps: vb,
+                },
+            );
+        }
+        self.feedforward_mps = self.motion.feedforward_body(t, tel.yaw_rad);
         let mut diagnostics = Diagnostics {
+            feedforward_mps: Some(self.feedforward_mps),
             height_vision_m,
             height_fcu_m,
+            height_local_m,
             height_used_m: self.height_estimate_m,
+            height_confirmed: self.height_confirmed,
             ..Diagnostics::default()
         };
         if input.track.status == TrackStatus::Locked {
@@ -380,7 +439,8 @@ impl Controller {
                                 format!("alignment lost while descending: {e:.1} px, {eh:.1}°");
                             return (velocity(0.0), Some((Phase::Align, reason)));
                         }
-                        (velocity(self.descent_speed(view, e, eh, height)), None)
+                        let speed = self.descent_speed(view, e, eh, height);
+                        (velocity(self.unless_unconfirmed(speed)), None)
                     }
                 }
             }
@@ -512,14 +572,24 @@ impl Controller {
         match self.config.phases.final_action {
             FinalAction::Land => Command::Land,
             FinalAction::Descend => {
-                let [vx, vy] = lateral.unwrap_or([0.0, 0.0]);
+                // Blind, the last estimate of the pad's motion still holds for a moment.
+                let [vx, vy] = lateral.unwrap_or(self.feedforward_mps);
                 Command::Velocity(VelocityCommand {
                     vx_mps: vx,
                     vy_mps: vy,
-                    vz_mps: self.config.phases.final_descent_mps,
+                    vz_mps: self.unless_unconfirmed(self.config.phases.final_descent_mps),
                     yaw_rate_radps: 0.0,
                 })
             }
+        }
+    }
+
+    /// A descent speed (down positive), limited while nothing confirms the height.
+    fn unless_unconfirmed(&self, descent_mps: f64) -> f64 {
+        if self.height_confirmed {
+            descent_mps
+        } else {
+            descent_mps.min(self.config.height_check.unconfirmed_descent_mps)
         }
     }
 
@@ -566,6 +636,7 @@ impl Controller {
         self.pid_x.reset();
         self.pid_y.reset();
         self.pid_yaw.reset();
+        self.motion.reset();
     }
 
     /// The tracked pad, levelled for attitude if configured; None unless Locked and finite.
@@ -595,9 +666,14 @@ impl Controller {
         let ux = self.pid_x.update(t, setpoint[0], view.centre_px[0]);
         let uy = self.pid_y.update(t, setpoint[1], view.centre_px[1]);
         let uyaw = self.pid_yaw.update(t, 0.0, view.theta_deg);
-        // Move towards the pad: along +image x when it sits right of the setpoint (ux < 0).
+        // Move towards the pad: along +image x when it sits right of the setpoint (ux < 0),
+        // on top of the pad's own velocity in the FCU's frame.
         let toward_pad_img = [-ux, -uy];
-        let lateral = image_to_body(&self.camera, toward_pad_img);
+        let servo = image_to_body(&self.camera, toward_pad_img);
+        let lateral = [
+            servo[0] + self.feedforward_mps[0],
+            servo[1] + self.feedforward_mps[1],
+        ];
         // A pad turned clockwise in the image (θ > 0) needs a clockwise yaw (positive rate).
         let yaw_rate = -uyaw;
         let err = [
@@ -712,6 +788,9 @@ fn sanitised(tel: &Telemetry) -> Telemetry {
     };
     Telemetry {
         height_m: tel.height_m.filter(|h| h.is_finite() && *h >= 0.0),
+        position_ned_m: tel
+            .position_ned_m
+            .filter(|p| p.iter().all(|v| v.is_finite())),
         roll_rad: angle(tel.roll_rad),
         pitch_rad: angle(tel.pitch_rad),
         yaw_rad: angle(tel.yaw_rad),

@@ -10,12 +10,14 @@ pub mod config;
 mod controller;
 mod error;
 pub mod mapping;
+pub mod motion;
 pub mod pid;
 
 pub use config::{
     AbortAction, AltitudeSource, ControlConfig, DescentConfig, DescentMode, FailsafeConfig,
-    FinalAction, PaperTerms, PhaseConfig,
+    FinalAction, HeightCheckConfig, PaperTerms, PhaseConfig,
 };
 pub use controller::{CommandLimits, ControlInput, ControlOutput, Controller, Diagnostics};
 pub use error::ControlError;
+pub use motion::{FeedforwardConfig, MotionSample, PadMotion};
 pub use pid::{Pid, PidConfig};

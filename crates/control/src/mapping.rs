@@ -74,6 +74,49 @@ pub fn body_to_image(camera: &CameraModel, v_body: [f64; 2]) -> [f64; 2] {
     [c[0], c[1]]
 }
 
+/// Body → NED rotation of ZYX Euler angles (roll, pitch, yaw).
+pub fn body_to_ned(roll_rad: f64, pitch_rad: f64, yaw_rad: f64) -> Mat3 {
+    let (sy, cy) = yaw_rad.sin_cos();
+    let rz = [[cy, -sy, 0.0], [sy, cy, 0.0], [0.0, 0.0, 1.0]];
+    matmul(&rz, &body_to_level(roll_rad, pitch_rad))
+}
+
+/// Where the ground point seen at `p_px` lies in the NED frame: the pixel's ray from the
+/// camera at `camera_ned_m` (attitude roll, pitch, yaw), followed down to `height_m` below the
+/// camera. None for a ray that does not point down, or non-finite input.
+pub fn ground_point_ned(
+    camera: &CameraModel,
+    p_px: PointPx,
+    attitude_rad: [f64; 3],
+    camera_ned_m: [f64; 3],
+    height_m: f64,
+) -> Option<[f64; 3]> {
+    let f = camera.focal_px();
+    let [cx, cy] = camera.principal_point_px();
+    let ray_cam = [(p_px[0] - cx) / f, (p_px[1] - cy) / f, 1.0];
+    let [roll, pitch, yaw] = attitude_rad;
+    let ray_ned = mul(
+        &body_to_ned(roll, pitch, yaw),
+        mul(&camera.camera_to_body(), ray_cam),
+    );
+    let scale = height_m / ray_ned[2];
+    let point: [f64; 3] = std::array::from_fn(|i| camera_ned_m[i] + ray_ned[i] * scale);
+    (ray_ned[2] > 1e-6 && point.iter().all(|v| v.is_finite())).then_some(point)
+}
+
+/// The camera's position in NED: the body origin plus the mount offset (forward, right)
+/// turned by the attitude.
+pub fn camera_position_ned(
+    camera: &CameraModel,
+    body_ned_m: [f64; 3],
+    attitude_rad: [f64; 3],
+) -> [f64; 3] {
+    let [roll, pitch, yaw] = attitude_rad;
+    let [fwd, right] = camera.mount_offset_m;
+    let offset = mul(&body_to_ned(roll, pitch, yaw), [fwd, right, 0.0]);
+    std::array::from_fn(|i| body_ned_m[i] + offset[i])
+}
+
 /// Height above the pad from its apparent size: h ≈ f · side / w. None when the width is
 /// not a usable number of pixels.
 pub fn vision_height_m(camera: &CameraModel, pad_side_m: f64, width_px: f64) -> Option<f64> {
@@ -126,6 +169,42 @@ mod tests {
         for v in [[1.0, 2.0], [-3.0, 0.5]] {
             assert!(close(body_to_image(&turned, image_to_body(&turned, v)), v));
         }
+    }
+
+    #[test]
+    fn ground_points_follow_the_pixel_and_the_heading() {
+        let cam = CameraModel::default();
+        let c = cam.principal_point_px();
+        let f = cam.focal_px();
+        let at = |p: PointPx, yaw_deg: f64| {
+            ground_point_ned(
+                &cam,
+                p,
+                [0.0, 0.0, yaw_deg.to_radians()],
+                [1.0, 2.0, -3.0],
+                3.0,
+            )
+            .unwrap_or([f64::NAN; 3])
+        };
+        let below = at(c, 0.0);
+        assert!((below[0] - 1.0).abs() < 1e-9 && (below[1] - 2.0).abs() < 1e-9);
+        assert!(below[2].abs() < 1e-9, "on the ground: {below:?}");
+        // f px above the centre at 3 m: 3 m ahead; heading east, ahead is east.
+        let ahead = at([c[0], c[1] - f], 0.0);
+        assert!((ahead[0] - 4.0).abs() < 1e-9 && (ahead[1] - 2.0).abs() < 1e-9);
+        let east = at([c[0], c[1] - f], 90.0);
+        assert!((east[0] - 1.0).abs() < 1e-9 && (east[1] - 5.0).abs() < 1e-9);
+        // Pitched up 90°: the ray looks forward, never reaches the ground.
+        assert!(
+            ground_point_ned(&cam, c, [0.0, 1.6, 0.0], [0.0; 3], 3.0).is_none(),
+            "a ray above the horizon"
+        );
+        let moved = CameraModel {
+            mount_offset_m: [0.2, 0.0],
+            ..cam
+        };
+        let p = camera_position_ned(&moved, [0.0; 3], [0.0, 0.0, std::f64::consts::FRAC_PI_2]);
+        assert!(p[0].abs() < 1e-9 && (p[1] - 0.2).abs() < 1e-9, "{p:?}");
     }
 
     #[test]

@@ -177,6 +177,8 @@ fn fly(config: ControlConfig, start: (f64, f64, f64), pad_yaw_deg: f64) -> Landi
                 pitch_rad: 0.0,
                 yaw_rad: plant.yaw,
                 velocity_body_mps: None,
+                position_ned_m: None,
+                fcu_landing: false,
             };
             let out = controller.step(&ControlInput {
                 t_ns,

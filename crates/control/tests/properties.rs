@@ -146,6 +146,8 @@ proptest! {
                     pitch_rad: s.attitude[1],
                     yaw_rad: 0.0,
                     velocity_body_mps: None,
+                    position_ned_m: None,
+                    fcu_landing: false,
                 },
             };
             let out = c.step(&input);

@@ -101,6 +101,8 @@ fn telemetry(fcu: Fcu, height_m: f64, t_ns: u64) -> Telemetry {
         pitch_rad: 0.0,
         yaw_rad: 0.0,
         velocity_body_mps: None,
+        position_ned_m: None,
+        fcu_landing: false,
     }
 }
 

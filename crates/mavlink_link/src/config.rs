@@ -19,6 +19,116 @@ pub enum Autopilot {
     ArduPilot,
 }
 
+/// MAV_AUTOPILOT_PX4.
+pub const MAV_AUTOPILOT_PX4: u8 = 12;
+/// MAV_AUTOPILOT_ARDUPILOTMEGA.
+pub const MAV_AUTOPILOT_ARDUPILOT: u8 = 3;
+
+impl Autopilot {
+    /// The firmware a HEARTBEAT's `autopilot` field (MAV_AUTOPILOT) names, if we fly it.
+    pub fn from_heartbeat(mav_autopilot: u8) -> Option<Autopilot> {
+        match mav_autopilot {
+            MAV_AUTOPILOT_PX4 => Some(Autopilot::Px4),
+            MAV_AUTOPILOT_ARDUPILOT => Some(Autopilot::ArduPilot),
+            _ => None,
+        }
+    }
+
+    /// Its MAV_AUTOPILOT value.
+    pub fn mav_autopilot(self) -> u8 {
+        match self {
+            Autopilot::Px4 => MAV_AUTOPILOT_PX4,
+            Autopilot::ArduPilot => MAV_AUTOPILOT_ARDUPILOT,
+        }
+    }
+
+    /// The name users know it by.
+    pub fn name(self) -> &'static str {
+        match self {
+            Autopilot::Px4 => "PX4",
+            Autopilot::ArduPilot => "ArduPilot",
+        }
+    }
+
+    /// The word that selects it in a config file.
+    pub fn config_word(self) -> &'static str {
+        match self {
+            Autopilot::Px4 => "px4",
+            Autopilot::ArduPilot => "ardupilot",
+        }
+    }
+}
+
+impl std::fmt::Display for Autopilot {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+impl std::str::FromStr for Autopilot {
+    type Err = String;
+
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        match s.to_ascii_lowercase().as_str() {
+            "px4" => Ok(Autopilot::Px4),
+            "ardupilot" | "ardu_pilot" | "arducopter" => Ok(Autopilot::ArduPilot),
+            other => Err(format!("unknown autopilot `{other}` (px4 or ardupilot)")),
+        }
+    }
+}
+
+/// `link.autopilot`: which firmware to expect.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum AutopilotSetting {
+    /// Take it from the flight controller's HEARTBEAT (MAV_AUTOPILOT): PX4 or ArduPilot; any
+    /// other firmware is refused. The default.
+    Auto,
+    /// Expect PX4; a heartbeat naming anything else is refused, never flown.
+    Px4,
+    /// Expect ArduPilot; a heartbeat naming anything else is refused, never flown.
+    #[serde(rename = "ardupilot", alias = "ardu_pilot")]
+    ArduPilot,
+}
+
+impl AutopilotSetting {
+    /// The firmware this setting insists on (None: whatever the heartbeat says).
+    pub fn expected(self) -> Option<Autopilot> {
+        match self {
+            AutopilotSetting::Auto => None,
+            AutopilotSetting::Px4 => Some(Autopilot::Px4),
+            AutopilotSetting::ArduPilot => Some(Autopilot::ArduPilot),
+        }
+    }
+
+    /// What the flight controller's heartbeat, naming `mav_autopilot`, means under this
+    /// setting: the firmware to fly, or why not to fly at all.
+    pub fn resolve(self, mav_autopilot: u8) -> Result<Autopilot, String> {
+        let seen = Autopilot::from_heartbeat(mav_autopilot);
+        match (self.expected(), seen) {
+            (None, Some(seen)) => Ok(seen),
+            (Some(expected), Some(seen)) if expected == seen => Ok(seen),
+            (Some(expected), Some(seen)) => Err(format!(
+                "the flight controller is {seen} (HEARTBEAT autopilot {mav_autopilot}) but link.autopilot = \"{}\": refusing to fly it with {expected}'s modes; set link.autopilot = \"{}\" or \"auto\"",
+                expected.config_word(),
+                seen.config_word()
+            )),
+            (_, None) => Err(format!(
+                "the flight controller's HEARTBEAT names MAV_AUTOPILOT {mav_autopilot}, which touchdown does not fly (PX4 = {MAV_AUTOPILOT_PX4}, ArduPilot = {MAV_AUTOPILOT_ARDUPILOT}): refusing to command it"
+            )),
+        }
+    }
+}
+
+impl From<Autopilot> for AutopilotSetting {
+    fn from(a: Autopilot) -> Self {
+        match a {
+            Autopilot::Px4 => AutopilotSetting::Px4,
+            Autopilot::ArduPilot => AutopilotSetting::ArduPilot,
+        }
+    }
+}
+
 /// What the link sends to steer the vehicle.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
@@ -55,12 +165,18 @@ pub struct LinkConfig {
     /// component of the target system, which lets a gimbal's or camera's heartbeat count as
     /// the FCU's.
     pub target_component: u8,
-    /// The firmware on the flight controller.
-    pub autopilot: Autopilot,
+    /// The firmware on the flight controller: `auto` (the default) takes it from its
+    /// HEARTBEAT; `px4` or `ardupilot` insist on it, and a heartbeat naming another firmware
+    /// is refused (nothing is commanded; the daemon exits with the reason).
+    pub autopilot: AutopilotSetting,
     /// Rate of our HEARTBEAT (MAV_TYPE_ONBOARD_CONTROLLER), Hz.
     pub heartbeat_rate_hz: f64,
-    /// The link is lost when no heartbeat came from the flight controller for this long, s.
+    /// The link is lost when nothing at all came from the flight controller for this long, s
+    /// (it streams attitude at 50–100 Hz: silence is a dead link) ...
     pub link_timeout_s: f64,
+    /// ... or no HEARTBEAT for this long, s (it comes at 1 Hz: one late or lost heartbeat on a
+    /// busy link is not a lost link).
+    pub heartbeat_timeout_s: f64,
     /// Telemetry older than this is stale (height and body velocity become `None`), s.
     pub telemetry_timeout_s: f64,
     /// How long to wait for a COMMAND_ACK before sending the command again, s.
@@ -92,9 +208,10 @@ impl Default for LinkConfig {
             component_id: 191,
             target_system: 1,
             target_component: 1,
-            autopilot: Autopilot::Px4,
+            autopilot: AutopilotSetting::Auto,
             heartbeat_rate_hz: 1.0,
             link_timeout_s: 1.5,
+            heartbeat_timeout_s: 3.5,
             telemetry_timeout_s: 0.5,
             command_timeout_s: 0.5,
             command_retries: 3,
@@ -153,6 +270,7 @@ impl LinkConfig {
             });
         }
         positive("link_timeout_s", self.link_timeout_s)?;
+        positive("heartbeat_timeout_s", self.heartbeat_timeout_s)?;
         positive("telemetry_timeout_s", self.telemetry_timeout_s)?;
         positive("command_timeout_s", self.command_timeout_s)?;
         if self.command_timeout_s > 60.0 {
@@ -376,7 +494,7 @@ mod tests {
             "url = \"udpout:127.0.0.1:14580\"\nautopilot = \"ardupilot\"\noutput = \"landing_target\"",
         )
         .unwrap();
-        assert_eq!(c.autopilot, Autopilot::ArduPilot);
+        assert_eq!(c.autopilot, AutopilotSetting::ArduPilot);
         assert_eq!(c.output, OutputMode::LandingTarget);
         assert_eq!(c.setpoint_rate_hz, 30.0);
         assert!(toml::from_str::<LinkConfig>("urll = \"x\"").is_err());

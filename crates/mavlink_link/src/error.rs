@@ -77,6 +77,10 @@ pub enum CommandError {
     /// The link was closed before the command finished.
     #[error("the link was closed")]
     Closed,
+    /// The flight controller runs a firmware this link refuses to command (see
+    /// [`crate::LinkEvent::AutopilotRefused`]): nothing was sent.
+    #[error("refused: {reason}")]
+    Refused { reason: String },
 }
 
 /// The MAV_RESULT name of `result`, for messages.

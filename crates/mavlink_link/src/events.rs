@@ -16,7 +16,8 @@ pub struct RequestId(pub u64);
 pub enum LinkEvent {
     /// The first heartbeat from the flight controller (MAV_AUTOPILOT and MAV_TYPE values).
     Connected { autopilot: u8, vehicle_type: u8 },
-    /// No heartbeat for `link_timeout_s`: the setpoint stream was stopped.
+    /// Nothing from the flight controller for `link_timeout_s`, or no heartbeat for
+    /// `heartbeat_timeout_s`: the setpoint stream was stopped.
     Lost { silent_s: f64 },
     /// A heartbeat again after [`LinkEvent::Lost`].
     Regained,
@@ -38,4 +39,17 @@ pub enum LinkEvent {
     },
     /// STATUSTEXT from the flight controller (MAV_SEVERITY: 0 emergency .. 7 debug).
     StatusText { severity: u8, text: String },
+    /// The flight controller is a firmware the configuration does not allow (or one we do not
+    /// fly): nothing is commanded on this link, ever. `reason` says what was seen and what to
+    /// configure.
+    AutopilotRefused { reason: String },
+    /// The flight controller sends no `message` although it was asked to stream it
+    /// (MAV_CMD_SET_MESSAGE_INTERVAL); `consequence` says what the daemon does without it.
+    TelemetryMissing {
+        message: String,
+        consequence: String,
+    },
+    /// Messages the flight controller did not stream by itself were asked for
+    /// (MAV_CMD_SET_MESSAGE_INTERVAL), by name.
+    TelemetryRequested { messages: Vec<String> },
 }

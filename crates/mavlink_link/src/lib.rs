@@ -28,8 +28,14 @@ mod receiver;
 mod telemetry;
 mod transport;
 
-pub use codec::Encoder;
-pub use config::{Autopilot, Endpoint, LinkConfig, OutputMode, load_signing_key, parse_url};
+pub use codec::{
+    Encoder, LandingTargetFull, PayloadReader, RawFrame, Split, is_start_byte, scan_frames,
+    split_frame,
+};
+pub use config::{
+    Autopilot, AutopilotSetting, Endpoint, LinkConfig, MAV_AUTOPILOT_ARDUPILOT, MAV_AUTOPILOT_PX4,
+    OutputMode, load_signing_key, parse_url,
+};
 pub use error::{CommandError, LinkError, result_name};
 pub use events::{LinkEvent, RequestId};
 pub use link::{LandingTarget, Link, LinkStats, SendStats, VELOCITY_TYPE_MASK};

@@ -18,8 +18,8 @@ use mavlink::dialects::common::{
 use msgs::VelocityCommand;
 use serde::{Deserialize, Serialize};
 
-use crate::codec::Encoder;
-use crate::config::{LinkConfig, OutputMode};
+use crate::codec::{Encoder, LandingTargetFull};
+use crate::config::{Autopilot, LinkConfig, OutputMode};
 use crate::error::{CommandError, LinkError};
 use crate::events::{LinkEvent, RequestId};
 use crate::lock;
@@ -55,6 +55,10 @@ pub struct LandingTarget {
     /// Angular size of the target along x and y, rad.
     pub size_x_rad: f32,
     pub size_y_rad: f32,
+    /// The target's position in the FCU's local NED frame, m, when the vehicle's local
+    /// position and attitude are known (sent to PX4 in MAV_FRAME_LOCAL_NED).
+    #[serde(default)]
+    pub position_ned_m: Option<[f32; 3]>,
 }
 
 /// Counters of what the link sent.
@@ -317,6 +321,138 @@ impl StaleAcks {
     }
 }
 
+/// A telemetry stream the pipeline needs: MAVLink message id, the interval to ask for, its
+/// name, and what goes missing without it.
+struct WantedStream {
+    message_id: u32,
+    interval_us: i32,
+    name: &'static str,
+    consequence: &'static str,
+}
+
+const WANTED_STREAMS: [WantedStream; 5] = [
+    WantedStream {
+        message_id: 30,
+        interval_us: 20_000,
+        name: "ATTITUDE",
+        consequence: "the pad's image position is not levelled for roll and pitch",
+    },
+    WantedStream {
+        message_id: 32,
+        interval_us: 33_333,
+        name: "LOCAL_POSITION_NED",
+        consequence: "no FCU position or velocity: heights come from the rangefinder and the pad's size alone, and descents nothing confirms stay slow",
+    },
+    WantedStream {
+        message_id: 245,
+        interval_us: 200_000,
+        name: "EXTENDED_SYS_STATE",
+        consequence: "no landed state: touchdown is known only from a rangefinder or disarming",
+    },
+    WantedStream {
+        message_id: 1,
+        interval_us: 500_000,
+        name: "SYS_STATUS",
+        consequence: "no battery and sensor health in the log",
+    },
+    WantedStream {
+        message_id: 132,
+        interval_us: 100_000,
+        name: "DISTANCE_SENSOR",
+        consequence: "no rangefinder: heights come from the pad's size and the FCU's local position",
+    },
+];
+
+/// After the flight controller's first heartbeat (and after each link loss), asks for every
+/// stream it does not send by itself (ArduPilot sends nothing but HEARTBEAT on a new link),
+/// then reports what still does not come.
+#[derive(Debug, Default)]
+struct StreamWatch {
+    /// When the current connection began.
+    since: Option<Instant>,
+    requested: bool,
+    reported: bool,
+}
+
+/// Grace period for a stream to show up by itself before it is asked for.
+const STREAM_GRACE: Duration = Duration::from_millis(1500);
+/// After that, how long it may take once asked for before it is reported missing.
+const STREAM_REPORT_AFTER: Duration = Duration::from_millis(5000);
+
+impl StreamWatch {
+    fn last_received(state: &State, message_id: u32) -> Option<Instant> {
+        let c = state.rx.telemetry();
+        match message_id {
+            30 => c.attitude.map(|t| t.received),
+            32 => c.local_position.map(|t| t.received),
+            245 => c.extended_sys_state.map(|t| t.received),
+            1 => c.sys_status.map(|t| t.received),
+            132 => c.distance_sensor.map(|t| t.received),
+            _ => None,
+        }
+    }
+
+    fn missing<'a>(
+        state: &'a State,
+        since: Instant,
+    ) -> impl Iterator<Item = &'static WantedStream> + 'a {
+        WANTED_STREAMS
+            .iter()
+            .filter(move |w| Self::last_received(state, w.message_id).is_none_or(|t| t < since))
+    }
+
+    fn step(&mut self, state: &mut State, now: Instant) {
+        if state.rx.is_lost() || !state.rx.connected() || state.rx.refused().is_some() {
+            // A flight controller that comes back (a reboot) starts its streams afresh.
+            *self = Self::default();
+            return;
+        }
+        let since = *self.since.get_or_insert(now);
+        if !self.requested && now >= since + STREAM_GRACE {
+            self.requested = true;
+            let asked: Vec<&'static WantedStream> = Self::missing(state, since).collect();
+            if !asked.is_empty() {
+                for w in &asked {
+                    let id = RequestId(state.next_id);
+                    state.next_id += 1;
+                    state.requests.push_back((
+                        id,
+                        Request::MessageInterval {
+                            message_id: w.message_id,
+                            interval_us: w.interval_us,
+                        },
+                    ));
+                }
+                state.rx.push_event(LinkEvent::TelemetryRequested {
+                    messages: asked.iter().map(|w| w.name.to_string()).collect(),
+                });
+            }
+        }
+        if self.requested && !self.reported && now >= since + STREAM_GRACE + STREAM_REPORT_AFTER {
+            self.reported = true;
+            let missing: Vec<&'static WantedStream> = Self::missing(state, since).collect();
+            for w in missing {
+                state.rx.push_event(LinkEvent::TelemetryMissing {
+                    message: w.name.to_string(),
+                    consequence: w.consequence.to_string(),
+                });
+            }
+        }
+    }
+
+    /// When [`StreamWatch::step`] has something to do next.
+    fn next_check(&self) -> Option<Instant> {
+        let since = self.since?;
+        if !self.requested {
+            Some(since + STREAM_GRACE)
+        } else if !self.reported {
+            Some(since + STREAM_GRACE + STREAM_REPORT_AFTER)
+        } else {
+            None
+        }
+    }
+}
+
 fn sender_loop(shared: &Shared) {
     let config = &shared.config;
     // The rates and timeouts were validated in `connect`.
@@ -328,13 +464,15 @@ fn sender_loop(shared: &Shared) {
     let mut in_flight: Option<InFlight> = None;
     let mut stale = StaleAcks::default();
     let mut out: Vec<MavMessage> = Vec::new();
+    let mut watch = StreamWatch::default();
     let mut state = shared.state();
     while !shared.stopping() {
         let now = Instant::now();
         state.rx.check_timeouts(now);
-        if state.rx.take_yield() {
+        if state.rx.take_yield() || state.rx.refused().is_some() {
             state.setpoint = None;
         }
+        watch.step(&mut state, now);
         if now >= next_heartbeat {
             out.push(shared.heartbeat());
             next_heartbeat += heartbeat_period;
@@ -374,6 +512,9 @@ fn sender_loop(shared: &Shared) {
         }
         if let Some(loss) = state.rx.loss_deadline() {
             deadline = deadline.min(loss + Duration::from_millis(1));
+        }
+        if let Some(next) = watch.next_check() {
+            deadline = deadline.min(next);
         }
         if !out.is_empty() {
             drop(state);
@@ -424,11 +565,19 @@ fn step_commands(
                 shared.finish(state, id, request, Err(CommandError::NotAllowed));
                 continue;
             }
-            if !state.rx.link_ok(now) {
-                shared.finish(state, id, request, Err(CommandError::NoLink));
+            if let Some(reason) = state.rx.refused() {
+                let reason = reason.to_string();
+                shared.finish(state, id, request, Err(CommandError::Refused { reason }));
                 continue;
             }
-            let plan = CommandPlan::for_request(config.autopilot, request);
+            let autopilot = match state.rx.autopilot() {
+                Some(a) if state.rx.link_ok(now) => a,
+                _ => {
+                    shared.finish(state, id, request, Err(CommandError::NoLink));
+                    continue;
+                }
+            };
+            let plan = CommandPlan::for_request(autopilot, request);
             match (request, plan.target_mode) {
                 (Request::Offboard | Request::Guided, Some(mode)) => state.rx.engage(mode),
                 (_, Some(mode)) => state.rx.expect_mode(mode),
@@ -482,9 +631,13 @@ fn step_commands(
         }
     }
     if result.is_none()
-        && let (Some(target), Some(hb)) = (f.plan.target_mode, state.rx.telemetry().heartbeat)
+        && let (Some(target), Some(hb), Some(autopilot)) = (
+            f.plan.target_mode,
+            state.rx.telemetry().heartbeat,
+            state.rx.autopilot(),
+        )
         && hb.received >= f.first_sent
-        && modes::same_mode(config.autopilot, target, hb.value.custom_mode)
+        && modes::same_mode(autopilot, target, hb.value.custom_mode)
     {
         result = Some(Ok(()));
     }
@@ -703,22 +856,60 @@ impl Link {
         self.shared.state().setpoint.is_some()
     }
 
-    /// Sends one LANDING_TARGET now. Ignored in velocity-setpoint output mode.
+    /// Sends one LANDING_TARGET now. Ignored in velocity-setpoint output mode, and while the
+    /// flight controller is unknown or refused.
     pub fn send_landing_target(&self, target: &LandingTarget) {
         if !self.output_mode_is(OutputMode::LandingTarget, "send_landing_target") {
             return;
         }
-        let message = MavMessage::LANDING_TARGET(LANDING_TARGET_DATA {
-            time_usec: target.time_usec,
-            angle_x: target.angle_x_rad,
-            angle_y: target.angle_y_rad,
-            distance: target.distance_m,
-            size_x: target.size_x_rad,
-            size_y: target.size_y_rad,
-            target_num: 0,
-            frame: MavFrame::MAV_FRAME_BODY_FRD,
-        });
-        self.shared.send_all(&[message]);
+        let autopilot = {
+            let state = self.shared.state();
+            match (state.rx.autopilot(), state.rx.refused()) {
+                (Some(a), None) => a,
+                _ => return,
+            }
+        };
+        let position = target
+            .position_ned_m
+            .filter(|_| autopilot == Autopilot::Px4);
+        let data = LandingTargetFull {
+            base: LANDING_TARGET_DATA {
+                time_usec: target.time_usec,
+                angle_x: target.angle_x_rad,
+                angle_y: target.angle_y_rad,
+                distance: target.distance_m,
+                size_x: target.size_x_rad,
+                size_y: target.size_y_rad,
+                target_num: 0,
+                frame: if position.is_some() {
+                    MavFrame::MAV_FRAME_LOCAL_NED
+                } else {
+                    MavFrame::MAV_FRAME_BODY_FRD
+                },
+            },
+            position_m: position.unwrap_or([0.0; 3]),
+            q: [1.0, 0.0, 0.0, 0.0],
+            // LANDING_TARGET_TYPE_VISION_FIDUCIAL: a known pattern seen by a camera.
+            target_type: 2,
+            position_valid: position.is_some(),
+        };
+        let frame = {
+            let mut tx = lock(&self.shared.tx);
+            let frame = tx.encoder.encode_data(&data);
+            match self.shared.transport.send(&frame) {
+                Ok(true) => {
+                    tx.stats.bytes += frame.len() as u64;
+                    tx.stats.landing_targets += 1;
+                }
+                Ok(false) => tx.stats.no_peer += 1,
+                Err(e) => {
+                    tx.stats.send_errors += 1;
+                    tracing::debug!(error = %e, "LANDING_TARGET send failed");
+                }
+            }
+            frame.len()
+        };
+        tracing::trace!(bytes = frame, "LANDING_TARGET sent");
     }
 
     fn enqueue(&self, state: &mut State, request: Request) -> RequestId {

@@ -145,6 +145,18 @@ pub fn is_setpoint_mode(autopilot: Autopilot, custom_mode: u32) -> bool {
     }
 }
 
+/// Whether `custom_mode` is the autopilot's own landing (PX4 AUTO.LAND or AUTO.PRECLAND,
+/// ArduPilot LAND).
+pub fn is_landing_mode(autopilot: Autopilot, custom_mode: u32) -> bool {
+    match autopilot {
+        Autopilot::Px4 => matches!(
+            px4::split(custom_mode),
+            (px4::MAIN_AUTO, px4::AUTO_LAND | px4::AUTO_PRECLAND)
+        ),
+        Autopilot::ArduPilot => custom_mode == ardupilot::LAND,
+    }
+}
+
 /// Whether two custom modes are the same flight mode (PX4 ignores the reserved low 16 bits).
 pub fn same_mode(autopilot: Autopilot, a: u32, b: u32) -> bool {
     match autopilot {
@@ -168,6 +180,12 @@ pub enum Request {
     Land,
     /// Return to launch: PX4 AUTO.RTL, ArduPilot RTL.
     ReturnToLaunch,
+    /// The autopilot's own precision landing on LANDING_TARGET messages: PX4 AUTO.PRECLAND,
+    /// ArduPilot LAND (which follows the target when PLND_ENABLED = 1).
+    PrecisionLand,
+    /// MAV_CMD_SET_MESSAGE_INTERVAL: stream `message_id` every `interval_us` µs (ArduPilot
+    /// streams nothing on a link until asked).
+    MessageInterval { message_id: u32, interval_us: i32 },
     /// MAV_CMD_COMPONENT_ARM_DISARM(1); needs `allow_arming`.
     Arm,
     /// MAV_CMD_COMPONENT_ARM_DISARM(0); needs `allow_arming`.
@@ -233,6 +251,31 @@ impl CommandPlan {
             }
             (Autopilot::Px4, Request::Hold) => Self::px4(px4::MAIN_AUTO, px4::AUTO_LOITER),
             (Autopilot::Px4, Request::ReturnToLaunch) => Self::px4(px4::MAIN_AUTO, px4::AUTO_RTL),
+            (Autopilot::Px4, Request::PrecisionLand) => {
+                Self::px4(px4::MAIN_AUTO, px4::AUTO_PRECLAND)
+            }
+            (Autopilot::ArduPilot, Request::PrecisionLand) => Self::ardupilot(ardupilot::LAND),
+            (
+                _,
+                Request::MessageInterval {
+                    message_id,
+                    interval_us,
+                },
+            ) => Self {
+                set_mode: None,
+                command: MavCmd::MAV_CMD_SET_MESSAGE_INTERVAL,
+                // Message ids are below 2^24 and intervals below 2^24 µs in practice: exact.
+                params: [
+                    message_id as f32,
+                    interval_us as f32,
+                    0.0,
+                    0.0,
+                    0.0,
+                    0.0,
+                    0.0,
+                ],
+                target_mode: None,
+            },
             (Autopilot::Px4, Request::Land) => Self {
                 set_mode: None,
                 command: MavCmd::MAV_CMD_NAV_LAND,

@@ -16,8 +16,8 @@ use mavlink::{MAVLinkV2MessageRaw, MavlinkVersion, Message, SigningConfig, Signi
 use msgs::LandedState;
 use serde::{Deserialize, Serialize};
 
-use crate::codec::PayloadReader;
-use crate::config::{Autopilot, LinkConfig};
+use crate::codec::{PayloadReader, Split, is_start_byte, split_frame};
+use crate::config::{Autopilot, AutopilotSetting, LinkConfig};
 use crate::events::LinkEvent;
 use crate::modes;
 use crate::telemetry::{
@@ -26,12 +26,11 @@ use crate::telemetry::{
 };
 use msgs::Telemetry;
 
-const STX_V1: u8 = 0xFE;
-const STX_V2: u8 = 0xFD;
 const IFLAG_SIGNED: u8 = 0x01;
-const SIGNATURE_LEN: usize = 13;
 /// Events kept for the daemon before the oldest are dropped (it drains them every frame).
 const MAX_EVENTS: usize = 4096;
+/// Long STATUSTEXTs being put together from their chunks, at most.
+const MAX_CHUNKED_TEXTS: usize = 16;
 /// Acknowledgements kept for the command machinery.
 const MAX_ACKS: usize = 64;
 
@@ -139,7 +138,12 @@ enum Scan {
 /// The receive side of a link and the link state it drives: telemetry cache, counters,
 /// link loss and takeover detection.
 pub struct Receiver {
-    autopilot: Autopilot,
+    /// What the configuration expects.
+    configured: AutopilotSetting,
+    /// The firmware flown: known from the flight controller's first heartbeat.
+    autopilot: Option<Autopilot>,
+    /// Why nothing may be commanded on this link (the heartbeat named another firmware).
+    refused: Option<String>,
     target_system: u8,
     target_component: u8,
     limits: Freshness,
@@ -149,10 +153,11 @@ pub struct Receiver {
     events: VecDeque<LinkEvent>,
     acks: VecDeque<Ack>,
     stream: Vec<u8>,
+    /// STATUSTEXT chunks waiting for the rest of their text, by id.
+    chunks: std::collections::HashMap<u16, String>,
     connected: bool,
     lost: bool,
     last_sequence: Option<u8>,
-    autopilot_warned: bool,
     /// We stream setpoints.
     streaming: bool,
     /// We asked for the setpoint mode (and have not asked for another mode since).
@@ -166,7 +171,9 @@ pub struct Receiver {
 impl std::fmt::Debug for Receiver {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         f.debug_struct("Receiver")
+            .field("configured", &self.configured)
             .field("autopilot", &self.autopilot)
+            .field("refused", &self.refused)
             .field("target_system", &self.target_system)
             .field("target_component", &self.target_component)
             .field("signing", &self.verify.is_some())
@@ -187,11 +194,6 @@ pub(crate) fn duration_s(seconds: f64) -> Duration {
     }
 }
 
-fn lossy_string(bytes: &[u8]) -> String {
-    let end = bytes.iter().position(|&b| b == 0).unwrap_or(bytes.len());
-    String::from_utf8_lossy(&bytes[..end]).into_owned()
-}
-
 fn landed_state(value: u8) -> LandedState {
     match value {
         1 => LandedState::OnGround,
@@ -207,11 +209,14 @@ impl Receiver {
     /// (then unsigned frames are rejected).
     pub fn new(config: &LinkConfig, signing_key: Option<[u8; 32]>) -> Self {
         Self {
-            autopilot: config.autopilot,
+            configured: config.autopilot,
+            autopilot: None,
+            refused: None,
             target_system: config.target_system,
             target_component: config.target_component,
             limits: Freshness {
                 link_timeout: duration_s(config.link_timeout_s),
+                heartbeat_timeout: duration_s(config.heartbeat_timeout_s),
                 telemetry_timeout: duration_s(config.telemetry_timeout_s),
             },
             verify: signing_key.map(|key| {
@@ -227,10 +232,10 @@ impl Receiver {
             events: VecDeque::new(),
             acks: VecDeque::new(),
             stream: Vec::new(),
+            chunks: std::collections::HashMap::new(),
             connected: false,
             lost: false,
             last_sequence: None,
-            autopilot_warned: false,
             streaming: false,
             engaged: false,
             expected_mode: None,
@@ -267,10 +272,10 @@ impl Receiver {
         let mut i = 0;
         while i < buf.len() {
             let rest = &buf[i..];
-            if rest[0] != STX_V1 && rest[0] != STX_V2 {
+            if !is_start_byte(rest[0]) {
                 let run = rest
                     .iter()
-                    .position(|&b| b == STX_V1 || b == STX_V2)
+                    .position(|&b| is_start_byte(b))
                     .unwrap_or(rest.len());
                 self.stats.skipped_bytes += run as u64;
                 i += run;
@@ -298,48 +303,28 @@ impl Receiver {
 
     /// Looks at the frame candidate at the start of `buf` (which begins with a start byte).
     fn frame_at(&mut self, buf: &[u8], now: Instant, handled: &mut Handled) -> Scan {
-        let v2 = buf[0] == STX_V2;
-        let header_len = if v2 { 10 } else { 6 };
-        if buf.len() < header_len {
-            return Scan::Incomplete;
-        }
-        let payload_len = usize::from(buf[1]);
-        let (flags, sequence, system, component, message_id) = if v2 {
-            (
-                buf[2],
-                buf[4],
-                buf[5],
-                buf[6],
-                u32::from_le_bytes([buf[7], buf[8], buf[9], 0]),
-            )
-        } else {
-            (0, buf[2], buf[3], buf[4], u32::from(buf[5]))
+        let f = match split_frame(buf) {
+            Split::Incomplete => return Scan::Incomplete,
+            Split::UnknownMessage => {
+                self.stats.unknown_message_id += 1;
+                return Scan::NotAFrame;
+            }
+            Split::BadCrc => {
+                self.stats.bad_crc += 1;
+                return Scan::NotAFrame;
+            }
+            Split::Frame(f) => f,
         };
-        let signed = v2 && flags & IFLAG_SIGNED != 0;
-        let crc_at = header_len + payload_len;
-        let total = crc_at + 2 + if signed { SIGNATURE_LEN } else { 0 };
-        if buf.len() < total {
-            return Scan::Incomplete;
-        }
-        if MavMessage::default_message_from_id(message_id).is_none() {
-            self.stats.unknown_message_id += 1;
-            return Scan::NotAFrame;
-        }
-        let crc = u16::from_le_bytes([buf[crc_at], buf[crc_at + 1]]);
-        if mavlink::calculate_crc(&buf[1..crc_at], MavMessage::extra_crc(message_id)) != crc {
-            self.stats.bad_crc += 1;
-            return Scan::NotAFrame;
-        }
+        let total = f.bytes.len();
         self.stats.frames_valid += 1;
-        let frame = &buf[..total];
-        if flags & !IFLAG_SIGNED != 0 {
+        if f.incompat_flags & !IFLAG_SIGNED != 0 {
             self.stats.bad_flags += 1;
             return Scan::Frame(total);
         }
         match &self.verify {
-            Some(verify) if signed => {
+            Some(verify) if f.signed => {
                 let mut raw = [0u8; mavlink::consts::MAX_FRAME_SIZE];
-                raw[..total].copy_from_slice(frame);
+                raw[..total].copy_from_slice(f.bytes);
                 if !verify.verify_signature(&MAVLinkV2MessageRaw::from_bytes_unparsed(raw)) {
                     self.stats.bad_signature += 1;
                     return Scan::Frame(total);
@@ -349,34 +334,30 @@ impl Receiver {
                 self.stats.unsigned_rejected += 1;
                 return Scan::Frame(total);
             }
-            None if signed => self.stats.signed_unverified += 1,
+            None if f.signed => self.stats.signed_unverified += 1,
             None => {}
         }
-        if system != self.target_system {
+        if f.system_id != self.target_system {
             self.stats.other_system += 1;
             return Scan::Frame(total);
         }
         handled.from_target_system += 1;
-        if self.target_component != 0 && component != self.target_component {
+        if self.target_component != 0 && f.component_id != self.target_component {
             self.stats.other_component += 1;
             return Scan::Frame(total);
         }
         self.stats.messages_accepted += 1;
         handled.accepted += 1;
+        self.cache.last_message = Some(now);
         if let Some(last) = self.last_sequence {
-            let gap = sequence.wrapping_sub(last).wrapping_sub(1);
+            let gap = f.sequence.wrapping_sub(last).wrapping_sub(1);
             // A huge gap is a reboot or reordering, not loss.
             if gap < 128 {
                 self.stats.sequence_gaps += u64::from(gap);
             }
         }
-        self.last_sequence = Some(sequence);
-        let version = if v2 {
-            MavlinkVersion::V2
-        } else {
-            MavlinkVersion::V1
-        };
-        self.dispatch(version, message_id, &buf[header_len..crc_at], now);
+        self.last_sequence = Some(f.sequence);
+        self.dispatch(f.version, f.message_id, f.payload, now);
         Scan::Frame(total)
     }
 
@@ -440,7 +421,34 @@ impl Receiver {
                 }
                 return;
             }
-            MSG_ATTITUDE | MSG_LOCAL_POSITION_NED | MSG_SYS_STATUS | MSG_STATUSTEXT => {}
+            MSG_STATUSTEXT => {
+                let severity = r.u8();
+                let raw = r.text(50);
+                // MAVLink 2 extensions: a long text comes in chunks sharing a non-zero id;
+                // a chunk shorter than 50 bytes is the last.
+                let id = r.u16();
+                let text = if id == 0 {
+                    raw
+                } else {
+                    let last_chunk = raw.len() < 50;
+                    let mut joined = self.chunks.remove(&id).unwrap_or_default();
+                    joined.push_str(&raw);
+                    if !last_chunk {
+                        if self.chunks.len() < MAX_CHUNKED_TEXTS {
+                            self.chunks.insert(id, joined);
+                        }
+                        return;
+                    }
+                    joined
+                };
+                // PX4 ends its texts with a tab (its events' separator).
+                self.push_event(LinkEvent::StatusText {
+                    severity,
+                    text: text.trim_end().to_string(),
+                });
+                return;
+            }
+            MSG_ATTITUDE | MSG_LOCAL_POSITION_NED | MSG_SYS_STATUS => {}
             _ => return,
         }
         let message = match MavMessage::parse(version, message_id, payload) {
@@ -497,13 +505,6 @@ impl Receiver {
                     },
                 });
             }
-            MavMessage::STATUSTEXT(t) => {
-                let text = lossy_string(&t.text[..]);
-                self.push_event(LinkEvent::StatusText {
-                    severity: t.severity as u8,
-                    text,
-                });
-            }
             _ => {}
         }
     }
@@ -538,42 +539,51 @@ impl Receiver {
                 autopilot: hb.autopilot,
                 vehicle_type: hb.vehicle_type,
             });
-            let expected: u8 = match self.autopilot {
-                Autopilot::Px4 => 12,
-                Autopilot::ArduPilot => 3,
-            };
-            if hb.autopilot != expected && !self.autopilot_warned {
-                self.autopilot_warned = true;
-                tracing::warn!(
-                    configured = ?self.autopilot,
-                    heartbeat_autopilot = hb.autopilot,
-                    "the flight controller's heartbeat names another autopilot than configured; modes are decoded as configured"
-                );
+            // The firmware decides how modes are encoded and asked for: it must be known, and
+            // what the configuration expects, before anything is commanded.
+            match self.configured.resolve(hb.autopilot) {
+                Ok(autopilot) => {
+                    self.autopilot = Some(autopilot);
+                    tracing::info!(%autopilot, "flight controller identified by its heartbeat");
+                }
+                Err(reason) => {
+                    self.autopilot = Autopilot::from_heartbeat(hb.autopilot);
+                    tracing::error!("{reason}");
+                    self.refused = Some(reason.clone());
+                    self.stop_stream();
+                    self.push_event(LinkEvent::AutopilotRefused { reason });
+                }
             }
         }
         if self.lost {
             self.lost = false;
             self.push_event(LinkEvent::Regained);
         }
-        let to = hb.mode_name(self.autopilot);
-        match previous {
-            None => self.push_event(LinkEvent::ModeChanged { from: None, to }),
-            Some(p) if !modes::same_mode(self.autopilot, p.custom_mode, hb.custom_mode) => {
-                let left_setpoint_mode = modes::is_setpoint_mode(self.autopilot, p.custom_mode)
-                    && !modes::is_setpoint_mode(self.autopilot, hb.custom_mode);
+        let to = self.mode_name(hb.custom_mode);
+        match (previous, self.autopilot) {
+            (None, _) => self.push_event(LinkEvent::ModeChanged { from: None, to }),
+            (Some(p), Some(a)) if !modes::same_mode(a, p.custom_mode, hb.custom_mode) => {
+                let left_setpoint_mode = modes::is_setpoint_mode(a, p.custom_mode)
+                    && !modes::is_setpoint_mode(a, hb.custom_mode);
                 self.push_event(LinkEvent::ModeChanged {
-                    from: Some(p.mode_name(self.autopilot)),
+                    from: Some(self.mode_name(p.custom_mode)),
                     to: to.clone(),
                 });
                 let asked_for = self
                     .expected_mode
-                    .is_some_and(|m| modes::same_mode(self.autopilot, m, hb.custom_mode));
+                    .is_some_and(|m| modes::same_mode(a, m, hb.custom_mode));
                 if left_setpoint_mode && (self.streaming || self.engaged) && !asked_for {
                     self.stop_stream();
                     self.push_event(LinkEvent::Takeover { mode: to });
                 }
             }
-            Some(_) => {}
+            (Some(p), None) if p.custom_mode != hb.custom_mode => {
+                self.push_event(LinkEvent::ModeChanged {
+                    from: Some(self.mode_name(p.custom_mode)),
+                    to,
+                });
+            }
+            _ => {}
         }
         let was_armed = previous.is_some_and(|p| p.armed());
         if hb.armed() != was_armed {
@@ -585,17 +595,14 @@ impl Receiver {
         }
     }
 
-    /// Declares the link lost when the last heartbeat is older than `link_timeout_s` at
-    /// `now`; call it regularly (the link does, at least every 50 ms).
+    /// Declares the link lost when nothing came from the flight controller for
+    /// `link_timeout_s`, or no heartbeat for `heartbeat_timeout_s`, at `now`; call it
+    /// regularly (the link does, at least every 50 ms).
     pub fn check_timeouts(&mut self, now: Instant) {
         if !self.connected || self.lost {
             return;
         }
-        let Some(hb) = self.cache.heartbeat else {
-            return;
-        };
-        let silent = hb.age(now);
-        if silent > self.limits.link_timeout {
+        if let Some(silent) = self.cache.silence(now, self.limits) {
             self.lost = true;
             self.stop_stream();
             self.push_event(LinkEvent::Lost {
@@ -604,22 +611,43 @@ impl Receiver {
         }
     }
 
-    /// When the link will be declared lost if no heartbeat comes (None before the first or
-    /// while lost).
+    /// When the link will be declared lost if nothing comes (None before the first heartbeat
+    /// or while lost).
     pub fn loss_deadline(&self) -> Option<Instant> {
         if !self.connected || self.lost {
             return None;
         }
-        self.cache
-            .heartbeat
-            .map(|hb| hb.received + self.limits.link_timeout)
+        self.cache.loss_deadline(self.limits)
     }
 
-    /// Whether a heartbeat came within `link_timeout_s` before `now`.
+    /// Whether the flight controller is heard at `now` (see [`TelemetryCache::link_ok`]).
     pub fn link_ok(&self, now: Instant) -> bool {
-        self.cache
-            .heartbeat
-            .is_some_and(|hb| hb.age(now) <= self.limits.link_timeout)
+        self.cache.link_ok(now, self.limits)
+    }
+
+    /// The name of `custom_mode` on the firmware flown ("custom mode N" before it is known).
+    pub fn mode_name(&self, custom_mode: u32) -> String {
+        match self.autopilot {
+            Some(a) => modes::mode_name(a, custom_mode),
+            None => format!("custom mode {custom_mode}"),
+        }
+    }
+
+    /// The firmware flown, once the flight controller's heartbeat named it (also when it is
+    /// refused: then it is what was seen).
+    pub fn autopilot(&self) -> Option<Autopilot> {
+        self.autopilot
+    }
+
+    /// Why this link must command nothing (the heartbeat named a firmware the configuration
+    /// does not allow), if so.
+    pub fn refused(&self) -> Option<&str> {
+        self.refused.as_deref()
+    }
+
+    /// Whether the flight controller's first heartbeat has arrived.
+    pub fn connected(&self) -> bool {
+        self.connected
     }
 
     /// Whether the link is currently declared lost.
@@ -672,8 +700,8 @@ impl Receiver {
 
     /// The pipeline's telemetry at `now`, stamped `t_ns`.
     pub fn snapshot(&self, t_ns: u64, now: Instant) -> Telemetry {
-        self.cache
-            .to_telemetry(self.autopilot, t_ns, now, self.limits)
+        let autopilot = self.autopilot.filter(|_| self.refused.is_none());
+        self.cache.to_telemetry(autopilot, t_ns, now, self.limits)
     }
 }
 

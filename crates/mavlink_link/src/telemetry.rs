@@ -134,6 +134,8 @@ pub struct TelemetryCache {
     pub sys_status: Option<Timestamped<SysStatus>>,
     /// The last downward-looking DISTANCE_SENSOR (other orientations are not a height).
     pub distance_sensor: Option<Timestamped<DistanceSensor>>,
+    /// When the last message of any kind from the flight controller arrived.
+    pub last_message: Option<Instant>,
 }
 
 fn fresh<T: Copy>(v: &Option<Timestamped<T>>, now: Instant, max_age: Duration) -> Option<T> {
@@ -163,16 +165,46 @@ pub fn ned_to_body(v_ned: [f64; 3], roll_rad: f64, pitch_rad: f64, yaw_rad: f64)
 /// Freshness limits for [`TelemetryCache::to_telemetry`].
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Freshness {
-    /// A heartbeat younger than this means the link is up.
+    /// A message younger than this (and a heartbeat younger than `heartbeat_timeout`) means
+    /// the link is up.
     pub link_timeout: Duration,
+    pub heartbeat_timeout: Duration,
     /// Attitude, position and rangefinder older than this are not used.
     pub telemetry_timeout: Duration,
 }
 
 impl TelemetryCache {
+    /// Whether the flight controller is heard: any message within `link_timeout` and a
+    /// heartbeat within `heartbeat_timeout`.
+    pub fn link_ok(&self, now: Instant, limits: Freshness) -> bool {
+        self.silence(now, limits).is_none()
+    }
+
+    /// How long the flight controller has been silent past its limit, when it has: the
+    /// messages' silence if they stopped, else the heartbeats'. None while it is heard.
+    pub fn silence(&self, now: Instant, limits: Freshness) -> Option<Duration> {
+        let (Some(hb), Some(last)) = (self.heartbeat.as_ref(), self.last_message) else {
+            return Some(Duration::MAX);
+        };
+        let quiet = now.saturating_duration_since(last);
+        if quiet > limits.link_timeout {
+            return Some(quiet);
+        }
+        let hb_age = hb.age(now);
+        (hb_age > limits.heartbeat_timeout).then_some(hb_age)
+    }
+
+    /// When the link will count as lost if nothing more arrives.
+    pub fn loss_deadline(&self, limits: Freshness) -> Option<Instant> {
+        let hb = self.heartbeat.as_ref()?;
+        let last = self.last_message?;
+        Some((last + limits.link_timeout).min(hb.received + limits.heartbeat_timeout))
+    }
+
     /// The pipeline's view at `now`, stamped `t_ns`.
     ///
-    /// - `link_ok`: a heartbeat younger than `link_timeout`;
+    /// - `link_ok`: a message younger than `link_timeout` and a heartbeat younger than
+    ///   `heartbeat_timeout` ([`TelemetryCache::link_ok`]);
     /// - `armed`: the last heartbeat's armed flag;
     /// - `offboard`: link up and the last heartbeat in the setpoint mode (PX4 OFFBOARD,
     ///   ArduPilot GUIDED);
@@ -180,22 +212,30 @@ impl TelemetryCache {
     /// - `height_m`: a fresh downward DISTANCE_SENSOR reading within its min/max;
     /// - roll/pitch/yaw: the last ATTITUDE (zeros before the first);
     /// - `velocity_body_mps`: fresh LOCAL_POSITION_NED velocity rotated into body FRD by a
-    ///   fresh ATTITUDE.
+    ///   fresh ATTITUDE;
+    /// - `position_ned_m`: fresh LOCAL_POSITION_NED position;
+    /// - `fcu_landing`: link up and the last heartbeat in the autopilot's landing mode.
+    ///
+    /// `autopilot` is the firmware the link flies (None until a heartbeat said which, or when
+    /// it is refused): without it no mode counts as offboard or landing.
     pub fn to_telemetry(
         &self,
-        autopilot: Autopilot,
+        autopilot: Option<Autopilot>,
         t_ns: u64,
         now: Instant,
         limits: Freshness,
     ) -> msgs::Telemetry {
         let heartbeat = self.heartbeat.as_ref();
-        let link_ok = heartbeat.is_some_and(|h| h.age(now) <= limits.link_timeout);
+        let link_ok = self.link_ok(now, limits);
         let attitude = self.attitude.as_ref().map(|a| a.value);
         let fresh_attitude = fresh(&self.attitude, now, limits.telemetry_timeout);
-        let velocity_body_mps = match (
-            fresh(&self.local_position, now, limits.telemetry_timeout),
-            fresh_attitude,
-        ) {
+        let position = fresh(&self.local_position, now, limits.telemetry_timeout);
+        let mode = heartbeat.filter(|_| link_ok).map(|h| h.value.custom_mode);
+        let in_mode = |test: fn(Autopilot, u32) -> bool| match (autopilot, mode) {
+            (Some(a), Some(m)) => test(a, m),
+            _ => false,
+        };
+        let velocity_body_mps = match (position, fresh_attitude) {
             (Some(p), Some(a)) => Some(ned_to_body(
                 [p.vx_mps, p.vy_mps, p.vz_mps],
                 a.roll_rad,
@@ -208,9 +248,7 @@ impl TelemetryCache {
             t_ns,
             link_ok,
             armed: heartbeat.is_some_and(|h| h.value.armed()),
-            offboard: link_ok
-                && heartbeat
-                    .is_some_and(|h| modes::is_setpoint_mode(autopilot, h.value.custom_mode)),
+            offboard: in_mode(modes::is_setpoint_mode),
             landed: self
                 .extended_sys_state
                 .as_ref()
@@ -221,6 +259,8 @@ impl TelemetryCache {
             pitch_rad: attitude.map_or(0.0, |a| a.pitch_rad),
             yaw_rad: attitude.map_or(0.0, |a| a.yaw_rad),
             velocity_body_mps,
+            position_ned_m: position.map(|p| [p.x_m, p.y_m, p.z_m]),
+            fcu_landing: in_mode(modes::is_landing_mode),
         }
     }
 }
@@ -255,10 +295,11 @@ mod tests {
         let t0 = Instant::now();
         let limits = Freshness {
             link_timeout: Duration::from_millis(1500),
+            heartbeat_timeout: Duration::from_millis(3500),
             telemetry_timeout: Duration::from_millis(500),
         };
         let mut c = TelemetryCache::default();
-        let s = c.to_telemetry(Autopilot::Px4, 5, t0, limits);
+        let s = c.to_telemetry(Some(Autopilot::Px4), 5, t0, limits);
         assert!(!s.link_ok && !s.offboard && s.landed == LandedState::Unknown);
         assert_eq!(s.height_m, None);
         c.heartbeat = Some(Timestamped {
@@ -284,17 +325,22 @@ mod tests {
                 orientation: SENSOR_ORIENTATION_DOWNWARD,
             },
         });
-        let s = c.to_telemetry(Autopilot::Px4, 5, t0 + Duration::from_millis(100), limits);
+        let s = c.to_telemetry(
+            Some(Autopilot::Px4),
+            5,
+            t0 + Duration::from_millis(100),
+            limits,
+        );
         assert!(s.link_ok && s.armed && s.offboard);
         assert_eq!(s.height_m, Some(2.5));
         assert_eq!(s.t_ns, 5);
         let later = t0 + Duration::from_millis(1000);
-        let s = c.to_telemetry(Autopilot::Px4, 5, later, limits);
+        let s = c.to_telemetry(Some(Autopilot::Px4), 5, later, limits);
         assert!(s.link_ok);
         assert_eq!(s.height_m, None, "stale rangefinder");
-        let s = c.to_telemetry(Autopilot::Px4, 5, t0 + Duration::from_secs(2), limits);
+        let s = c.to_telemetry(Some(Autopilot::Px4), 5, t0 + Duration::from_secs(2), limits);
         assert!(!s.link_ok && !s.offboard && s.armed);
-        let s = c.to_telemetry(Autopilot::ArduPilot, 5, t0, limits);
+        let s = c.to_telemetry(Some(Autopilot::ArduPilot), 5, t0, limits);
         assert!(!s.offboard, "6<<16 is not GUIDED");
     }
 }

@@ -211,6 +211,14 @@ pub struct Telemetry {
     /// The vehicle's velocity in the body frame (FRD), m/s, when the FCU reports it
     /// (LOCAL_POSITION_NED rotated by the attitude).
     pub velocity_body_mps: Option<[f64; 3]>,
+    /// The vehicle's position in the FCU's local NED frame (LOCAL_POSITION_NED), m, when fresh.
+    /// Its origin is where the estimator started, normally the take-off point: −z is the
+    /// height above that point, a second opinion beside the rangefinder and the pad's size.
+    #[serde(default)]
+    pub position_ned_m: Option<[f64; 3]>,
+    /// The FCU flies its own landing (PX4 AUTO.LAND or AUTO.PRECLAND, ArduPilot LAND).
+    #[serde(default)]
+    pub fcu_landing: bool,
 }
 
 impl Default for Telemetry {
@@ -226,7 +234,16 @@ impl Default for Telemetry {
             pitch_rad: 0.0,
             yaw_rad: 0.0,
             velocity_body_mps: None,
+            position_ned_m: None,
+            fcu_landing: false,
         }
+    }
+}
+
+impl Telemetry {
+    /// Height above the FCU's local origin (−z of its local position), m, when fresh.
+    pub fn height_local_m(&self) -> Option<f64> {
+        self.position_ned_m.map(|p| -p[2])
     }
 }
 
@@ -267,10 +284,11 @@ impl Command {
 }
 
 /// The phases of a landing.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize, JsonSchema)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Hash, Serialize, Deserialize, JsonSchema)]
 #[serde(rename_all = "snake_case")]
 pub enum Phase {
     /// Engaged, waiting for a steady track of the pad.
+    #[default]
     Idle,
     /// Centring over the pad at constant height.
     Acquire,

@@ -741,6 +741,8 @@ mod tests {
                 pitch_rad: 0.0,
                 yaw_rad: -0.5,
                 velocity_body_mps: Some([1.0, 2.0, k as f64]),
+                position_ned_m: None,
+                fcu_landing: false,
             };
             rec.json("/telemetry", t_ns, &telemetry).unwrap();
             if k % 4 == 0 {

@@ -607,6 +607,8 @@ impl Simulator {
             pitch_rad: pitch,
             yaw_rad: yaw,
             velocity_body_mps: Some(est.q.inv_rotate(est.vel)),
+            position_ned_m: Some(est.pos),
+            fcu_landing: self.mode == FlightMode::Land,
         }
     }
 

@@ -96,6 +96,8 @@ pub fn telemetry(i: u64) -> Telemetry {
         pitch_rad: -0.02,
         yaw_rad: AWKWARD[1] / 4.0,
         velocity_body_mps: Some([0.1, -0.2, AWKWARD[4]]),
+        position_ned_m: None,
+        fcu_landing: false,
     }
 }
 

@@ -1,0 +1,267 @@
+//! The pad's velocity as the FCU measures velocities: its own velocity estimate plus the rate
+//! at which the camera sees the pad move relative to it.
+//!
+//! Fed forward into every velocity command, it cancels two things the image servo alone only
+//! chases: a pad that moves, and the FCU's own velocity-estimate error. An FCU whose estimate
+//! is off by ε flies ε off whatever it is told; seen through the camera the pad then seems to
+//! move by −ε relative to the estimate, the estimate "moves" the pad by ε, and commanding
+//! that velocity on top of the servo's correction makes the true motion the correction alone.
+//! (PX4 SIH's EKF on a busy two-core machine is off by 0.1–0.5 m/s for seconds at a time: the
+//! servo alone then lands tens of centimetres off.)
+//!
+//! Everything is in the FCU's own NED frame (turned by its yaw estimate), which does not turn
+//! as the vehicle yaws to align with the pad.
+
+use serde::{Deserialize, Serialize};
+
+use crate::mapping::{body_to_ned, image_to_body};
+use msgs::CameraModel;
+
+/// `[control.feedforward]`.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct FeedforwardConfig {
+    pub enabled: bool,
+    /// Low-pass time constant of the estimate, s: longer is smoother and slower to follow.
+    pub time_constant_s: f64,
+    /// Frames of estimate before it is used.
+    pub warmup_frames: u32,
+    /// Largest feed-forward ever commanded, m/s (horizontal).
+    pub max_mps: f64,
+    /// Without a measurement for this long the estimate is dropped, s.
+    pub hold_s: f64,
+}
+
+impl Default for FeedforwardConfig {
+    fn default() -> Self {
+        Self {
+            enabled: true,
+            time_constant_s: 0.8,
+            warmup_frames: 5,
+            max_mps: 0.75,
+            // Long enough to carry the blind last half metre of the descent.
+            hold_s: 3.0,
+        }
+    }
+}
+
+/// One measurement: the pad relative to the vehicle and the FCU's state at that instant.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct MotionSample {
+    pub t_ns: u64,
+    /// Pad centre minus its setpoint, image axes, px (attitude-levelled).
+    pub centre_error_px: [f64; 2],
+    /// Height above the pad, m.
+    pub height_m: f64,
+    pub roll_rad: f64,
+    pub pitch_rad: f64,
+    /// The FCU's yaw estimate, rad.
+    pub yaw_rad: f64,
+    /// The FCU's velocity estimate, body FRD, m/s.
+    pub velocity_body_mps: [f64; 3],
+}
+
+/// The estimator.
+#[derive(Debug, Clone, Default)]
+pub struct PadMotion {
+    config: FeedforwardConfig,
+    last: Option<(u64, [f64; 2])>,
+    estimate_ned_mps: Option<[f64; 2]>,
+    samples: u32,
+    last_update_ns: Option<u64>,
+}
+
+impl PadMotion {
+    pub fn new(config: FeedforwardConfig) -> Self {
+        Self {
+            config,
+            ..Self::default()
+        }
+    }
+
+    /// Forgets everything (a new approach, or the pad lost).
+    pub fn reset(&mut self) {
+        *self = Self::new(self.config);
+    }
+
+    /// Takes one measurement.
+    pub fn update(&mut self, camera: &CameraModel, s: &MotionSample) {
+        let values = [
+            s.centre_error_px[0],
+            s.centre_error_px[1],
+            s.height_m,
+            s.roll_rad,
+            s.pitch_rad,
+            s.yaw_rad,
+        ];
+        if !self.config.enabled
+            || !values.iter().all(|v| v.is_finite())
+            || !s.velocity_body_mps.iter().all(|v| v.is_finite())
+            || s.height_m <= 0.05
+        {
+            return;
+        }
+        let f = camera.focal_px();
+        // The pad relative to the vehicle, m, levelled body axes, then the FCU's NED.
+        let rel_body = image_to_body(camera, s.centre_error_px).map(|v| v * s.height_m / f);
+        let (sy, cy) = s.yaw_rad.sin_cos();
+        let rel_ned = [
+            cy * rel_body[0] - sy * rel_body[1],
+            sy * rel_body[0] + cy * rel_body[1],
+        ];
+        let v = s.velocity_body_mps;
+        let r = body_to_ned(s.roll_rad, s.pitch_rad, s.yaw_rad);
+        let v_ned = [
+            r[0][0] * v[0] + r[0][1] * v[1] + r[0][2] * v[2],
+            r[1][0] * v[0] + r[1][1] * v[1] + r[1][2] * v[2],
+        ];
+        if let Some((t_prev, rel_prev)) = self.last {
+            let dt = s.t_ns.saturating_sub(t_prev) as f64 * 1e-9;
+            if dt > 0.02 && dt <= 0.5 {
+                let sample = [
+                    v_ned[0] + (rel_ned[0] - rel_prev[0]) / dt,
+                    v_ned[1] + (rel_ned[1] - rel_prev[1]) / dt,
+                ];
+                let a = dt / (self.config.time_constant_s + dt);
+                let e = self.estimate_ned_mps.get_or_insert(sample);
+                e[0] += a * (sample[0] - e[0]);
+                e[1] += a * (sample[1] - e[1]);
+                self.samples = self.samples.saturating_add(1);
+                self.last_update_ns = Some(s.t_ns);
+            } else if dt > 0.5 {
+                // Too far apart to difference: start again from here.
+                self.estimate_ned_mps = None;
+                self.samples = 0;
+            }
+        }
+        if self.last.is_none_or(|(t, _)| s.t_ns > t) {
+            self.last = Some((s.t_ns, rel_ned));
+        }
+    }
+
+    /// The feed-forward at `t_ns` in the vehicle's yaw-rotated body axes (forward, right), m/s,
+    /// for a vehicle whose FCU reports `yaw_rad`; zero until the estimate is warm, and after it
+    /// went stale.
+    pub fn feedforward_body(&self, t_ns: u64, yaw_rad: f64) -> [f64; 2] {
+        let fresh = self
+            .last_update_ns
+            .is_some_and(|t| t_ns.saturating_sub(t) as f64 * 1e-9 <= self.config.hold_s);
+        let Some(e) = self
+            .estimate_ned_mps
+            .filter(|_| self.config.enabled && fresh && self.samples >= self.config.warmup_frames)
+        else {
+            return [0.0, 0.0];
+        };
+        if !yaw_rad.is_finite() {
+            return [0.0, 0.0];
+        }
+        let (sy, cy) = yaw_rad.sin_cos();
+        let body = [cy * e[0] + sy * e[1], -sy * e[0] + cy * e[1]];
+        let n = body[0].hypot(body[1]);
+        if n > self.config.max_mps {
+            body.map(|v| v * self.config.max_mps / n)
+        } else {
+            body
+        }
+    }
+
+    /// The estimate in the FCU's NED frame, m/s (None before the first).
+    pub fn estimate_ned_mps(&self) -> Option<[f64; 2]> {
+        self.estimate_ned_mps
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A vehicle that believes it moves at `v_fcu` (NED) while truly moving at `v_true`,
+    /// over a static pad: the estimate converges to v_fcu − v_true, the FCU's error.
+    #[test]
+    fn the_estimate_is_the_fcu_error_over_a_static_pad() {
+        let camera = CameraModel::default();
+        let f = camera.focal_px();
+        let mut m = PadMotion::new(FeedforwardConfig::default());
+        let (yaw, h) = (0.7_f64, 2.0);
+        let v_true = [0.2, -0.1];
+        let v_fcu = [0.5, 0.1];
+        let mut vehicle = [-1.0, 0.5];
+        for k in 0..100u64 {
+            let t_ns = k * 100_000_000;
+            // Pad at the origin: relative position −vehicle, in NED; to body (yaw), to image.
+            let rel = [-vehicle[0], -vehicle[1]];
+            let (sy, cy) = yaw.sin_cos();
+            let body = [cy * rel[0] + sy * rel[1], -sy * rel[0] + cy * rel[1]];
+            // image x = body right, image y = −body forward.
+            let err_px = [body[1] * f / h, -body[0] * f / h];
+            let vb = [
+                cy * v_fcu[0] + sy * v_fcu[1],
+                -sy * v_fcu[0] + cy * v_fcu[1],
+                0.0,
+            ];
+            m.update(
+                &camera,
+                &MotionSample {
+                    t_ns,
+                    centre_error_px: err_px,
+                    height_m: h,
+                    roll_rad: 0.0,
+                    pitch_rad: 0.0,
+                    yaw_rad: yaw,
+                    velocity_body_mps: vb,
+                },
+            );
+            vehicle[0] += v_true[0] * 0.1;
+            vehicle[1] += v_true[1] * 0.1;
+        }
+        let e = m.estimate_ned_mps().unwrap_or([f64::NAN; 2]);
+        assert!(
+            (e[0] - 0.3).abs() < 1e-6 && (e[1] - 0.2).abs() < 1e-6,
+            "{e:?}"
+        );
+        // In body axes, as a command: the same vector turned by the yaw.
+        let ff = m.feedforward_body(9_900_000_000, yaw);
+        let (sy, cy) = yaw.sin_cos();
+        assert!((ff[0] - (cy * 0.3 + sy * 0.2)).abs() < 1e-6);
+        // Stale after hold_s without a measurement.
+        assert_eq!(m.feedforward_body(12_000_000_000, yaw), [0.0, 0.0]);
+    }
+
+    #[test]
+    fn warm_up_limit_and_garbage() {
+        let camera = CameraModel::default();
+        let mut m = PadMotion::new(FeedforwardConfig::default());
+        let sample = |k: u64, x: f64| MotionSample {
+            t_ns: k * 100_000_000,
+            centre_error_px: [x, 0.0],
+            height_m: 3.0,
+            roll_rad: 0.0,
+            pitch_rad: 0.0,
+            yaw_rad: 0.0,
+            velocity_body_mps: [0.0; 3],
+        };
+        // The pad sweeps right at 100 px per frame at 3 m: 15 m/s, far over the limit.
+        for k in 0..3 {
+            m.update(&camera, &sample(k, 100.0 * k as f64));
+        }
+        assert_eq!(
+            m.feedforward_body(300_000_000, 0.0),
+            [0.0, 0.0],
+            "warming up"
+        );
+        for k in 3..20 {
+            m.update(&camera, &sample(k, 100.0 * k as f64));
+        }
+        let ff = m.feedforward_body(1_900_000_000, 0.0);
+        assert!((ff[0].hypot(ff[1]) - 0.75).abs() < 1e-9, "{ff:?}");
+        let before = m.estimate_ned_mps();
+        m.update(
+            &camera,
+            &MotionSample {
+                height_m: f64::NAN,
+                ..sample(20, 0.0)
+            },
+        );
+        assert_eq!(m.estimate_ned_mps(), before, "a NaN changes nothing");
+    }
+}
