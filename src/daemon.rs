@@ -13,7 +13,7 @@ use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result};
 use detect::Frame;
-use mavlink_link::{LandingTarget, Link, LinkEvent, OutputMode, Request};
+use mavlink_link::{LandingTarget, Link, LinkEvent, OutputMode, PositionTarget, Request};
 use msgs::{Command, LandedState, Phase, PhaseEvent, Telemetry, TrackState, TrackStatus};
 use serde::{Deserialize, Serialize};
 
@@ -233,7 +233,14 @@ pub fn run(loaded: &LoadedConfig, options: &DaemonOptions) -> Result<DaemonSumma
                 let t0 = Instant::now();
                 let mut result = pipeline.on_frame(&frame, &input);
                 let t1 = Instant::now();
-                actor.act(&link, &result.command, &telemetry, &result.track, config);
+                actor.act(
+                    &link,
+                    &result.command,
+                    &telemetry,
+                    &result.track,
+                    Some(&result.diagnostics),
+                    config,
+                );
                 if actor.output == OutputMode::LandingTarget {
                     // The autopilot flies the landing: its progress is the run's phase.
                     result.event = precland.step(&link, config, &telemetry, &result.track);
@@ -270,7 +277,8 @@ pub fn run(loaded: &LoadedConfig, options: &DaemonOptions) -> Result<DaemonSumma
                         let track = pipeline
                             .last_track()
                             .unwrap_or_else(|| crate::pipeline::uninitialised_track(t_ns));
-                        actor.act(&link, &out.command, &telemetry, &track, config);
+                        // Between frames the track is old news: no new position target.
+                        actor.act(&link, &out.command, &telemetry, &track, None, config);
                         if out.command != Command::None {
                             let _ = commands.publish(&out.command);
                         }
@@ -378,7 +386,13 @@ struct Actor {
     /// The last mode request (land, hold, RTL), until its result is known: the daemon does not
     /// exit with it unsent.
     pending: Option<mavlink_link::RequestId>,
+    /// Position-setpoint output: the last target made from a frame, and when.
+    last_target: Option<(u64, PositionTarget)>,
 }
+
+/// Position-setpoint output: how long the last target from a frame stands in for new ones
+/// while the pad is out of view, ns.
+const TARGET_HOLD_NS: u64 = 3_000_000_000;
 
 impl Actor {
     fn new(config: &Config) -> Self {
@@ -389,7 +403,51 @@ impl Actor {
             output: config.link.output,
             engage: config.daemon.engage,
             pending: None,
+            last_target: None,
         }
+    }
+
+    /// The position target for velocity command `v` in position-setpoint output: the pad's
+    /// position in the FCU's local frame, from this frame's view (`diagnostics`), or the last
+    /// one; with the pad's velocity in the FCU's frame as feed-forward (for a static pad, the
+    /// bias of the FCU's velocity estimate, without which its position loop settles off the
+    /// target by bias / MPC_XY_P). None: fly `v` as a velocity.
+    fn position_target(
+        &mut self,
+        v: &msgs::VelocityCommand,
+        tel: &Telemetry,
+        diagnostics: Option<&control::Diagnostics>,
+    ) -> Option<PositionTarget> {
+        let here = tel.position_ned_m?;
+        let pad_velocity = diagnostics
+            .and_then(|d| d.pad_velocity_ned_mps)
+            .unwrap_or([0.0, 0.0]);
+        if let Some(offset) = diagnostics.and_then(|d| d.pad_offset_body_m) {
+            let (sy, cy) = tel.yaw_rad.sin_cos();
+            let target = PositionTarget {
+                position_ned_m: [
+                    here[0] + cy * offset[0] - sy * offset[1],
+                    here[1] + sy * offset[0] + cy * offset[1],
+                    here[2],
+                ],
+                velocity_ned_mps: [pad_velocity[0], pad_velocity[1], v.vz_mps],
+                yaw_rate_radps: v.yaw_rate_radps,
+            };
+            self.last_target = Some((tel.t_ns, target));
+            return Some(target);
+        }
+        // Out of view: the last target stands (the pad does not move in the FCU's frame: its
+        // position estimate follows GPS; only its velocity estimate is biased, which the
+        // feed-forward carries on cancelling).
+        let (t0, last) = self.last_target?;
+        if tel.t_ns.saturating_sub(t0) > TARGET_HOLD_NS {
+            return None;
+        }
+        Some(PositionTarget {
+            position_ned_m: [last.position_ned_m[0], last.position_ned_m[1], here[2]],
+            velocity_ned_mps: [pad_velocity[0], pad_velocity[1], v.vz_mps],
+            yaw_rate_radps: v.yaw_rate_radps,
+        })
     }
 
     fn act(
@@ -398,6 +456,7 @@ impl Actor {
         command: &Command,
         telemetry: &Telemetry,
         track: &TrackState,
+        diagnostics: Option<&control::Diagnostics>,
         config: &Config,
     ) {
         if self.output == OutputMode::LandingTarget {
@@ -411,7 +470,13 @@ impl Actor {
         }
         match *command {
             Command::Velocity(v) if telemetry.armed => {
-                link.set_velocity(v);
+                let target = (self.output == OutputMode::PositionSetpoints)
+                    .then(|| self.position_target(&v, telemetry, diagnostics))
+                    .flatten();
+                match target {
+                    Some(t) => link.set_position(t),
+                    None => link.set_velocity(v),
+                }
                 self.streaming = true;
                 let pad_locked = track.status == TrackStatus::Locked;
                 if self.engage == Engage::RequestOffboard

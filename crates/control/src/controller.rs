@@ -48,6 +48,13 @@ pub struct Diagnostics {
     /// right), m/s.
     #[serde(default)]
     pub feedforward_mps: Option<[f64; 2]>,
+    /// The same in the FCU's NED frame (north, east), m/s.
+    #[serde(default)]
+    pub pad_velocity_ned_mps: Option<[f64; 2]>,
+    /// Where the pad is from the vehicle's centre this step, in its yaw-rotated level axes
+    /// (forward, right), m: seen in the image (attitude levelled) at the height used.
+    #[serde(default)]
+    pub pad_offset_body_m: Option<[f64; 2]>,
 }
 
 /// One step's result.
@@ -215,6 +222,13 @@ impl Controller {
                 .height_estimate_m
                 .map(|h| (h - self.last_vz_mps * dt_s).max(0.0)),
         };
+        let mut pad_offset_body_m = None;
+        if let (Some(v), Some(h)) = (view, self.height_estimate_m) {
+            let sp = centre_setpoint_px(&self.camera, Some(h));
+            let err = [v.centre_px[0] - sp[0], v.centre_px[1] - sp[1]];
+            let f = self.camera.focal_px();
+            pad_offset_body_m = Some(image_to_body(&self.camera, err).map(|x| x * h / f));
+        }
         if let (Some(v), Some(h), Some(vb)) = (view, self.height_estimate_m, tel.velocity_body_mps)
         {
             let sp = centre_setpoint_px(&self.camera, Some(h));
@@ -234,6 +248,8 @@ impl Controller {
         self.feedforward_mps = self.motion.feedforward_body(t, tel.yaw_rad);
         let mut diagnostics = Diagnostics {
             feedforward_mps: Some(self.feedforward_mps),
+            pad_velocity_ned_mps: Some(self.motion.feedforward_ned(t)),
+            pad_offset_body_m,
             height_vision_m,
             height_fcu_m,
             height_local_m,

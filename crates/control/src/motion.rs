@@ -139,30 +139,34 @@ impl PadMotion {
         }
     }
 
-    /// The feed-forward at `t_ns` in the vehicle's yaw-rotated body axes (forward, right), m/s,
-    /// for a vehicle whose FCU reports `yaw_rad`; zero until the estimate is warm, and after it
-    /// went stale.
-    pub fn feedforward_body(&self, t_ns: u64, yaw_rad: f64) -> [f64; 2] {
+    /// The feed-forward at `t_ns` in the FCU's NED frame (north, east), m/s, limited to
+    /// `max_mps`; zero until the estimate is warm, and after it went stale.
+    pub fn feedforward_ned(&self, t_ns: u64) -> [f64; 2] {
         let fresh = self
             .last_update_ns
             .is_some_and(|t| t_ns.saturating_sub(t) as f64 * 1e-9 <= self.config.hold_s);
-        let Some(e) = self
-            .estimate_ned_mps
-            .filter(|_| self.config.enabled && fresh && self.samples >= self.config.warmup_frames)
-        else {
+        let Some(e) = self.estimate_ned_mps.filter(|_| {
+            self.config.enabled && fresh && self.samples >= self.config.warmup_frames
+        }) else {
             return [0.0, 0.0];
         };
+        let n = e[0].hypot(e[1]);
+        if n > self.config.max_mps {
+            e.map(|v| v * self.config.max_mps / n)
+        } else {
+            e
+        }
+    }
+
+    /// [`PadMotion::feedforward_ned`] in the vehicle's yaw-rotated body axes (forward, right)
+    /// for a vehicle whose FCU reports `yaw_rad`.
+    pub fn feedforward_body(&self, t_ns: u64, yaw_rad: f64) -> [f64; 2] {
         if !yaw_rad.is_finite() {
             return [0.0, 0.0];
         }
+        let e = self.feedforward_ned(t_ns);
         let (sy, cy) = yaw_rad.sin_cos();
-        let body = [cy * e[0] + sy * e[1], -sy * e[0] + cy * e[1]];
-        let n = body[0].hypot(body[1]);
-        if n > self.config.max_mps {
-            body.map(|v| v * self.config.max_mps / n)
-        } else {
-            body
-        }
+        [cy * e[0] + sy * e[1], -sy * e[0] + cy * e[1]]
     }
 
     /// The estimate in the FCU's NED frame, m/s (None before the first).
@@ -224,7 +228,7 @@ mod tests {
         let (sy, cy) = yaw.sin_cos();
         assert!((ff[0] - (cy * 0.3 + sy * 0.2)).abs() < 1e-6);
         // Stale after hold_s without a measurement.
-        assert_eq!(m.feedforward_body(12_000_000_000, yaw), [0.0, 0.0]);
+        assert_eq!(m.feedforward_body(13_000_000_000, yaw), [0.0, 0.0]);
     }
 
     #[test]

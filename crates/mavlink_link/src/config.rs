@@ -136,6 +136,12 @@ pub enum OutputMode {
     /// SET_POSITION_TARGET_LOCAL_NED velocity setpoints, streamed (PX4 OFFBOARD, ArduPilot
     /// GUIDED).
     VelocitySetpoints,
+    /// SET_POSITION_TARGET_LOCAL_NED position setpoints in MAV_FRAME_LOCAL_NED, streamed: the
+    /// pad's position in the FCU's own local frame (its position estimate plus the pad's offset
+    /// seen by the camera, renewed every frame), with the descent speed and the yaw rate as
+    /// feed-forward. The FCU's position controller closes the loop, so the drift of its
+    /// estimator cancels out. Velocity setpoints where no pad is in view (hold, search).
+    PositionSetpoints,
     /// LANDING_TARGET messages for the autopilot's own precision landing (PX4 precland,
     /// ArduPilot PLND with PLND_TYPE = 1, companion); no setpoints are streamed.
     LandingTarget,

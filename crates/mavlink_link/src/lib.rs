@@ -38,7 +38,10 @@ pub use config::{
 };
 pub use error::{CommandError, LinkError, result_name};
 pub use events::{LinkEvent, RequestId};
-pub use link::{LandingTarget, Link, LinkStats, SendStats, VELOCITY_TYPE_MASK};
+pub use link::{
+    LandingTarget, Link, LinkStats, POSITION_TYPE_MASK, PositionTarget, SendStats,
+    VELOCITY_TYPE_MASK,
+};
 pub use modes::{CommandPlan, Request};
 pub use receiver::{Ack, Handled, ReceiveStats, Receiver};
 pub use telemetry::{

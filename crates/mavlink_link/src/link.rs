@@ -61,6 +61,25 @@ pub struct LandingTarget {
     pub position_ned_m: Option<[f32; 3]>,
 }
 
+/// SET_POSITION_TARGET_LOCAL_NED type_mask for a position target with velocity feed-forward
+/// and yaw rate: ignore acceleration (64|128|256) and yaw (1024).
+pub const POSITION_TYPE_MASK: u16 = 0b0000_0101_1100_0000;
+
+/// A position target in the FCU's local NED frame, with velocity feed-forward and a yaw rate.
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+pub struct PositionTarget {
+    pub position_ned_m: [f64; 3],
+    pub velocity_ned_mps: [f64; 3],
+    pub yaw_rate_radps: f64,
+}
+
+/// What the setpoint stream repeats.
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum Setpoint {
+    Velocity(VelocityCommand),
+    Position(PositionTarget),
+}
+
 /// Counters of what the link sent.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
 pub struct SendStats {
@@ -94,7 +113,7 @@ pub struct LinkStats {
 
 struct State {
     rx: Receiver,
-    setpoint: Option<VelocityCommand>,
+    setpoint: Option<Setpoint>,
     /// A new setpoint to send at once.
     setpoint_changed: bool,
     requests: VecDeque<(RequestId, Request)>,
@@ -210,24 +229,40 @@ impl Shared {
     // MAV_FRAME_BODY_NED is deprecated in the spec, yet it is the frame in which PX4 (≥ 1.12)
     // and ArduPilot take body velocities rotated by yaw only.
     #[allow(deprecated)]
-    fn setpoint(&self, v: &VelocityCommand) -> MavMessage {
+    fn setpoint(&self, setpoint: &Setpoint) -> MavMessage {
+        let (position, velocity, yaw_rate, mask, frame) = match setpoint {
+            Setpoint::Velocity(v) => (
+                [0.0; 3],
+                [v.vx_mps, v.vy_mps, v.vz_mps],
+                v.yaw_rate_radps,
+                VELOCITY_TYPE_MASK,
+                MavFrame::MAV_FRAME_BODY_NED,
+            ),
+            Setpoint::Position(p) => (
+                p.position_ned_m,
+                p.velocity_ned_mps,
+                p.yaw_rate_radps,
+                POSITION_TYPE_MASK,
+                MavFrame::MAV_FRAME_LOCAL_NED,
+            ),
+        };
         MavMessage::SET_POSITION_TARGET_LOCAL_NED(SET_POSITION_TARGET_LOCAL_NED_DATA {
             time_boot_ms: self.time_boot_ms(),
-            x: 0.0,
-            y: 0.0,
-            z: 0.0,
-            vx: v.vx_mps as f32,
-            vy: v.vy_mps as f32,
-            vz: v.vz_mps as f32,
+            x: position[0] as f32,
+            y: position[1] as f32,
+            z: position[2] as f32,
+            vx: velocity[0] as f32,
+            vy: velocity[1] as f32,
+            vz: velocity[2] as f32,
             afx: 0.0,
             afy: 0.0,
             afz: 0.0,
             yaw: 0.0,
-            yaw_rate: v.yaw_rate_radps as f32,
-            type_mask: PositionTargetTypemask::from_bits_retain(VELOCITY_TYPE_MASK),
+            yaw_rate: yaw_rate as f32,
+            type_mask: PositionTargetTypemask::from_bits_retain(mask),
             target_system: self.config.target_system,
             target_component: self.config.target_component,
-            coordinate_frame: MavFrame::MAV_FRAME_BODY_NED,
+            coordinate_frame: frame,
         })
     }
 
@@ -815,7 +850,8 @@ impl Link {
     /// call, [`Link::stop_stream`], link loss or a takeover. Non-finite values are replaced
     /// by zero velocity (hover). Ignored in landing-target output mode.
     pub fn set_velocity(&self, command: VelocityCommand) {
-        if !self.output_mode_is(OutputMode::VelocitySetpoints, "set_velocity") {
+        if self.shared.config.output == OutputMode::LandingTarget {
+            self.output_mode_is(OutputMode::VelocitySetpoints, "set_velocity");
             return;
         }
         let finite = [
@@ -836,8 +872,35 @@ impl Link {
             );
             VelocityCommand::default()
         };
+        self.stream(Setpoint::Velocity(command));
+    }
+
+    /// Streams a position target (SET_POSITION_TARGET_LOCAL_NED in MAV_FRAME_LOCAL_NED with
+    /// velocity feed-forward and yaw rate), as [`Link::set_velocity`] streams velocities. Only
+    /// in position-setpoint output mode; a target with a non-finite value is replaced by zero
+    /// velocity (hover).
+    pub fn set_position(&self, target: PositionTarget) {
+        if !self.output_mode_is(OutputMode::PositionSetpoints, "set_position") {
+            return;
+        }
+        let finite = target
+            .position_ned_m
+            .iter()
+            .chain(target.velocity_ned_mps.iter())
+            .chain(std::iter::once(&target.yaw_rate_radps))
+            .all(|v| v.is_finite());
+        if finite {
+            self.stream(Setpoint::Position(target));
+        } else {
+            lock(&self.shared.tx).stats.invalid_setpoints += 1;
+            tracing::warn!(?target, "non-finite position target replaced by zero velocity");
+            self.stream(Setpoint::Velocity(VelocityCommand::default()));
+        }
+    }
+
+    fn stream(&self, setpoint: Setpoint) {
         let mut state = self.shared.state();
-        state.setpoint = Some(command);
+        state.setpoint = Some(setpoint);
         state.setpoint_changed = true;
         state.rx.set_streaming(true);
         self.shared.nudge(&mut state);
