@@ -310,6 +310,7 @@ fn bench_control(batches: usize, bar: &ProgressBar) -> Result<BenchResult> {
                     t_ns,
                     track,
                     last_frame_t_ns: Some(t_ns),
+                    observed_centre_px: None,
                     telemetry: telemetry(t_ns),
                 });
                 black_box(out);

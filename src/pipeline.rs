@@ -114,6 +114,7 @@ impl Pipeline {
             t_ns,
             track,
             last_frame_t_ns: Some(t_ns),
+            observed_centre_px: observation.as_ref().map(|o| o.centre_px),
             telemetry: input.telemetry,
         });
         FrameResult {
@@ -138,6 +139,7 @@ impl Pipeline {
             t_ns,
             track,
             last_frame_t_ns: self.last_frame_t_ns,
+            observed_centre_px: None,
             telemetry: *telemetry,
         })
     }

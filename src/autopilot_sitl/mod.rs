@@ -386,6 +386,8 @@ pub fn run(loaded: &LoadedConfig, options: &Options) -> Result<Summary> {
     let mut engaged_ns: Option<u64> = None;
     let mut airborne_after_hold = false;
     let mut contact: Option<(u64, f64)> = None;
+    // Where it touched down: PX4 SIH's ground lets a landed vehicle sink and slide on (by
+    // centimetres, until it disarms), so the touchdown is scored where it first met the ground.
     let mut touchdown_pose: Option<Pose> = None;
     let mut camera_stopped_since: Option<u64> = None;
     let mut frames_skipped = 0u64;
@@ -418,6 +420,7 @@ pub fn run(loaded: &LoadedConfig, options: &Options) -> Result<Summary> {
                 if airborne_after_hold && contact.is_none() && pose.height_m() < CONTACT_HEIGHT_M {
                     let vd = recent_vd.iter().map(|(_, v)| *v).fold(0.0, f64::max);
                     contact = Some((pose.t_ns, vd));
+                    touchdown_pose = Some(pose);
                     scorer.contact(pose.t_ns);
                     note(
                         &mut log,
@@ -639,7 +642,19 @@ pub fn run(loaded: &LoadedConfig, options: &Options) -> Result<Summary> {
             let on_ground_for = rel_s(now_ns) - rel_s(contact_ns);
             let settled = !armed || (landed_state == Some(1) && on_ground_for > ARMED_ON_GROUND_S);
             if settled {
-                touchdown_pose = poses.latest().copied();
+                if let (Some(t), Some(rest)) = (touchdown_pose, poses.latest()) {
+                    let moved = (rest.position_ned_m[0] - t.position_ned_m[0])
+                        .hypot(rest.position_ned_m[1] - t.position_ned_m[1]);
+                    note(
+                        &mut log,
+                        now_ns,
+                        format!(
+                            "came to rest {:.3} m from where it touched down ({:.3} m below it)",
+                            moved,
+                            rest.position_ned_m[2] - t.position_ned_m[2]
+                        ),
+                    );
+                }
                 break if vd > HARD_LANDING_MPS {
                     format!(
                         "hit the ground at {vd:.2} m/s (faster than {HARD_LANDING_MPS} m/s: a crash, not a landing)"

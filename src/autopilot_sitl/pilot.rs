@@ -254,9 +254,36 @@ impl Pilot {
         Ok(())
     }
 
+    /// The mode to arm and take off in: ArduPilot GUIDED (it takes off only in GUIDED or
+    /// AUTO); PX4 AUTO.LOITER (PX4 keeps the mode it disarmed in, and after a landing through
+    /// offboard that is OFFBOARD again, in which it refuses to arm without a setpoint stream:
+    /// "Resolve system health failures first"). Set whenever it is not the mode shown: an
+    /// ArduPilot that just rebooted takes its RC switch's mode.
+    fn ensure_arming_mode(&self) -> Result<()> {
+        let (main_or_number, sub, wanted, name) = match self.autopilot {
+            Autopilot::ArduPilot => (ardupilot::GUIDED as f32, 0.0, ardupilot::GUIDED, "GUIDED"),
+            Autopilot::Px4 => (
+                f32::from(px4::MAIN_AUTO),
+                f32::from(px4::AUTO_LOITER),
+                px4::custom_mode(px4::MAIN_AUTO, px4::AUTO_LOITER),
+                "AUTO.LOITER",
+            ),
+        };
+        let current = self.mode();
+        if current.is_some_and(|m| mavlink_link::modes::same_mode(self.autopilot, m, wanted)) {
+            return Ok(());
+        }
+        self.set_mode(main_or_number, sub, wanted, name)
+    }
+
     fn arm(&self) -> Result<()> {
         let started = Instant::now();
         loop {
+            if let Err(e) = self.ensure_arming_mode() {
+                // Some autopilots refuse mode changes until their estimator is ready: that is
+                // a refusal to arm like any other, and retried.
+                tracing::info!("pilot: {e:#}");
+            }
             let from = self.fcu.next_text_index();
             let result = self.fcu.command_long(
                 MavCmd::MAV_CMD_COMPONENT_ARM_DISARM,
@@ -513,27 +540,9 @@ impl Pilot {
                 self.request_ardupilot_streams()?;
             }
         }
-        if self.autopilot == Autopilot::ArduPilot {
-            // GUIDED before arming: ArduPilot takes off only in GUIDED (or AUTO).
-            self.set_mode(ardupilot::GUIDED as f32, 0.0, ardupilot::GUIDED, "GUIDED")?;
-        }
-        if self.autopilot == Autopilot::Px4
-            && self
-                .mode()
-                .is_some_and(|m| px4::split(m) != (px4::MAIN_AUTO, px4::AUTO_LOITER))
-        {
-            // PX4 keeps the mode it disarmed in (after a landing through offboard it returns
-            // to OFFBOARD), and refuses to arm in one whose requirements are missing ("Resolve
-            // system health failures first" for OFFBOARD without a setpoint stream).
-            self.set_mode(
-                f32::from(px4::MAIN_AUTO),
-                f32::from(px4::AUTO_LOITER),
-                px4::custom_mode(px4::MAIN_AUTO, px4::AUTO_LOITER),
-                "AUTO.LOITER",
-            )?;
-        }
         self.say(format!("arming {}", self.autopilot));
         self.arm().context("arming")?;
+        self.ensure_arming_mode()?;
         self.take_off(-start_ned_m[2])?;
         let pose = self.fly_to(start_ned_m, start_yaw_rad)?;
         if self.autopilot == Autopilot::Px4

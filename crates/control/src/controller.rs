@@ -22,6 +22,9 @@ pub struct ControlInput {
     pub track: TrackState,
     /// Capture time of the newest camera frame, None if none has arrived.
     pub last_frame_t_ns: Option<u64>,
+    /// The detector's own pad centre in this step's frame, when it found the pad: the pad's
+    /// motion is measured on it (the track smooths, and lags).
+    pub observed_centre_px: Option<msgs::PointPx>,
     pub telemetry: Telemetry,
 }
 
@@ -229,14 +232,19 @@ impl Controller {
             let f = self.camera.focal_px();
             pad_offset_body_m = Some(image_to_body(&self.camera, err).map(|x| x * h / f));
         }
-        if let (Some(v), Some(h), Some(vb)) = (view, self.height_estimate_m, tel.velocity_body_mps)
+        let observed = input
+            .observed_centre_px
+            .filter(|_| view.is_some())
+            .and_then(|p| self.levelled(p, &tel));
+        if let (Some(p), Some(h), Some(vb)) =
+            (observed, self.height_estimate_m, tel.velocity_body_mps)
         {
             let sp = centre_setpoint_px(&self.camera, Some(h));
             self.motion.update(
                 &self.camera,
                 &MotionSample {
                     t_ns: t,
-                    centre_error_px: [v.centre_px[0] - sp[0], v.centre_px[1] - sp[1]],
+                    centre_error_px: [p[0] - sp[0], p[1] - sp[1]],
                     height_m: h,
                     roll_rad: tel.roll_rad,
                     pitch_rad: tel.pitch_rad,
@@ -653,6 +661,18 @@ impl Controller {
         self.pid_y.reset();
         self.pid_yaw.reset();
         self.motion.reset();
+    }
+
+    /// An image point levelled for attitude if configured (None when not finite).
+    fn levelled(&self, p: msgs::PointPx, tel: &Telemetry) -> Option<msgs::PointPx> {
+        if !(p[0].is_finite() && p[1].is_finite()) {
+            return None;
+        }
+        if self.config.attitude_compensation {
+            level_image_point(&self.camera, p, tel.roll_rad, tel.pitch_rad)
+        } else {
+            Some(p)
+        }
     }
 
     /// The tracked pad, levelled for attitude if configured; None unless Locked and finite.

@@ -145,9 +145,10 @@ impl PadMotion {
         let fresh = self
             .last_update_ns
             .is_some_and(|t| t_ns.saturating_sub(t) as f64 * 1e-9 <= self.config.hold_s);
-        let Some(e) = self.estimate_ned_mps.filter(|_| {
-            self.config.enabled && fresh && self.samples >= self.config.warmup_frames
-        }) else {
+        let Some(e) = self
+            .estimate_ned_mps
+            .filter(|_| self.config.enabled && fresh && self.samples >= self.config.warmup_frames)
+        else {
             return [0.0, 0.0];
         };
         let n = e[0].hypot(e[1]);

@@ -184,6 +184,7 @@ fn fly(config: ControlConfig, start: (f64, f64, f64), pad_yaw_deg: f64) -> Landi
                 t_ns,
                 track,
                 last_frame_t_ns: Some(t_ns),
+                observed_centre_px: None,
                 telemetry,
             });
             command = out.command;

@@ -135,6 +135,7 @@ proptest! {
                     nis: None,
                 },
                 last_frame_t_ns: Some(t.saturating_sub(s.frame_age_ns)),
+                observed_centre_px: None,
                 telemetry: Telemetry {
                     t_ns: t,
                     link_ok: s.link_ok,

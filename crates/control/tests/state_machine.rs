@@ -226,6 +226,7 @@ fn transitions_follow_the_table() {
                 t_ns: t,
                 track: track(row.pad, frame),
                 last_frame_t_ns: Some(frame),
+                observed_centre_px: None,
                 telemetry: telemetry(row.fcu, row.height_m, t),
             };
             let o = c.step(&input);
@@ -268,6 +269,7 @@ fn servo_signs_point_at_the_pad() {
         t_ns: T0 + S / 10,
         track: track(Pad::OffCentre, T0 + S / 10),
         last_frame_t_ns: Some(T0 + S / 10),
+        observed_centre_px: None,
         telemetry: telemetry(Fcu::Flying, 3.5, T0 + S / 10),
     });
     let Command::Velocity(v) = out.command else {
@@ -280,6 +282,7 @@ fn servo_signs_point_at_the_pad() {
         t_ns: T0 + 2 * S / 10,
         track: track(Pad::Turned, T0 + 2 * S / 10),
         last_frame_t_ns: Some(T0 + 2 * S / 10),
+        observed_centre_px: None,
         telemetry: telemetry(Fcu::Flying, 3.5, T0 + 2 * S / 10),
     });
     let Command::Velocity(v) = out.command else {
@@ -306,6 +309,7 @@ fn searches_are_bounded() {
                 t_ns: t,
                 track: track(pad, t),
                 last_frame_t_ns: Some(t),
+                observed_centre_px: None,
                 telemetry: telemetry(Fcu::Flying, 3.0, t),
             });
             if let Some(e) = out.event {
@@ -334,6 +338,7 @@ fn search_climb_stops_at_the_search_height_without_a_height_sensor() {
             t_ns: t,
             track: track(Pad::Lost, t),
             last_frame_t_ns: Some(t),
+            observed_centre_px: None,
             telemetry: tel,
         });
         assert_eq!(out.phase, Phase::Search, "step {k}: {:?}", out.event);

@@ -893,7 +893,10 @@ impl Link {
             self.stream(Setpoint::Position(target));
         } else {
             lock(&self.shared.tx).stats.invalid_setpoints += 1;
-            tracing::warn!(?target, "non-finite position target replaced by zero velocity");
+            tracing::warn!(
+                ?target,
+                "non-finite position target replaced by zero velocity"
+            );
             self.stream(Setpoint::Velocity(VelocityCommand::default()));
         }
     }
