@@ -128,6 +128,10 @@ const HARD_LANDING_MPS: f64 = 1.5;
 const ARMED_ON_GROUND_S: f64 = 15.0;
 /// No heartbeat from the autopilot for this long: it is gone, s.
 const AUTOPILOT_SILENT_S: f64 = 3.0;
+/// No ground truth for this long: the run ends, s.
+const TRUTH_LOST_S: f64 = 10.0;
+/// How long the pilot waits for its own landing at the end of a failed run, s.
+const LAND_WAIT_S: f64 = 90.0;
 
 fn lock<T>(m: &Mutex<T>) -> std::sync::MutexGuard<'_, T> {
     m.lock().unwrap_or_else(|poisoned| poisoned.into_inner())
@@ -534,6 +538,14 @@ pub fn run(loaded: &LoadedConfig, options: &Options) -> Result<Summary> {
                     ),
                 );
             }
+            if let Some(since) = camera_stopped_since
+                && now_ns.saturating_sub(since) as f64 * 1e-9 > TRUTH_LOST_S
+            {
+                // A blind daemon fails safe by itself; scoring it further measures nothing.
+                break format!(
+                    "the ground truth stopped for more than {TRUTH_LOST_S:.0} s (the autopilot's simulator no longer publishes the vehicle's pose)"
+                );
+            }
         } else if let Some(since) = camera_stopped_since.take() {
             note(
                 &mut log,
@@ -698,7 +710,25 @@ pub fn run(loaded: &LoadedConfig, options: &Options) -> Result<Summary> {
     {
         let what = match pilot.land_now() {
             Ok(0) => {
-                "the run ended with the vehicle in the air: the pilot asked it to land".to_string()
+                // Wait for the landing, so that the autopilot is ready for the next run when
+                // this one exits.
+                let deadline = Instant::now() + Duration::from_secs_f64(LAND_WAIT_S);
+                let mut disarmed = false;
+                while Instant::now() < deadline && !stop.load(Ordering::Relaxed) {
+                    if fcu.inbox().heartbeat.is_some_and(|(_, h)| !h.armed()) {
+                        disarmed = true;
+                        break;
+                    }
+                    std::thread::sleep(Duration::from_millis(100));
+                }
+                if disarmed {
+                    "the run ended with the vehicle in the air: the pilot landed it (disarmed)"
+                        .to_string()
+                } else {
+                    format!(
+                        "the run ended with the vehicle in the air: the pilot asked it to land; still armed after {LAND_WAIT_S:.0} s"
+                    )
+                }
             }
             Ok(r) => format!(
                 "the run ended with the vehicle in the air; its land request was refused: {}",

@@ -134,9 +134,22 @@ struct Landing {
     heading_error_deg: f64,
     phases: Vec<Phase>,
     first_velocity: Option<VelocityCommand>,
+    /// Fastest commanded descent, m/s.
+    max_descent_mps: f64,
 }
 
 fn fly(config: ControlConfig, start: (f64, f64, f64), pad_yaw_deg: f64) -> Landing {
+    fly_with(config, start, pad_yaw_deg, true)
+}
+
+/// `local_position`: whether the FCU reports its local position (else vision is the only
+/// height source).
+fn fly_with(
+    config: ControlConfig,
+    start: (f64, f64, f64),
+    pad_yaw_deg: f64,
+    local_position: bool,
+) -> Landing {
     let cam = CameraModel::default();
     let mut controller = Controller::new(config, cam, PAD_SIDE_M).unwrap();
     let mut tracker = PadTracker::new(TrackerConfig::default()).unwrap();
@@ -156,6 +169,7 @@ fn fly(config: ControlConfig, start: (f64, f64, f64), pad_yaw_deg: f64) -> Landi
     let mut first_velocity = None;
     let mut noise = 12345u64;
     let mut landed_at = None;
+    let mut max_descent_mps = 0.0f64;
     for k in 0..(180.0 / SIM_DT_S) as u64 {
         let t_ns = k * 10_000_000;
         if k % FRAME_EVERY as u64 == 0 {
@@ -172,12 +186,14 @@ fn fly(config: ControlConfig, start: (f64, f64, f64), pad_yaw_deg: f64) -> Landi
                 } else {
                     LandedState::InAir
                 },
-                height_m: None, // vision only: no rangefinder
+                height_m: None, // no rangefinder ...
                 roll_rad: 0.0,
                 pitch_rad: 0.0,
                 yaw_rad: plant.yaw,
                 velocity_body_mps: None,
-                position_ned_m: None,
+                // ... but the FCU's local position, as every FCU has: it confirms the vision
+                // height, so the descent is not capped to the unconfirmed speed.
+                position_ned_m: local_position.then_some([plant.n, plant.e, -plant.h]),
                 fcu_landing: false,
             };
             let out = controller.step(&ControlInput {
@@ -188,6 +204,9 @@ fn fly(config: ControlConfig, start: (f64, f64, f64), pad_yaw_deg: f64) -> Landi
                 telemetry,
             });
             command = out.command;
+            if let Command::Velocity(v) = command {
+                max_descent_mps = max_descent_mps.max(v.vz_mps);
+            }
             if let Some(e) = out.event {
                 phases.push(e.to);
             }
@@ -218,7 +237,32 @@ fn fly(config: ControlConfig, start: (f64, f64, f64), pad_yaw_deg: f64) -> Landi
         heading_error_deg: heading,
         phases,
         first_velocity,
+        max_descent_mps,
     }
+}
+
+/// One height source that nothing confirms (vision alone: no rangefinder, no local position)
+/// never gives a fast descent; confirmed by the FCU's local height, the same landing descends
+/// at full speed.
+#[test]
+fn vision_height_alone_caps_the_descent() {
+    let config = ControlConfig::default();
+    let cap = config.height_check.unconfirmed_descent_mps;
+    assert!(cap < config.descent.max_speed_mps);
+    let alone = fly_with(config.clone(), STARTS[0], 0.0, false);
+    let confirmed = fly_with(config, STARTS[0], 0.0, true);
+    assert!(alone.landed && confirmed.landed, "{alone:?} {confirmed:?}");
+    assert!(
+        alone.max_descent_mps <= cap + 1e-9,
+        "vision alone descended at {:.2} m/s (cap {cap} m/s)",
+        alone.max_descent_mps
+    );
+    assert!(
+        confirmed.max_descent_mps > 2.0 * cap,
+        "confirmed: {:.2} m/s",
+        confirmed.max_descent_mps
+    );
+    assert!(confirmed.time_s < alone.time_s, "{alone:?} {confirmed:?}");
 }
 
 /// Starts: (north m, east m, vehicle yaw deg) with the pad at the origin, yaw 0.

@@ -814,6 +814,12 @@ impl Link {
         &self.shared.config
     }
 
+    /// The firmware the flight controller's heartbeat named (None before the first one). A
+    /// refused firmware is still reported: it is what was seen.
+    pub fn autopilot(&self) -> Option<Autopilot> {
+        self.shared.state().rx.autopilot()
+    }
+
     /// The local UDP address (None for serial).
     pub fn local_addr(&self) -> Option<SocketAddr> {
         self.shared.transport.local_addr()

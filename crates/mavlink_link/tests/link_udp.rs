@@ -359,7 +359,7 @@ fn our_own_mode_change_is_not_a_takeover() {
 #[test]
 fn ardupilot_guided_by_do_set_mode_and_takeover_to_loiter() {
     let config = LinkConfig {
-        autopilot: Autopilot::ArduPilot,
+        autopilot: Autopilot::ArduPilot.into(),
         ..test_config()
     };
     let (link, vehicle) = connected(&config, ARDUPILOT, 5);
@@ -414,6 +414,7 @@ fn landing_target_output_mode() {
         distance_m: 3.5,
         size_x_rad: 0.2,
         size_y_rad: 0.21,
+        position_ned_m: None,
     };
     link.send_landing_target(&target);
     std::thread::sleep(Duration::from_millis(100));

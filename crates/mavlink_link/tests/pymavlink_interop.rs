@@ -289,9 +289,10 @@ fn pymavlink_vehicle_unsigned() {
 
 fn wait_event_mode(link: &Link, mode: &str) {
     wait_for(mode, Duration::from_secs(2), || {
-        link.telemetry()
-            .heartbeat
-            .is_some_and(|h| h.value.mode_name(link.config().autopilot) == mode)
+        link.telemetry().heartbeat.is_some_and(|h| {
+            link.autopilot()
+                .is_some_and(|a| h.value.mode_name(a) == mode)
+        })
     });
 }
 
@@ -323,6 +324,7 @@ fn pymavlink_signed_landing_target() {
             distance_m: 2.5,
             size_x_rad: 0.25,
             size_y_rad: 0.375,
+            position_ned_m: None,
         });
         std::thread::sleep(Duration::from_millis(20));
     }
