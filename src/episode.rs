@@ -476,6 +476,10 @@ pub fn run_observed(
     let mut scorer = Scorer::default();
     let mut reason = String::from("timed out");
     let mut touchdown_at = None;
+    // Scored where the vehicle first met the ground (after flying), not where the land
+    // detector confirmed it a second later: a moving pad moves on meanwhile.
+    let mut airborne = false;
+    let mut first_contact: Option<sim::VehicleState> = None;
     let mut offboard_requested = false;
     let mut times = FrameTimes::default();
     if let Some(log) = log.as_deref_mut() {
@@ -489,6 +493,10 @@ pub fn run_observed(
         }
         let t_ns = vehicle.time_ns();
         let state = vehicle.state();
+        airborne |= !state.on_ground_contact;
+        if airborne && state.on_ground_contact && first_contact.is_none() {
+            first_contact = Some(state);
+        }
         let pad = episode.pad_at(t_ns as f64 * 1e-9);
         let view = view_of(&camera, &state, &pad);
         let t0 = Instant::now();
@@ -536,7 +544,7 @@ pub fn run_observed(
             Phase::Landed => {
                 let now = vehicle.state();
                 if !now.armed || now.landed {
-                    touchdown_at = Some(now);
+                    touchdown_at = Some(first_contact.take().unwrap_or(now));
                     reason = "landed".into();
                     break;
                 }

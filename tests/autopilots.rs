@@ -475,9 +475,17 @@ fn ardupilot_landings_refusal_and_guided_timeout() {
         assert_landed_on_pad(&s, 0.25);
         let events = events(&s);
         assert!(events.iter().any(|e| e.contains("→ GUIDED")), "{events:?}");
+        // The refused daemon changed nothing: after the hold, no mode but the daemon's GUIDED
+        // and LAND (ArduPilot boots in STABILIZE; flown with PX4's numbers it went there).
+        let after_hold = events
+            .iter()
+            .skip_while(|e| !e.starts_with("holding at the start"));
+        let modes: Vec<&String> = after_hold.filter(|e| e.starts_with("mode ")).collect();
         assert!(
-            !events.iter().any(|e| e.contains("STABILIZE")),
-            "the refused daemon changed the mode: {events:?}"
+            modes
+                .iter()
+                .all(|e| e.ends_with("→ GUIDED") || e.ends_with("→ LAND")),
+            "modes after the hold: {modes:?}"
         );
     }
 

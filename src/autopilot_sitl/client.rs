@@ -56,16 +56,21 @@ impl ClientUrl {
         let (scheme, rest) = url
             .split_once(':')
             .with_context(|| format!("`{url}`: expected udpin:HOST:PORT or tcp:HOST:PORT"))?;
+        let tcp = match scheme {
+            "udpin" | "udp" => false,
+            "tcp" | "tcpout" => true,
+            other => bail!("`{url}`: unknown scheme `{other}` (udpin:HOST:PORT or tcp:HOST:PORT)"),
+        };
         let addr = rest
             .to_socket_addrs()
             .with_context(|| format!("`{url}`: `{rest}` is not HOST:PORT"))?
             .next()
             .with_context(|| format!("`{url}`: `{rest}` resolves to no address"))?;
-        match scheme {
-            "udpin" | "udp" => Ok(Self::UdpIn(addr)),
-            "tcp" | "tcpout" => Ok(Self::Tcp(addr)),
-            other => bail!("`{url}`: unknown scheme `{other}` (udpin:HOST:PORT or tcp:HOST:PORT)"),
-        }
+        Ok(if tcp {
+            Self::Tcp(addr)
+        } else {
+            Self::UdpIn(addr)
+        })
     }
 }
 

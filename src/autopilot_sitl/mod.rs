@@ -652,8 +652,28 @@ pub fn run(loaded: &LoadedConfig, options: &Options) -> Result<Summary> {
         if let Some((contact_ns, vd)) = contact {
             let armed = heartbeat.is_some_and(|(_, h)| h.armed());
             let on_ground_for = rel_s(now_ns) - rel_s(contact_ns);
-            let settled = !armed || (landed_state == Some(1) && on_ground_for > ARMED_ON_GROUND_S);
+            // At rest by the ground truth: still, on the ground (wherever the autopilot's own
+            // land detector has got to).
+            let at_rest = poses.latest().is_some_and(|p| {
+                p.height_m() < AIRBORNE_HEIGHT_M
+                    && p.velocity_ned_mps.iter().map(|v| v * v).sum::<f64>().sqrt() < 0.1
+            });
+            let settled = !armed
+                || (on_ground_for > ARMED_ON_GROUND_S && (landed_state == Some(1) || at_rest));
             if settled {
+                if armed {
+                    let what = match pilot.disarm_on_ground() {
+                        Ok(0) => format!(
+                            "still armed {ARMED_ON_GROUND_S:.0} s after touchdown, at rest on the ground: the pilot disarmed it"
+                        ),
+                        Ok(r) => format!(
+                            "still armed {ARMED_ON_GROUND_S:.0} s after touchdown; the pilot's disarm was refused: {}",
+                            mavlink_link::result_name(r)
+                        ),
+                        Err(e) => format!("still armed after touchdown; the disarm failed: {e:#}"),
+                    };
+                    note(&mut log, now_ns, what);
+                }
                 if let (Some(t), Some(rest)) = (touchdown_pose, poses.latest()) {
                     let moved = (rest.position_ned_m[0] - t.position_ned_m[0])
                         .hypot(rest.position_ned_m[1] - t.position_ned_m[1]);

@@ -565,6 +565,18 @@ impl Pilot {
     }
 
     /// Lands where the vehicle is (the run ended with it in the air): one request, no wait.
+    /// Disarms a vehicle that rests on the ground but was not disarmed by its autopilot (PX4's
+    /// land detector can flip back to "in air" on SIH's soft ground). Forced: the autopilot
+    /// may still believe it flies; the ground truth says it does not.
+    pub fn disarm_on_ground(&self) -> Result<u8> {
+        self.fcu.command_long(
+            MavCmd::MAV_CMD_COMPONENT_ARM_DISARM,
+            [0.0, 21196.0, 0.0, 0.0, 0.0, 0.0, 0.0],
+            Duration::from_millis(700),
+            2,
+        )
+    }
+
     pub fn land_now(&self) -> Result<u8> {
         match self.autopilot {
             Autopilot::Px4 => self.fcu.command_long(

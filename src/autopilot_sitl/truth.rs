@@ -366,13 +366,14 @@ mod tests {
                 assert!((back[k] - ned[k]).abs() < 1e-6, "{ned:?} → {back:?}");
             }
         }
-        // One arc-second of latitude at 47.4° is 30.87 m on WGS-84 (the meridian radius of
-        // curvature there is 6 367 km), not 111 320 m / 3600 = 30.92 m.
+        // One arc-second of latitude at 47.4°, 488 m up, is 30.885 m on WGS-84 (the meridian
+        // radius of curvature there is 6 370.06 km, plus the height), not 111 320 m / 3600 =
+        // 30.92 m.
         let north = plane.to_ned(Geodetic {
             lat_deg: ZURICH.lat_deg + 1.0 / 3600.0,
             ..ZURICH
         });
-        assert!((north[0] - 30.87).abs() < 0.01, "{north:?}");
+        assert!((north[0] - 30.885).abs() < 0.001, "{north:?}");
         // 10 m up is 10 m up (minus the Earth's curvature over nothing).
         let up = plane.to_ned(Geodetic {
             alt_m: ZURICH.alt_m + 10.0,

@@ -313,6 +313,7 @@ mod tests {
                 mavlink_version: 3,
             },
         });
+        c.last_message = Some(t0);
         c.distance_sensor = Some(Timestamped {
             received: t0,
             value: DistanceSensor {
@@ -340,6 +341,18 @@ mod tests {
         assert_eq!(s.height_m, None, "stale rangefinder");
         let s = c.to_telemetry(Some(Autopilot::Px4), 5, t0 + Duration::from_secs(2), limits);
         assert!(!s.link_ok && !s.offboard && s.armed);
+        // Messages still flowing but no heartbeat for longer than its own limit: lost too.
+        c.last_message = Some(t0 + Duration::from_secs(3));
+        let at = |ms| {
+            c.to_telemetry(
+                Some(Autopilot::Px4),
+                5,
+                t0 + Duration::from_millis(ms),
+                limits,
+            )
+        };
+        assert!(at(3400).link_ok, "a heartbeat 3.4 s old, messages flowing");
+        assert!(!at(3600).link_ok, "no heartbeat for 3.6 s");
         let s = c.to_telemetry(Some(Autopilot::ArduPilot), 5, t0, limits);
         assert!(!s.offboard, "6<<16 is not GUIDED");
     }

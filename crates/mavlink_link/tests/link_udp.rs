@@ -467,6 +467,7 @@ fn udpout_sends_to_the_given_address() {
     let mut enc = mavlink_link::Encoder::new(1, 1, None, 0);
     let hb = mavlink_link::mavlink::dialects::common::HEARTBEAT_DATA {
         custom_mode: OFFBOARD,
+        autopilot: mavlink_link::mavlink::dialects::common::MavAutopilot::MAV_AUTOPILOT_PX4,
         ..Default::default()
     };
     fcu.send_to(&enc.encode(&MavMessage::HEARTBEAT(hb)), from)
