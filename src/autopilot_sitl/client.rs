@@ -17,7 +17,7 @@ use mavlink_link::mavlink::dialects::common::{
     COMMAND_INT_DATA, COMMAND_LONG_DATA, HEARTBEAT_DATA, MavAutopilot, MavCmd, MavFrame,
     MavMessage, MavModeFlag, MavState, MavType,
 };
-use mavlink_link::{Encoder, PayloadReader, RawFrame, scan_frames};
+use mavlink_link::{Autopilot, Encoder, PayloadReader, RawFrame, scan_frames};
 
 use super::truth::{Geodetic, TruthSample};
 
@@ -71,6 +71,37 @@ impl ClientUrl {
         } else {
             Self::UdpIn(addr)
         })
+    }
+}
+
+/// A PARAM_VALUE as sent: the value field and MAV_PARAM_TYPE.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ParamValue {
+    pub raw: f32,
+    pub param_type: u8,
+}
+
+impl ParamValue {
+    /// Whether MAV_PARAM_TYPE is an integer (UINT8 = 1 … INT32 = 6).
+    fn is_integer(self) -> bool {
+        (1..=6).contains(&self.param_type)
+    }
+
+    /// The value. PX4 sends integers bit for bit in the float field (its
+    /// PARAM_ENCODE_BYTEWISE); ArduPilot converts them to float (C cast).
+    pub fn value(self, autopilot: Autopilot) -> f64 {
+        match autopilot {
+            Autopilot::Px4 if self.is_integer() => f64::from(self.raw.to_bits() as i32),
+            _ => f64::from(self.raw),
+        }
+    }
+
+    /// The float field that sets `value` on `autopilot`, for a parameter of this type.
+    pub fn encode(self, autopilot: Autopilot, value: f64) -> f32 {
+        match autopilot {
+            Autopilot::Px4 if self.is_integer() => f32::from_bits(value.round() as i32 as u32),
+            _ => value as f32,
+        }
     }
 }
 
@@ -133,7 +164,7 @@ pub struct Inbox {
     pub truth_samples: u64,
     pub last_truth: Option<Instant>,
     /// PARAM_VALUEs by name.
-    pub params: std::collections::HashMap<String, f32>,
+    pub params: std::collections::HashMap<String, ParamValue>,
     /// The TCP connection is up (always true for UDP once bound).
     pub connected: bool,
     /// Why the last TCP connection attempt failed.
@@ -676,10 +707,11 @@ fn dispatch(inbox: &mut Inbox, frame: &RawFrame<'_>) {
             });
         }
         MSG_PARAM_VALUE => {
-            let value = r.f32();
+            let raw = r.f32();
             r.skip(4);
             let name = r.text(16);
-            inbox.params.insert(name, value);
+            let param_type = r.u8();
+            inbox.params.insert(name, ParamValue { raw, param_type });
         }
         MSG_HIL_STATE_QUATERNION => {
             let _time_usec = r.u64();
@@ -758,6 +790,29 @@ fn push_truth(inbox: &mut Inbox, mut sample: TruthSample, now: Instant) {
 mod tests {
     #![allow(clippy::unwrap_used)]
     use super::*;
+
+    #[test]
+    fn parameters_as_each_autopilot_encodes_them() {
+        // PX4 puts an INT32's bits in the float field; ArduPilot its value.
+        let px4_int = ParamValue {
+            raw: f32::from_bits(2),
+            param_type: 6,
+        };
+        assert_eq!(px4_int.value(Autopilot::Px4), 2.0);
+        assert_eq!(px4_int.encode(Autopilot::Px4, 1.0).to_bits(), 1);
+        let ardupilot_int = ParamValue {
+            raw: 1.0,
+            param_type: 2,
+        };
+        assert_eq!(ardupilot_int.value(Autopilot::ArduPilot), 1.0);
+        assert_eq!(ardupilot_int.encode(Autopilot::ArduPilot, 3.0), 3.0);
+        let real = ParamValue {
+            raw: 488.5,
+            param_type: 9,
+        };
+        assert_eq!(real.value(Autopilot::Px4), 488.5);
+        assert_eq!(real.encode(Autopilot::Px4, 0.25), 0.25);
+    }
 
     #[test]
     fn urls() {

@@ -224,10 +224,10 @@ pub fn run(loaded: &LoadedConfig, options: &Options) -> Result<Summary> {
     }
     let status: pilot::Status = Arc::new(Mutex::new(String::new()));
     let latest_pose: Arc<Mutex<Option<Pose>>> = Arc::new(Mutex::new(None));
-    let params: Vec<(String, f32)> = ap_config
+    let params: Vec<(String, f64)> = ap_config
         .params
         .iter()
-        .map(|(k, v)| (k.clone(), *v as f32))
+        .map(|(k, v)| (k.clone(), *v))
         .collect();
     let pilot = Pilot {
         autopilot,
@@ -297,7 +297,7 @@ pub fn run(loaded: &LoadedConfig, options: &Options) -> Result<Summary> {
     // landing says nothing about where the ground is. ArduPilot's ground holds: its vehicle
     // rests with its origin at the same height every time.
     let ground = match autopilot {
-        Autopilot::Px4 => pilot.read_param("SIH_LOC_H0").map(f64::from),
+        Autopilot::Px4 => pilot.read_param("SIH_LOC_H0"),
         Autopilot::ArduPilot => None,
     };
     let origin = match ground {

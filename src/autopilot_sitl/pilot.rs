@@ -14,7 +14,7 @@ use mavlink_link::mavlink::dialects::common::{
 };
 use mavlink_link::modes::{ardupilot, px4};
 
-use super::client::Client;
+use super::client::{Client, ParamValue};
 use super::truth::{LocalTangentPlane, Pose};
 
 const RESULT_ACCEPTED: u8 = 0;
@@ -45,7 +45,7 @@ pub struct Pilot {
     pub status: Status,
     pub ready_timeout: Duration,
     /// Parameters to set before arming (NAME, value).
-    pub params: Vec<(String, f32)>,
+    pub params: Vec<(String, f64)>,
 }
 
 impl std::fmt::Debug for Pilot {
@@ -128,7 +128,11 @@ impl Pilot {
     }
 
     /// Reads parameter `name` (None when the autopilot does not answer: no such parameter).
-    pub fn read_param(&self, name: &str) -> Option<f32> {
+    pub fn read_param(&self, name: &str) -> Option<f64> {
+        self.read_param_raw(name).map(|p| p.value(self.autopilot))
+    }
+
+    fn read_param_raw(&self, name: &str) -> Option<ParamValue> {
         self.fcu.inbox().params.remove(name);
         for _ in 0..3 {
             self.fcu
@@ -153,33 +157,37 @@ impl Pilot {
     fn set_params(&self) -> Result<Vec<String>> {
         let mut changed = Vec::new();
         for (name, value) in &self.params {
-            let Some(now) = self.read_param(name) else {
+            let Some(now) = self.read_param_raw(name) else {
                 bail!(
                     "{} has no parameter {name} (it did not answer PARAM_REQUEST_READ)",
                     self.autopilot
                 );
             };
-            if now == *value {
+            let value = *value;
+            let was = now.value(self.autopilot);
+            if was == value {
                 continue;
             }
-            self.say(format!("setting {name} = {value} (was {now})"));
+            self.say(format!("setting {name} = {value} (was {was})"));
             self.fcu.inbox().params.remove(name);
-            // ArduPilot stores every parameter as it is typed and takes the float's value.
-            // (PX4 would want INT32 parameters bit-cast: not needed for the ones we set.)
+            // Typed as the autopilot reported it; PX4's integers bit-cast, ArduPilot's not.
             self.fcu.send(&MavMessage::PARAM_SET(PARAM_SET_DATA {
-                param_value: *value,
+                param_value: now.encode(self.autopilot, value),
                 target_system: 1,
                 target_component: 1,
                 param_id: name.as_str().into(),
-                param_type: MavParamType::MAV_PARAM_TYPE_REAL32,
+                param_type: param_type(now.param_type),
             }));
             let mut echoed = None;
             self.fcu.wait_for(Duration::from_secs(2), |i| {
-                echoed = i.params.get(name).copied();
+                echoed = i.params.get(name).map(|p| p.value(self.autopilot));
                 echoed.is_some()
             });
             match echoed {
-                Some(v) if v == *value => changed.push(name.clone()),
+                // A REAL32 echo may differ in the last bits of the f32.
+                Some(v) if (v - value).abs() <= 1e-6 * value.abs().max(1.0) => {
+                    changed.push(name.clone())
+                }
                 Some(v) => bail!("{} kept {name} = {v} (asked for {value})", self.autopilot),
                 None => bail!("{} did not confirm {name} = {value}", self.autopilot),
             }
@@ -592,5 +600,18 @@ impl Pilot {
                 2,
             ),
         }
+    }
+}
+
+/// MAV_PARAM_TYPE from its number (REAL32 for anything unknown).
+fn param_type(n: u8) -> MavParamType {
+    match n {
+        1 => MavParamType::MAV_PARAM_TYPE_UINT8,
+        2 => MavParamType::MAV_PARAM_TYPE_INT8,
+        3 => MavParamType::MAV_PARAM_TYPE_UINT16,
+        4 => MavParamType::MAV_PARAM_TYPE_INT16,
+        5 => MavParamType::MAV_PARAM_TYPE_UINT32,
+        6 => MavParamType::MAV_PARAM_TYPE_INT32,
+        _ => MavParamType::MAV_PARAM_TYPE_REAL32,
     }
 }
