@@ -111,13 +111,17 @@ def profiles(out: Path, runs, png: Path):
                 continue
             t = np.asarray(truth["t_ns"], dtype=np.float64) * 1e-9
             h = -np.asarray(truth["position_ned_m.2"], dtype=np.float64)
-            # Engagement: the touchdown (first sample under 5 cm after the maximum) minus the
-            # summary's time from engagement to touchdown.
-            top = int(np.argmax(h))
-            low = np.nonzero(h[top:] < 0.05)[0]
-            if not d["landed"] or len(low) == 0:
+            # Engagement: the touchdown (the first sample within 5 cm of the lowest, after the
+            # daemon's first phase change, whose time the summary gives from the run's start,
+            # about when its first truth sample came) minus the summary's time from engagement
+            # to touchdown.
+            if not d["landed"] or not d["phases"]:
                 continue
-            t_touch = t[top + low[0]]
+            after = t >= t[0] + d["phases"][0][0]
+            low = np.nonzero(after & (h < np.nanmin(h) + 0.05))[0]
+            if len(low) == 0:
+                continue
+            t_touch = t[low[0]]
             t_rel = t - (t_touch - d["time_s"])
             keep = (t_rel > -2) & (t_rel < d["time_s"] + 2)
             ax.plot(t_rel[keep], h[keep], lw=1, alpha=0.7)
