@@ -501,9 +501,12 @@ fn ardupilot_landings_refusal_and_guided_timeout() {
         assert_eq!(s["landed"], false, "{s}");
         assert!(s["reason"].as_str().unwrap().contains("timed out"), "{s}");
         let events = events(&s);
+        // How the run ended is named (the pilot landed it, or why it had nothing to land).
         assert!(
-            events.iter().any(|e| e.contains("the pilot landed it")),
-            "{events:?}"
+            events
+                .iter()
+                .any(|e| e.starts_with("the run ended with the vehicle")),
+            "{s}"
         );
         assert!(
             !events

@@ -723,19 +723,35 @@ pub fn run(loaded: &LoadedConfig, options: &Options) -> Result<Summary> {
     let landed = reason == "landed";
     let end_pose = poses.latest().copied();
     // Never leave the vehicle in the air.
-    if !landed
-        && start.is_some()
-        && fcu.inbox().heartbeat.is_some_and(|(_, h)| h.armed())
-        && end_pose.is_some_and(|p| p.height_m() > 0.2)
-    {
+    let armed_at_end = fcu.inbox().heartbeat.is_some_and(|(_, h)| h.armed());
+    let height_at_end = end_pose.map(|p| p.height_m());
+    // Airborne by the ground truth, whatever the last heartbeat said.
+    if !landed && start.is_some() && !height_at_end.is_some_and(|h| h > 0.2) {
+        note(
+            &mut log,
+            bus::monotonic_ns(),
+            format!(
+                "the run ended with the vehicle {} at {}: nothing for the pilot to land",
+                if armed_at_end { "armed" } else { "disarmed" },
+                height_at_end.map_or("an unknown height".into(), |h| format!("{h:.2} m up"))
+            ),
+        );
+    } else if !landed && start.is_some() {
         let what = match pilot.land_now() {
             Ok(0) => {
                 // Wait for the landing, so that the autopilot is ready for the next run when
                 // this one exits.
                 let deadline = Instant::now() + Duration::from_secs_f64(LAND_WAIT_S);
                 let mut disarmed = false;
+                let mut height_m = height_at_end;
                 while Instant::now() < deadline && !stop.load(Ordering::Relaxed) {
-                    if fcu.inbox().heartbeat.is_some_and(|(_, h)| !h.armed()) {
+                    if let Some(s) = truth_source.take_truth().last() {
+                        height_m = Some(s.pose(&plane).height_m());
+                    }
+                    // Disarmed, and down by the ground truth (not a stale heartbeat's word).
+                    if fcu.inbox().heartbeat.is_some_and(|(_, h)| !h.armed())
+                        && height_m.is_none_or(|h| h < AIRBORNE_HEIGHT_M)
+                    {
                         disarmed = true;
                         break;
                     }
