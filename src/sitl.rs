@@ -236,19 +236,13 @@ pub fn run(loaded: &LoadedConfig, options: &SitlOptions) -> Result<Summary> {
             }
         }
         // What the daemon made of the frames.
-        while let Ok(Some(o)) = observations.receive() {
-            pending_obs.insert(o.t_ns, o);
-        }
-        while let Ok(Some(track)) = tracks.receive() {
-            if let Some((truth, scored)) = truths.get_mut(&track.t_ns)
-                && !*scored
-            {
-                let obs = pending_obs.remove(&track.t_ns);
-                scorer.scored(truth, true, obs.as_ref(), &track);
-                *scored = true;
-            }
-            pending_obs.retain(|t, _| *t > track.t_ns);
-        }
+        score_daemon_outputs(
+            &mut observations,
+            &mut tracks,
+            &mut truths,
+            &mut pending_obs,
+            &mut scorer,
+        );
         while let Ok(Some(e)) = events.receive() {
             if let DaemonEvent::Phase(p) = e {
                 scorer.phase(&p);
@@ -292,4 +286,28 @@ pub fn run(loaded: &LoadedConfig, options: &SitlOptions) -> Result<Summary> {
         log.finish(&summary)?;
     }
     Ok(summary)
+}
+
+/// Scores what the daemon published on the bus: each track against the truth of its frame
+/// (once), with the observation of the same frame if it came.
+pub(crate) fn score_daemon_outputs(
+    observations: &mut bus::MessageSubscriber<PadObservation>,
+    tracks: &mut bus::MessageSubscriber<TrackState>,
+    truths: &mut BTreeMap<u64, (Truth, bool)>,
+    pending_obs: &mut BTreeMap<u64, PadObservation>,
+    scorer: &mut Scorer,
+) {
+    while let Ok(Some(o)) = observations.receive() {
+        pending_obs.insert(o.t_ns, o);
+    }
+    while let Ok(Some(track)) = tracks.receive() {
+        if let Some((truth, scored)) = truths.get_mut(&track.t_ns)
+            && !*scored
+        {
+            let obs = pending_obs.remove(&track.t_ns);
+            scorer.scored(truth, true, obs.as_ref(), &track);
+            *scored = true;
+        }
+        pending_obs.retain(|t, _| *t > track.t_ns);
+    }
 }

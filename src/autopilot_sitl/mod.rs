@@ -622,19 +622,13 @@ pub fn run(loaded: &LoadedConfig, options: &Options) -> Result<Summary> {
             sequence += 1;
         }
         // What the daemon made of the frames.
-        while let Ok(Some(o)) = observations.receive() {
-            pending_obs.insert(o.t_ns, o);
-        }
-        while let Ok(Some(track)) = tracks.receive() {
-            if let Some((truth, scored)) = truths.get_mut(&track.t_ns)
-                && !*scored
-            {
-                let obs = pending_obs.remove(&track.t_ns);
-                scorer.scored(truth, true, obs.as_ref(), &track);
-                *scored = true;
-            }
-            pending_obs.retain(|t, _| *t > track.t_ns);
-        }
+        crate::sitl::score_daemon_outputs(
+            &mut observations,
+            &mut tracks,
+            &mut truths,
+            &mut pending_obs,
+            &mut scorer,
+        );
         while let Ok(Some(e)) = events.receive() {
             if let DaemonEvent::Phase(p) = e {
                 if p.from == Phase::Idle
