@@ -102,6 +102,66 @@ pub struct DaemonSummary {
     pub rss_shmem_mb: f64,
     /// The log file, if any.
     pub log: Option<PathBuf>,
+    /// What the daemon saw and did not act on, and what it warned about: impostor frames,
+    /// other commanders, unconfirmed mode claims, ignored "on the ground" claims, missing
+    /// FCU or camera.
+    #[serde(default)]
+    pub trust: TrustStats,
+    #[serde(default)]
+    pub warnings: Vec<String>,
+}
+
+/// Claims the daemon did not believe, counted.
+#[derive(Debug, Clone, Copy, Default, Serialize, Deserialize)]
+pub struct TrustStats {
+    /// Frames with the FCU's system id from another address than the FCU's (ignored).
+    pub impostor_frames: u64,
+    /// Commands and setpoints for the vehicle from other systems seen on the link.
+    pub other_commander_messages: u64,
+    /// Heartbeats whose mode change (or disarm) the next heartbeat contradicted (ignored).
+    pub unconfirmed_mode_claims: u64,
+    /// Frames on which the FCU's "on the ground" was ignored: the pad's size said higher.
+    pub ignored_ground_claim_frames: u64,
+}
+
+/// Warnings about what the daemon waits for or shares the vehicle with: said once (then
+/// again every `REPEAT`), never silently.
+#[derive(Debug)]
+struct Watch {
+    started: Instant,
+    no_heartbeat_warned: Option<Instant>,
+    no_frame_warned: Option<Instant>,
+    second_commander_warned: bool,
+    ground_claim_ignored: bool,
+    last_bus_check: Option<Instant>,
+}
+
+impl Watch {
+    const FIRST: Duration = Duration::from_secs(5);
+    const REPEAT: Duration = Duration::from_secs(30);
+
+    fn new(started: Instant) -> Self {
+        Self {
+            started,
+            no_heartbeat_warned: None,
+            no_frame_warned: None,
+            second_commander_warned: false,
+            ground_claim_ignored: false,
+            last_bus_check: None,
+        }
+    }
+
+    /// Whether a "still waiting" warning is due (`warned` is when it was last said).
+    fn due(&self, warned: &mut Option<Instant>, now: Instant) -> bool {
+        let due = match *warned {
+            None => now.duration_since(self.started) >= Self::FIRST,
+            Some(at) => now.duration_since(at) >= Self::REPEAT,
+        };
+        if due {
+            *warned = Some(now);
+        }
+        due
+    }
 }
 
 /// Where a frame's time goes between the camera's publish and the setpoint leaving.
@@ -164,6 +224,7 @@ pub fn run(loaded: &LoadedConfig, options: &DaemonOptions) -> Result<DaemonSumma
     let tick = Duration::from_secs_f64(1.0 / config.daemon.tick_hz);
     let mut latency = LatencySamples::default();
     let mut was_armed = false;
+    let mut watch = Watch::new(started);
     // Normally the pilot arms. With link.allow_arming the daemon arms the vehicle itself.
     if config.link.allow_arming {
         link.request(Request::Arm);
@@ -197,6 +258,47 @@ pub fn run(loaded: &LoadedConfig, options: &DaemonOptions) -> Result<DaemonSumma
         }
         if let Some(reason) = &refused {
             break format!("refused to fly: {reason}");
+        }
+        let now = Instant::now();
+        if link.telemetry().heartbeat.is_none() {
+            let mut at = watch.no_heartbeat_warned;
+            if watch.due(&mut at, now) {
+                warn(&mut summary, format!(
+                    "no heartbeat from the flight controller on {} after {:.0} s: is the autopilot running and sending MAVLink to this address?",
+                    config.link.url,
+                    now.duration_since(started).as_secs_f64()
+                ));
+            }
+            watch.no_heartbeat_warned = at;
+        }
+        if summary.frames == 0 && summary.bad_frames == 0 {
+            let mut at = watch.no_frame_warned;
+            if watch.due(&mut at, now) {
+                warn(&mut summary, format!(
+                    "no camera frame on {} after {:.0} s: is the camera (touchdown camera, or sim --sitl) running with daemon.bus_prefix = \"{}\"?",
+                    frames.service_name(),
+                    now.duration_since(started).as_secs_f64(),
+                    config.daemon.bus_prefix
+                ));
+            }
+            watch.no_frame_warned = at;
+        }
+        // Two daemons on one bus command one vehicle: each fights the other.
+        if !watch.second_commander_warned
+            && watch
+                .last_bus_check
+                .is_none_or(|t| now.duration_since(t) >= Duration::from_secs(1))
+        {
+            watch.last_bus_check = Some(now);
+            let writers = commands.publishers();
+            if writers > 1 {
+                watch.second_commander_warned = true;
+                warn(&mut summary, format!(
+                    "{} publishers of {} on the bus: another daemon shares this camera and probably this vehicle; two commanders fight, stop one (or give each its own daemon.bus_prefix)",
+                    writers,
+                    commands.service_name()
+                ));
+            }
         }
         // The newest frame: after a slow step, older frames are stale and skipped.
         let received = frames.receive_latest();
@@ -233,6 +335,18 @@ pub fn run(loaded: &LoadedConfig, options: &DaemonOptions) -> Result<DaemonSumma
                 let t0 = Instant::now();
                 let mut result = pipeline.on_frame(&frame, &input);
                 let t1 = Instant::now();
+                let ignored = result.diagnostics.ground_claim_ignored;
+                if ignored {
+                    summary.trust.ignored_ground_claim_frames += 1;
+                    if !watch.ground_claim_ignored {
+                        let text = format!(
+                            "the FCU says \"on the ground\" but the pad's size puts the vehicle {:.2} m up: not believed",
+                            result.diagnostics.height_vision_m.unwrap_or(f64::NAN)
+                        );
+                        warn(&mut summary, text);
+                    }
+                }
+                watch.ground_claim_ignored = ignored;
                 actor.act(
                     &link,
                     &result.command,
@@ -351,6 +465,10 @@ pub fn run(loaded: &LoadedConfig, options: &DaemonOptions) -> Result<DaemonSumma
         }
     }
     summary.reason = end_reason;
+    let rx = link.stats().rx;
+    summary.trust.impostor_frames = rx.impostor;
+    summary.trust.other_commander_messages = rx.other_commander_messages;
+    summary.trust.unconfirmed_mode_claims = rx.unconfirmed_mode_claims;
     summary.latency = latency.stats();
     summary.max_rss_mb = proc_status_mb("VmHWM:").unwrap_or(f64::NAN);
     summary.rss_anon_mb = proc_status_mb("RssAnon:").unwrap_or(f64::NAN);
@@ -671,7 +789,33 @@ fn describe_link_event(event: &LinkEvent) -> String {
             message,
             consequence,
         } => format!("the FCU sends no {message} although asked: {consequence}"),
+        LinkEvent::Impostor {
+            from,
+            message_id,
+            count,
+        } => format!(
+            "ignored message {message_id} claiming the FCU's ids from {from} (not the FCU's address; {count} so far from there)"
+        ),
+        LinkEvent::AutopilotMoved { from, to } => {
+            format!("the FCU is heard from {to} now (was {from}), after the link was lost")
+        }
+        LinkEvent::OtherCommander {
+            system,
+            component,
+            message_id,
+        } => format!(
+            "another commander (system {system}, component {component}) sends message {message_id} to the vehicle on this link"
+        ),
+        LinkEvent::UnconfirmedModeClaim { claim } => format!(
+            "a heartbeat claimed {claim} and the next contradicted it: not acted on"
+        ),
     }
+}
+
+/// A warning for the log and the summary.
+fn warn(summary: &mut DaemonSummary, text: String) {
+    tracing::warn!("{text}");
+    summary.warnings.push(text);
 }
 
 fn last_reason(phases: &[(f64, Phase, String)]) -> String {
@@ -766,6 +910,17 @@ pub fn print_summary(out: &mut impl std::io::Write, s: &DaemonSummary) -> Result
     }
     for e in &s.link_events {
         writeln!(out, "  link: {e}")?;
+    }
+    for w in &s.warnings {
+        writeln!(out, "  warning: {w}")?;
+    }
+    let t = &s.trust;
+    if t.impostor_frames + t.other_commander_messages + t.unconfirmed_mode_claims + t.ignored_ground_claim_frames > 0 {
+        writeln!(
+            out,
+            "  not believed: {} impostor frames, {} unconfirmed mode claims, {} frames of \"on the ground\" from metres up; {} messages from other commanders seen",
+            t.impostor_frames, t.unconfirmed_mode_claims, t.ignored_ground_claim_frames, t.other_commander_messages
+        )?;
     }
     let l = &s.latency;
     writeln!(

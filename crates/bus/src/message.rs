@@ -100,6 +100,7 @@ fn open_message_service<T>(
 /// into an `Option<f64>`. Publish finite numbers.
 pub struct MessagePublisher<T> {
     service: String,
+    factory: MessageFactory,
     publisher: Publisher<IpcService, [u8], MessageHeader>,
     notifier: Notifier<IpcService>,
     next_sequence: u64,
@@ -133,6 +134,7 @@ impl<T: Serialize> MessagePublisher<T> {
         let notifier = bus.notifier(&name, &text)?;
         Ok(MessagePublisher {
             service: text,
+            factory: service,
             publisher,
             notifier,
             next_sequence: 0,
@@ -144,6 +146,12 @@ impl<T: Serialize> MessagePublisher<T> {
     /// The iceoryx2 service name (`touchdown/<topic>`).
     pub fn service_name(&self) -> &str {
         &self.service
+    }
+
+    /// Publishers on this topic now, this one included, in every process: more than one on a
+    /// topic that should have a single writer (a second daemon's commands) is worth a warning.
+    pub fn publishers(&self) -> usize {
+        self.factory.dynamic_config().number_of_publishers()
     }
 
     /// Connects subscribers that joined since the last send and hands them the topic's

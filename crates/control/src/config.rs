@@ -178,6 +178,10 @@ pub struct FailsafeConfig {
     /// Losing the pad below this height does not climb: the camera is too close to see it
     /// and climbing blind is worse than finishing the landing, m.
     pub blind_commit_height_m: f64,
+    /// The FCU's "on the ground" is believed only when the pad's size does not put the
+    /// vehicle higher than this (a rangefinder reading below it confirms the claim too): a
+    /// forged or mistaken landed state must not end a descent metres up, m.
+    pub ground_claim_max_height_m: f64,
 }
 
 impl Default for FailsafeConfig {
@@ -192,6 +196,7 @@ impl Default for FailsafeConfig {
             frame_timeout_s: 0.5,
             frame_abort_s: 3.0,
             blind_commit_height_m: 0.8,
+            ground_claim_max_height_m: 1.0,
         }
     }
 }
@@ -352,6 +357,10 @@ impl ControlConfig {
             )));
         }
         non_negative("failsafe.blind_commit_height_m", f.blind_commit_height_m)?;
+        positive(
+            "failsafe.ground_claim_max_height_m",
+            f.ground_claim_max_height_m,
+        )?;
         let ff = &self.feedforward;
         positive("feedforward.time_constant_s", ff.time_constant_s)?;
         non_negative("feedforward.max_mps", ff.max_mps)?;

@@ -58,6 +58,10 @@ pub struct Diagnostics {
     /// (forward, right), m: seen in the image (attitude levelled) at the height used.
     #[serde(default)]
     pub pad_offset_body_m: Option<[f64; 2]>,
+    /// The FCU said "on the ground" while the pad's size put the vehicle higher than
+    /// `failsafe.ground_claim_max_height_m` (and no rangefinder agreed): the claim was ignored.
+    #[serde(default)]
+    pub ground_claim_ignored: bool,
 }
 
 /// One step's result.
@@ -189,12 +193,21 @@ impl Controller {
             .last_t_ns
             .map_or(0.0, |last| t.saturating_sub(last) as f64 * 1e-9);
         self.last_t_ns = Some(self.last_t_ns.map_or(t, |last| last.max(t)));
-        let tel = sanitised(&input.telemetry);
+        let mut tel = sanitised(&input.telemetry);
         let view = self.view(&input.track, &tel);
         let height_fcu_m = tel.height_m;
         // Only a Locked track measures the height: a coasting one extrapolates the width.
         let height_vision_m =
             view.and_then(|v| vision_height_m(&self.camera, self.pad_side_m, v.width_px));
+        // "On the ground" with the pad seen from metres up is not believed (unless a
+        // rangefinder agrees): one forged or mistaken message must not end the descent there.
+        let max_claim_m = self.config.failsafe.ground_claim_max_height_m;
+        let ground_claim_ignored = tel.landed == LandedState::OnGround
+            && height_vision_m.is_some_and(|h| h > max_claim_m)
+            && !height_fcu_m.is_some_and(|h| h <= max_claim_m);
+        if ground_claim_ignored {
+            tel.landed = LandedState::Unknown;
+        }
         let height_local_m = tel.height_local_m();
         let measured = match self.config.altitude_source {
             AltitudeSource::Fcu => height_fcu_m,
@@ -263,6 +276,7 @@ impl Controller {
             height_local_m,
             height_used_m: self.height_estimate_m,
             height_confirmed: self.height_confirmed,
+            ground_claim_ignored,
             ..Diagnostics::default()
         };
         if input.track.status == TrackStatus::Locked {

@@ -81,6 +81,10 @@ pub enum CommandError {
     /// [`crate::LinkEvent::AutopilotRefused`]): nothing was sent.
     #[error("refused: {reason}")]
     Refused { reason: String },
+    /// The pilot took over (the flight controller left the setpoint mode for `mode`) before
+    /// this request was sent: it was dropped, so as not to override them.
+    #[error("not sent: the pilot took over (mode {mode})")]
+    TakenOver { mode: String },
 }
 
 /// The MAV_RESULT name of `result`, for messages.

@@ -49,6 +49,28 @@ pub enum LinkEvent {
         message: String,
         consequence: String,
     },
+    /// A frame claiming the flight controller's system id came from another address than the
+    /// one it was found at; it was ignored. Reported for the first frame from an address,
+    /// then at every power of ten (`count`).
+    Impostor {
+        from: String,
+        message_id: u32,
+        count: u64,
+    },
+    /// The flight controller was heard from a new address after the link was lost (an
+    /// autopilot restarted on another port); the link follows it.
+    AutopilotMoved { from: String, to: String },
+    /// Another system (`system`, `component`) sends commands or setpoints for our vehicle on
+    /// this link: a second commander (another daemon, a ground station flying it). Reported
+    /// once per sender.
+    OtherCommander {
+        system: u8,
+        component: u8,
+        message_id: u32,
+    },
+    /// A heartbeat claimed a mode (or a disarm) that would end the landing, and the next
+    /// heartbeat contradicted it: ignored.
+    UnconfirmedModeClaim { claim: String },
     /// Messages the flight controller did not stream by itself were asked for
     /// (MAV_CMD_SET_MESSAGE_INTERVAL), by name.
     TelemetryRequested { messages: Vec<String> },

@@ -590,10 +590,28 @@ fn step_commands(
     out: &mut Vec<MavMessage>,
 ) {
     let config = &shared.config;
+    if state.rx.take_cancel_requests() {
+        // The pilot took over: what we queued before must not override them.
+        let mode = state
+            .rx
+            .telemetry()
+            .heartbeat
+            .map(|h| state.rx.mode_name(h.value.custom_mode))
+            .unwrap_or_default();
+        while let Some((id, request)) = state.requests.pop_front() {
+            let error = CommandError::TakenOver { mode: mode.clone() };
+            shared.finish(state, id, request, Err(error));
+        }
+    }
     if in_flight.is_none() {
         // Acknowledgements of nothing we wait for.
         for ack in state.rx.drain_acks() {
             stale.absorb(&ack);
+        }
+        // A heartbeat that would end the landing waits for the next to confirm it; so do
+        // the commands.
+        if state.rx.claim_pending() {
+            return;
         }
         while let Some((id, request)) = state.requests.pop_front() {
             if matches!(request, Request::Arm | Request::Disarm) && !config.allow_arming {
@@ -718,10 +736,10 @@ fn receiver_loop(shared: &Shared) {
         match received {
             Ok(Received::Bytes(n, from)) => {
                 let bytes = &buf[..n];
-                let handled = if stream {
-                    state.rx.handle_stream(bytes, now)
-                } else {
-                    state.rx.handle_datagram(bytes, now)
+                let handled = match from {
+                    Some(from) if !stream => state.rx.handle_datagram_from(bytes, from, now),
+                    _ if stream => state.rx.handle_stream(bytes, now),
+                    _ => state.rx.handle_datagram(bytes, now),
                 };
                 if handled.from_target_system > 0
                     && let Some(from) = from

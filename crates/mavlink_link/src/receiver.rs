@@ -8,7 +8,8 @@
 //! valid frame the scan resumes one byte later, so garbage, truncated and corrupt frames
 //! never hide a good frame behind them.
 
-use std::collections::VecDeque;
+use std::collections::{HashMap, VecDeque};
+use std::net::SocketAddr;
 use std::time::{Duration, Instant};
 
 use mavlink::dialects::common::MavMessage;
@@ -33,8 +34,18 @@ const MAX_EVENTS: usize = 4096;
 const MAX_CHUNKED_TEXTS: usize = 16;
 /// Acknowledgements kept for the command machinery.
 const MAX_ACKS: usize = 64;
+/// Addresses whose impostor frames are counted one by one (more share one counter).
+const MAX_FOREIGN_SOURCES: usize = 32;
 
 const MSG_HEARTBEAT: u32 = 0;
+const MSG_SET_MODE: u32 = 11;
+const MSG_MANUAL_CONTROL: u32 = 69;
+const MSG_RC_CHANNELS_OVERRIDE: u32 = 70;
+const MSG_COMMAND_INT: u32 = 75;
+const MSG_COMMAND_LONG: u32 = 76;
+const MSG_SET_ATTITUDE_TARGET: u32 = 82;
+const MSG_SET_POSITION_TARGET_LOCAL_NED: u32 = 84;
+const MSG_SET_POSITION_TARGET_GLOBAL_INT: u32 = 86;
 const MSG_SYS_STATUS: u32 = 1;
 const MSG_ATTITUDE: u32 = 30;
 const MSG_LOCAL_POSITION_NED: u32 = 32;
@@ -48,7 +59,7 @@ const MSG_STATUSTEXT: u32 = 253;
 /// Every received byte is either part of a checksum-valid frame (`frame_bytes`) or skipped
 /// (`skipped_bytes`); bytes of a serial stream may also still wait in the buffer
 /// (`pending_bytes`). Every checksum-valid frame ends in exactly one of `bad_flags`,
-/// `bad_signature`, `unsigned_rejected`, `other_system`, `other_component` or
+/// `bad_signature`, `unsigned_rejected`, `other_system`, `impostor`, `other_component` or
 /// `messages_accepted`.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
 pub struct ReceiveStats {
@@ -81,6 +92,10 @@ pub struct ReceiveStats {
     pub signed_unverified: u64,
     /// Valid frames from another system id.
     pub other_system: u64,
+    /// Frames claiming the flight controller's system id from another address than the one
+    /// it was found at (a spoofer, or a second link echoing it): counted, never acted on.
+    #[serde(default)]
+    pub impostor: u64,
     /// Valid frames from the target system but another component.
     pub other_component: u64,
     /// Frames from the flight controller that passed every check.
@@ -97,6 +112,13 @@ pub struct ReceiveStats {
     pub sequence_gaps: u64,
     /// Events dropped because nobody drained them.
     pub events_dropped: u64,
+    /// Setpoints, commands and mode requests for our vehicle from another system id seen on
+    /// this link: another commander is talking to the vehicle.
+    #[serde(default)]
+    pub other_commander_messages: u64,
+    /// HEARTBEATs naming a mode that the next HEARTBEAT contradicted: not acted on.
+    #[serde(default)]
+    pub unconfirmed_mode_claims: u64,
 }
 
 impl ReceiveStats {
@@ -166,6 +188,18 @@ pub struct Receiver {
     expected_mode: Option<u32>,
     /// Link loss or takeover stopped the stream; the owner must stop sending setpoints.
     yielded: bool,
+    /// Where the flight controller was found (UDP): frames claiming its ids from elsewhere are
+    /// impostors.
+    autopilot_addr: Option<SocketAddr>,
+    /// Impostor frames by the address they came from.
+    impostors: HashMap<SocketAddr, u64>,
+    /// Other commanders seen, by (system, component), with their message count.
+    commanders: HashMap<(u8, u8), u64>,
+    /// A heartbeat that would end the landing (the setpoint mode left for a mode we did not
+    /// ask for, or a disarm), waiting for the next heartbeat to confirm it.
+    pending_claim: Option<String>,
+    /// A takeover was confirmed: queued requests are cancelled.
+    cancel_requests: bool,
 }
 
 impl std::fmt::Debug for Receiver {
@@ -192,6 +226,14 @@ pub(crate) fn duration_s(seconds: f64) -> Duration {
     } else {
         Duration::try_from_secs_f64(seconds).unwrap_or(Duration::MAX)
     }
+}
+
+/// 1, 10, 100, …: when a repeated warning is worth repeating.
+fn is_power_of_ten(mut n: u64) -> bool {
+    while n >= 10 && n.is_multiple_of(10) {
+        n /= 10;
+    }
+    n == 1
 }
 
 fn landed_state(value: u8) -> LandedState {
@@ -240,6 +282,11 @@ impl Receiver {
             engaged: false,
             expected_mode: None,
             yielded: false,
+            autopilot_addr: None,
+            impostors: HashMap::new(),
+            commanders: HashMap::new(),
+            pending_claim: None,
+            cancel_requests: false,
         }
     }
 
@@ -249,8 +296,31 @@ impl Receiver {
         self.stats.datagrams += 1;
         self.stats.bytes += bytes.len() as u64;
         let mut handled = Handled::default();
-        self.scan(bytes, true, now, &mut handled);
+        self.scan(bytes, true, None, now, &mut handled);
         handled
+    }
+
+    /// Handles one UDP datagram from `from`. The first address the flight controller is heard
+    /// from is its address from then on: frames claiming its system id from anywhere else are
+    /// counted as impostors ([`ReceiveStats::impostor`]) and never acted on. Only after the
+    /// link was declared lost may a heartbeat from a new address take its place (the
+    /// autopilot restarted on another port).
+    pub fn handle_datagram_from(
+        &mut self,
+        bytes: &[u8],
+        from: SocketAddr,
+        now: Instant,
+    ) -> Handled {
+        self.stats.datagrams += 1;
+        self.stats.bytes += bytes.len() as u64;
+        let mut handled = Handled::default();
+        self.scan(bytes, true, Some(from), now, &mut handled);
+        handled
+    }
+
+    /// Where the flight controller was found (UDP links), if it was.
+    pub fn autopilot_addr(&self) -> Option<SocketAddr> {
+        self.autopilot_addr
     }
 
     /// Handles bytes read from a stream (serial): a frame may continue in the next call.
@@ -260,7 +330,7 @@ impl Receiver {
         let mut handled = Handled::default();
         let mut buffer = std::mem::take(&mut self.stream);
         buffer.extend_from_slice(bytes);
-        let consumed = self.scan(&buffer, false, now, &mut handled);
+        let consumed = self.scan(&buffer, false, None, now, &mut handled);
         buffer.drain(..consumed);
         self.stats.pending_bytes = buffer.len() as u64;
         self.stream = buffer;
@@ -268,7 +338,14 @@ impl Receiver {
     }
 
     /// Scans `buf`; returns how many bytes were used up (all of them when `complete`).
-    fn scan(&mut self, buf: &[u8], complete: bool, now: Instant, handled: &mut Handled) -> usize {
+    fn scan(
+        &mut self,
+        buf: &[u8],
+        complete: bool,
+        from: Option<SocketAddr>,
+        now: Instant,
+        handled: &mut Handled,
+    ) -> usize {
         let mut i = 0;
         while i < buf.len() {
             let rest = &buf[i..];
@@ -281,7 +358,7 @@ impl Receiver {
                 i += run;
                 continue;
             }
-            match self.frame_at(rest, now, handled) {
+            match self.frame_at(rest, from, now, handled) {
                 Scan::Frame(len) => {
                     self.stats.frame_bytes += len as u64;
                     i += len;
@@ -302,7 +379,13 @@ impl Receiver {
     }
 
     /// Looks at the frame candidate at the start of `buf` (which begins with a start byte).
-    fn frame_at(&mut self, buf: &[u8], now: Instant, handled: &mut Handled) -> Scan {
+    fn frame_at(
+        &mut self,
+        buf: &[u8],
+        from: Option<SocketAddr>,
+        now: Instant,
+        handled: &mut Handled,
+    ) -> Scan {
         let f = match split_frame(buf) {
             Split::Incomplete => return Scan::Incomplete,
             Split::UnknownMessage => {
@@ -339,6 +422,14 @@ impl Receiver {
         }
         if f.system_id != self.target_system {
             self.stats.other_system += 1;
+            self.watch_other_commander(&f);
+            return Scan::Frame(total);
+        }
+        if let Some(from) = from
+            && !self.trusted_source(from, &f)
+        {
+            self.stats.impostor += 1;
+            self.impostor(from, f.message_id);
             return Scan::Frame(total);
         }
         handled.from_target_system += 1;
@@ -359,6 +450,108 @@ impl Receiver {
         self.last_sequence = Some(f.sequence);
         self.dispatch(f.version, f.message_id, f.payload, now);
         Scan::Frame(total)
+    }
+
+    /// Whether a frame with the flight controller's system id from `from` may be believed;
+    /// binds the flight controller's address on its first frame.
+    fn trusted_source(&mut self, from: SocketAddr, f: &crate::codec::RawFrame<'_>) -> bool {
+        let own_component = self.target_component == 0 || f.component_id == self.target_component;
+        match self.autopilot_addr {
+            Some(bound) if bound == from => true,
+            // Before anything was heard, the first frame from its own component decides.
+            None if own_component => {
+                self.autopilot_addr = Some(from);
+                tracing::info!(%from, "flight controller found at this address; frames claiming its ids from elsewhere will be ignored");
+                true
+            }
+            None => true,
+            Some(bound) => {
+                // A restarted autopilot may come back on another port: once the link is lost
+                // (the stream stopped, the landing handed over), its heartbeat may rebind.
+                if (self.lost || !self.connected) && own_component && f.message_id == MSG_HEARTBEAT
+                {
+                    self.autopilot_addr = Some(from);
+                    tracing::warn!(%from, was = %bound, "flight controller heard from a new address after the link was lost: following it");
+                    self.push_event(LinkEvent::AutopilotMoved {
+                        from: bound.to_string(),
+                        to: from.to_string(),
+                    });
+                    true
+                } else {
+                    false
+                }
+            }
+        }
+    }
+
+    fn impostor(&mut self, from: SocketAddr, message_id: u32) {
+        let count = if self.impostors.len() < MAX_FOREIGN_SOURCES
+            || self.impostors.contains_key(&from)
+        {
+            let c = self.impostors.entry(from).or_insert(0);
+            *c += 1;
+            *c
+        } else {
+            self.stats.impostor
+        };
+        // The first frame from an address, then every power of ten: logged, not flooded.
+        if is_power_of_ten(count) {
+            let autopilot = self
+                .autopilot_addr
+                .map_or_else(|| "?".to_string(), |a| a.to_string());
+            tracing::warn!(%from, %autopilot, message_id, count, "ignored a frame claiming the flight controller's ids from another address");
+            self.push_event(LinkEvent::Impostor {
+                from: from.to_string(),
+                message_id,
+                count,
+            });
+        }
+    }
+
+    /// Commands and setpoints for our vehicle from another system: a second commander (a
+    /// second daemon, a ground station flying it) would fight ours.
+    fn watch_other_commander(&mut self, f: &crate::codec::RawFrame<'_>) {
+        // Where each message carries its target system (first byte after the fields that
+        // sort before it, per the MAVLink wire order).
+        let target_offset = match f.message_id {
+            MSG_SET_MODE => Some(4),
+            MSG_MANUAL_CONTROL => Some(10),
+            MSG_RC_CHANNELS_OVERRIDE => Some(16),
+            MSG_COMMAND_INT => Some(30),
+            MSG_COMMAND_LONG => Some(30),
+            MSG_SET_ATTITUDE_TARGET => Some(36),
+            MSG_SET_POSITION_TARGET_LOCAL_NED => Some(50),
+            MSG_SET_POSITION_TARGET_GLOBAL_INT => Some(50),
+            _ => None,
+        };
+        let Some(offset) = target_offset else {
+            return;
+        };
+        // MAVLink 2 trims trailing zero bytes: a missing target byte is 0 (broadcast).
+        let target = f.payload.get(offset).copied().unwrap_or(0);
+        if target != self.target_system && target != 0 {
+            return;
+        }
+        self.stats.other_commander_messages += 1;
+        let key = (f.system_id, f.component_id);
+        if !self.commanders.contains_key(&key) && self.commanders.len() >= MAX_FOREIGN_SOURCES {
+            return;
+        }
+        let count = self.commanders.entry(key).or_insert(0);
+        *count += 1;
+        if *count == 1 {
+            tracing::warn!(
+                system = f.system_id,
+                component = f.component_id,
+                message_id = f.message_id,
+                "another commander is sending commands or setpoints to the vehicle on this link"
+            );
+            self.push_event(LinkEvent::OtherCommander {
+                system: f.system_id,
+                component: f.component_id,
+                message_id: f.message_id,
+            });
+        }
     }
 
     fn dispatch(&mut self, version: MavlinkVersion, message_id: u32, payload: &[u8], now: Instant) {
@@ -529,10 +722,6 @@ impl Receiver {
     fn on_heartbeat(&mut self, hb: Heartbeat, now: Instant) {
         self.stats.heartbeats += 1;
         let previous = self.cache.heartbeat.map(|t| t.value);
-        self.cache.heartbeat = Some(Timestamped {
-            received: now,
-            value: hb,
-        });
         if !self.connected {
             self.connected = true;
             self.push_event(LinkEvent::Connected {
@@ -559,6 +748,51 @@ impl Receiver {
             self.lost = false;
             self.push_event(LinkEvent::Regained);
         }
+        // A heartbeat that would end our landing (the setpoint mode left for a mode we did not
+        // ask for, or a disarm) must be confirmed by the next one before it is believed: one
+        // forged or corrupted heartbeat must not hand the landing over. Until then the link
+        // counts as alive and the last believed mode stands; the autopilot ignores our
+        // setpoints outside its setpoint mode anyway, and no command is sent meanwhile.
+        let ends_landing = |p: &Heartbeat, a: Autopilot| {
+            let left = modes::is_setpoint_mode(a, p.custom_mode)
+                && !modes::is_setpoint_mode(a, hb.custom_mode)
+                && !self
+                    .expected_mode
+                    .is_some_and(|m| modes::same_mode(a, m, hb.custom_mode));
+            left || (p.armed() && !hb.armed())
+        };
+        if let (Some(p), Some(a)) = (previous, self.autopilot)
+            && (self.streaming || self.engaged)
+            && ends_landing(&p, a)
+        {
+            let claim = format!(
+                "{}{}",
+                self.mode_name(hb.custom_mode),
+                if hb.armed() { "" } else { ", disarmed" }
+            );
+            match self.pending_claim.take() {
+                // Two in a row: the autopilot means it.
+                Some(_) => {}
+                None => {
+                    self.pending_claim = Some(claim);
+                    if let Some(h) = self.cache.heartbeat.as_mut() {
+                        h.received = now;
+                    }
+                    return;
+                }
+            }
+        } else if let Some(claim) = self.pending_claim.take() {
+            self.stats.unconfirmed_mode_claims += 1;
+            tracing::warn!(
+                claim,
+                "a heartbeat claimed a mode change that the next heartbeat contradicted: ignored"
+            );
+            self.push_event(LinkEvent::UnconfirmedModeClaim { claim });
+        }
+        self.cache.heartbeat = Some(Timestamped {
+            received: now,
+            value: hb,
+        });
         let to = self.mode_name(hb.custom_mode);
         match (previous, self.autopilot) {
             (None, _) => self.push_event(LinkEvent::ModeChanged { from: None, to }),
@@ -574,6 +808,7 @@ impl Receiver {
                     .is_some_and(|m| modes::same_mode(a, m, hb.custom_mode));
                 if left_setpoint_mode && (self.streaming || self.engaged) && !asked_for {
                     self.stop_stream();
+                    self.cancel_requests = true;
                     self.push_event(LinkEvent::Takeover { mode: to });
                 }
             }
@@ -593,6 +828,17 @@ impl Receiver {
                 LinkEvent::Disarmed
             });
         }
+    }
+
+    /// Whether a heartbeat that would end the landing waits for the next one to confirm it
+    /// (commands wait with it).
+    pub fn claim_pending(&self) -> bool {
+        self.pending_claim.is_some()
+    }
+
+    /// True once after a confirmed takeover: requests queued before it must not be sent.
+    pub fn take_cancel_requests(&mut self) -> bool {
+        std::mem::take(&mut self.cancel_requests)
     }
 
     /// Declares the link lost when nothing came from the flight controller for
@@ -796,10 +1042,12 @@ mod tests {
                 to: "POSCTL".into()
             }]
         );
-        // Engaged: the pilot's POSCTL is a takeover.
+        // Engaged: the pilot's POSCTL, confirmed by the next heartbeat, is a takeover.
         rx.engage(OFFBOARD);
         rx.handle_datagram(&heartbeat(&mut fcu, OFFBOARD, true), ms(t0, 200));
         rx.handle_datagram(&heartbeat(&mut fcu, POSCTL, true), ms(t0, 300));
+        assert!(!rx.take_yield(), "one heartbeat is not yet a takeover");
+        rx.handle_datagram(&heartbeat(&mut fcu, POSCTL, true), ms(t0, 350));
         let events = rx.drain_events();
         assert_eq!(
             events.last(),
@@ -813,6 +1061,8 @@ mod tests {
         rx.set_streaming(true);
         rx.expect_mode(LOITER);
         rx.handle_datagram(&heartbeat(&mut fcu, LOITER, false), ms(t0, 500));
+        // (A disarm while streaming waits for the next heartbeat to confirm it.)
+        rx.handle_datagram(&heartbeat(&mut fcu, LOITER, false), ms(t0, 600));
         let events = rx.drain_events();
         assert!(
             !events
@@ -890,5 +1140,233 @@ mod tests {
         rx.handle_datagram(&f, t0);
         assert_eq!(rx.telemetry().heartbeat.unwrap().value.vehicle_type, 250);
         assert_eq!(rx.stats().decode_errors, 0);
+    }
+    fn addr(port: u16) -> SocketAddr {
+        SocketAddr::from(([127, 0, 0, 1], port))
+    }
+
+    fn on_ground(enc: &mut Encoder) -> Vec<u8> {
+        enc.encode(&MavMessage::EXTENDED_SYS_STATE(
+            mavlink::dialects::common::EXTENDED_SYS_STATE_DATA {
+                landed_state: mavlink::dialects::common::MavLandedState::MAV_LANDED_STATE_ON_GROUND,
+                ..Default::default()
+            },
+        ))
+    }
+
+    #[test]
+    fn frames_with_the_autopilots_ids_from_elsewhere_are_counted_and_ignored() {
+        let (mut rx, mut fcu, t0) = setup();
+        let (autopilot, spoofer) = (addr(14580), addr(40000));
+        rx.handle_datagram_from(&heartbeat(&mut fcu, OFFBOARD, true), autopilot, t0);
+        assert_eq!(rx.autopilot_addr(), Some(autopilot));
+        rx.engage(OFFBOARD);
+        rx.drain_events();
+        // The spoofer uses the autopilot's own ids (1/1) and its own sequence.
+        let mut forged = Encoder::new(1, 1, None, 0);
+        for i in 0..12u64 {
+            let h = rx.handle_datagram_from(&on_ground(&mut forged), spoofer, ms(t0, 10 + i));
+            assert_eq!(h, Handled::default(), "an impostor is no peer worth answering");
+            rx.handle_datagram_from(&heartbeat(&mut forged, POSCTL, false), spoofer, ms(t0, 20 + i));
+        }
+        assert_eq!(rx.stats().impostor, 24);
+        assert_eq!(rx.stats().messages_accepted, 1);
+        assert!(rx.telemetry().extended_sys_state.is_none());
+        let heartbeat = rx.telemetry().heartbeat.unwrap().value;
+        assert!(heartbeat.armed() && heartbeat.custom_mode == OFFBOARD);
+        assert!(!rx.take_yield());
+        let events = rx.drain_events();
+        // The first from the address, then at 10 (and 100, ...): reported, never flooding.
+        let counts: Vec<u64> = events
+            .iter()
+            .filter_map(|e| match e {
+                LinkEvent::Impostor { count, from, .. } => {
+                    assert_eq!(from, "127.0.0.1:40000");
+                    Some(*count)
+                }
+                _ => None,
+            })
+            .collect();
+        assert_eq!(counts, vec![1, 10], "{events:?}");
+        assert!(
+            !events
+                .iter()
+                .any(|e| matches!(e, LinkEvent::Takeover { .. } | LinkEvent::Disarmed)),
+            "{events:?}"
+        );
+        // The real autopilot is still believed.
+        rx.handle_datagram_from(&on_ground(&mut fcu), autopilot, ms(t0, 100));
+        assert_eq!(
+            rx.telemetry().extended_sys_state.unwrap().value.landed_state,
+            LandedState::OnGround
+        );
+    }
+
+    #[test]
+    fn a_restarted_autopilot_may_come_back_on_another_port_only_after_a_loss() {
+        let (mut rx, mut fcu, t0) = setup();
+        rx.handle_datagram_from(&heartbeat(&mut fcu, OFFBOARD, true), addr(1000), t0);
+        rx.handle_datagram_from(&heartbeat(&mut fcu, OFFBOARD, true), addr(2000), ms(t0, 500));
+        assert_eq!(rx.autopilot_addr(), Some(addr(1000)));
+        rx.check_timeouts(ms(t0, 4000));
+        assert!(rx.is_lost());
+        rx.drain_events();
+        rx.handle_datagram_from(&heartbeat(&mut fcu, OFFBOARD, true), addr(2000), ms(t0, 5000));
+        assert_eq!(rx.autopilot_addr(), Some(addr(2000)));
+        let events = rx.drain_events();
+        assert!(events.contains(&LinkEvent::AutopilotMoved {
+            from: "127.0.0.1:1000".into(),
+            to: "127.0.0.1:2000".into()
+        }));
+        assert!(events.contains(&LinkEvent::Regained), "{events:?}");
+    }
+
+    #[test]
+    fn one_heartbeat_claiming_a_takeover_or_disarm_waits_for_the_next() {
+        let (mut rx, mut fcu, t0) = setup();
+        rx.handle_datagram(&heartbeat(&mut fcu, OFFBOARD, true), t0);
+        rx.engage(OFFBOARD);
+        rx.set_streaming(true);
+        rx.drain_events();
+        // One heartbeat says POSCTL, the next OFFBOARD again: not a takeover.
+        rx.handle_datagram(&heartbeat(&mut fcu, POSCTL, true), ms(t0, 1000));
+        assert!(rx.claim_pending());
+        assert!(rx.snapshot(0, ms(t0, 1000)).offboard, "not believed yet");
+        assert!(rx.link_ok(ms(t0, 2400)), "the claim still counts as a heartbeat");
+        rx.handle_datagram(&heartbeat(&mut fcu, OFFBOARD, true), ms(t0, 2000));
+        assert!(!rx.claim_pending() && !rx.take_yield());
+        assert_eq!(
+            rx.drain_events(),
+            vec![LinkEvent::UnconfirmedModeClaim {
+                claim: "POSCTL".into()
+            }]
+        );
+        assert_eq!(rx.stats().unconfirmed_mode_claims, 1);
+        // A disarm claim likewise.
+        rx.handle_datagram(&heartbeat(&mut fcu, OFFBOARD, false), ms(t0, 3000));
+        assert!(rx.snapshot(0, ms(t0, 3000)).armed);
+        rx.handle_datagram(&heartbeat(&mut fcu, OFFBOARD, true), ms(t0, 4000));
+        assert_eq!(rx.stats().unconfirmed_mode_claims, 2);
+        // Two in a row: the pilot took over.
+        rx.handle_datagram(&heartbeat(&mut fcu, POSCTL, true), ms(t0, 5000));
+        rx.handle_datagram(&heartbeat(&mut fcu, POSCTL, true), ms(t0, 6000));
+        let events = rx.drain_events();
+        assert_eq!(
+            events.last(),
+            Some(&LinkEvent::Takeover {
+                mode: "POSCTL".into()
+            }),
+            "{events:?}"
+        );
+        assert!(rx.take_yield() && rx.take_cancel_requests());
+        assert!(!rx.snapshot(0, ms(t0, 6000)).offboard);
+    }
+
+    #[test]
+    fn a_lost_heartbeat_among_other_messages_is_no_link_loss() {
+        let (mut rx, mut fcu, t0) = setup();
+        rx.set_streaming(true);
+        // 12 s of telemetry at 50 Hz and heartbeats at 1 Hz, the 6th heartbeat lost.
+        for step in 0..600u64 {
+            let now = ms(t0, step * 20);
+            if step % 50 == 0 && step != 250 {
+                rx.handle_datagram(&heartbeat(&mut fcu, OFFBOARD, true), now);
+            } else {
+                rx.handle_datagram(&on_ground(&mut fcu), now);
+            }
+            rx.check_timeouts(now);
+        }
+        assert!(!rx.is_lost());
+        assert!(
+            !rx.drain_events()
+                .iter()
+                .any(|e| matches!(e, LinkEvent::Lost { .. })),
+        );
+        // Heartbeats alone stopping for longer than heartbeat_timeout_s is a loss.
+        let last = ms(t0, 12_000);
+        for step in 0..200u64 {
+            let now = last + Duration::from_millis(step * 20);
+            rx.handle_datagram(&on_ground(&mut fcu), now);
+            rx.check_timeouts(now);
+        }
+        assert!(rx.is_lost());
+    }
+
+    #[test]
+    // SET_MODE is deprecated, but ground stations and scripts still send it.
+    #[allow(deprecated)]
+    fn another_commander_on_the_link_is_reported_once() {
+        use mavlink::dialects::common::{
+            COMMAND_INT_DATA, COMMAND_LONG_DATA, MANUAL_CONTROL_DATA, RC_CHANNELS_OVERRIDE_DATA,
+            SET_ATTITUDE_TARGET_DATA, SET_MODE_DATA, SET_POSITION_TARGET_GLOBAL_INT_DATA,
+            SET_POSITION_TARGET_LOCAL_NED_DATA,
+        };
+        let commands = |target: u8| {
+            vec![
+                MavMessage::SET_MODE(SET_MODE_DATA {
+                    target_system: target,
+                    custom_mode: 0x1234_5678,
+                    ..Default::default()
+                }),
+                MavMessage::MANUAL_CONTROL(MANUAL_CONTROL_DATA {
+                    target,
+                    x: 300,
+                    buttons: 7,
+                    ..Default::default()
+                }),
+                MavMessage::RC_CHANNELS_OVERRIDE(RC_CHANNELS_OVERRIDE_DATA {
+                    target_system: target,
+                    chan1_raw: 1500,
+                    ..Default::default()
+                }),
+                MavMessage::COMMAND_INT(COMMAND_INT_DATA {
+                    target_system: target,
+                    param1: 1.0,
+                    z: 3.0,
+                    ..Default::default()
+                }),
+                MavMessage::COMMAND_LONG(COMMAND_LONG_DATA {
+                    target_system: target,
+                    param7: 1.0,
+                    ..Default::default()
+                }),
+                MavMessage::SET_ATTITUDE_TARGET(SET_ATTITUDE_TARGET_DATA {
+                    target_system: target,
+                    thrust: 0.5,
+                    ..Default::default()
+                }),
+                MavMessage::SET_POSITION_TARGET_LOCAL_NED(SET_POSITION_TARGET_LOCAL_NED_DATA {
+                    target_system: target,
+                    yaw_rate: 0.1,
+                    type_mask: mavlink::dialects::common::PositionTargetTypemask::from_bits_retain(0xff),
+                    ..Default::default()
+                }),
+                MavMessage::SET_POSITION_TARGET_GLOBAL_INT(SET_POSITION_TARGET_GLOBAL_INT_DATA {
+                    target_system: target,
+                    yaw_rate: 0.1,
+                    type_mask: mavlink::dialects::common::PositionTargetTypemask::from_bits_retain(0xff),
+                    ..Default::default()
+                }),
+            ]
+        };
+        let (mut rx, _, t0) = setup();
+        let mut gcs = Encoder::new(255, 190, None, 0);
+        // For another vehicle: none of our business.
+        for m in commands(7) {
+            rx.handle_datagram(&gcs.encode(&m), t0);
+            assert_eq!(rx.stats().other_commander_messages, 0, "{m:?}");
+        }
+        for m in commands(1) {
+            rx.handle_datagram(&gcs.encode(&m), t0);
+        }
+        assert_eq!(rx.stats().other_commander_messages, 8, "every form is recognised");
+        assert_eq!(
+            rx.drain_events(),
+            vec![LinkEvent::OtherCommander {
+                system: 255,
+                component: 190,
+                message_id: 11
+            }]
+        );
     }
 }

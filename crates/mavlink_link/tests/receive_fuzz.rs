@@ -128,6 +128,7 @@ fn check_books(s: &ReceiveStats) {
             + s.bad_signature
             + s.unsigned_rejected
             + s.other_system
+            + s.impostor
             + s.other_component
             + s.messages_accepted,
         "{s:?}"
