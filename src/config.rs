@@ -3,12 +3,14 @@
 
 use std::path::{Path, PathBuf};
 
-use anyhow::{Context, Result, bail};
+use anyhow::{Context, Result};
 use control::ControlConfig;
 use detect::{DetectorConfig, PadTemplate};
 use msgs::CameraModel;
 use serde::{Deserialize, Serialize};
 use track::TrackerConfig;
+
+pub mod ranges;
 
 /// The landing pad.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -140,7 +142,30 @@ impl Config {
         config
             .validate()
             .with_context(|| format!("config {origin} is not valid"))?;
+        #[cfg(feature = "sim")]
+        config.warn_overridden_wind(origin);
         Ok(config)
+    }
+
+    /// Every simulated run takes its wind from `[scenario]` (sampled per seed): a `[sim.wind]`
+    /// that differs from calm would be silently replaced, so say so.
+    #[cfg(feature = "sim")]
+    fn warn_overridden_wind(&self, origin: &str) {
+        let (w, s) = (&self.sim.wind, &self.scenario);
+        if *w != sim::WindConfig::default() {
+            tracing::warn!(
+                "config {origin}: [sim.wind] (mean_ned_mps = {:?}, gust_sigma_mps = {}, \
+                 gust_length_m = {}) is replaced in every simulated run by the scenario's wind \
+                 ([scenario] wind_speed_mps = {:?}, gust_sigma_mps = {}, gust_length_m = {}): \
+                 set the wind in [scenario]",
+                w.mean_ned_mps,
+                w.gust_sigma_mps,
+                w.gust_length_m,
+                s.wind_speed_mps,
+                s.gust_sigma_mps,
+                s.gust_length_m
+            );
+        }
     }
 
     /// Reads a config file, or the defaults when `path` is None.
@@ -159,42 +184,59 @@ impl Config {
         })
     }
 
-    /// Range checks that serde cannot express.
+    /// Range checks that serde cannot express: every numeric key against its range
+    /// ([`ranges`]), then each section's checks between its keys.
     pub fn validate(&self) -> Result<()> {
-        if !(self.pad.side_m.is_finite() && self.pad.side_m > 0.0) {
-            bail!("pad.side_m = {} must be a positive length", self.pad.side_m);
-        }
-        let cam = &self.camera;
-        if cam.width_px < 16 || cam.height_px < 16 || cam.width_px > 16384 || cam.height_px > 16384
-        {
-            bail!(
-                "camera.width_px × height_px = {} × {} is not a usable image size",
-                cam.width_px,
-                cam.height_px
-            );
-        }
-        if !(cam.hfov_rad > 0.0 && cam.hfov_rad < 3.1) {
-            bail!(
-                "camera.hfov_rad = {} must be within (0, 3.1) rad",
-                cam.hfov_rad
-            );
-        }
-        if !(cam.rate_hz > 0.0 && cam.rate_hz <= 1000.0) {
-            bail!("camera.rate_hz = {} must be within (0, 1000]", cam.rate_hz);
-        }
-        if !(cam.mount_yaw_deg.is_finite() && cam.mount_offset_m.iter().all(|v| v.is_finite())) {
-            bail!("camera mount values must be finite");
-        }
-        self.detector.validate().context("in [detector]")?;
-        track::PadTracker::new(self.tracker.clone()).context("in [tracker]")?;
-        self.control.validate().context("in [control]")?;
-        self.link.validate().context("in [link]")?;
+        let value = toml::Value::try_from(self).context("the config does not serialise")?;
+        ranges::check(&value)?;
+        // The crates name their keys within their own section: name the full key.
+        self.detector.validate().map_err(|e| match e {
+            detect::DetectError::Config(m) => anyhow::anyhow!("detector.{m}"),
+            other => anyhow::Error::new(other).context("in [detector]"),
+        })?;
+        track::PadTracker::new(self.tracker.clone()).map_err(|e| match e {
+            track::TrackError::InvalidConfig {
+                field,
+                value,
+                reason,
+            } => anyhow::anyhow!("tracker.{field} = {}: {reason}", ranges::Number(value)),
+            other => anyhow::Error::new(other).context("in [tracker]"),
+        })?;
+        self.control.validate().map_err(|e| match e {
+            control::ControlError::Config(m) => anyhow::anyhow!("control.{m}"),
+        })?;
+        self.link.validate().map_err(|e| match e {
+            mavlink_link::LinkError::InvalidConfig { key, reason } => {
+                anyhow::anyhow!("link.{key}: {reason}")
+            }
+            other => anyhow::Error::new(other).context("in [link]"),
+        })?;
         self.daemon.validate()?;
-        self.log.record.validate().context("in [log]")?;
+        self.log.record.validate().map_err(|e| match e {
+            record::RecordError::InvalidConfig { field, reason } => {
+                anyhow::anyhow!("log.record.{field}: {reason}")
+            }
+            other => anyhow::Error::new(other).context("in [log.record]"),
+        })?;
         #[cfg(feature = "sim")]
         {
             self.scenario.validate()?;
             self.sitl.validate()?;
+            // The crates name their fields within their own section: name the full key.
+            self.sim.validate().map_err(|e| match e {
+                sim::SimError::InvalidConfig {
+                    field,
+                    value,
+                    reason,
+                } => anyhow::anyhow!("sim.{field} = {} {reason}", ranges::Number(value)),
+                other => anyhow::Error::new(other).context("in [sim]"),
+            })?;
+            self.render.validate().map_err(|e| match e {
+                render::RenderError::Config { field, reason } => {
+                    anyhow::anyhow!("render.{field} {reason}")
+                }
+                other => anyhow::Error::new(other).context("in [render]"),
+            })?;
         }
         Ok(())
     }

@@ -109,6 +109,9 @@ pub struct DaemonSummary {
     pub trust: TrustStats,
     #[serde(default)]
     pub warnings: Vec<String>,
+    /// Why the log could not be written in full (a full disk: the OS's reason and the file).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub log_error: Option<String>,
 }
 
 /// Claims the daemon did not believe, counted.
@@ -218,7 +221,7 @@ pub fn run(loaded: &LoadedConfig, options: &DaemonOptions) -> Result<DaemonSumma
     };
     let mut actor = Actor::new(config);
     let mut precland = PrecisionLanding::default();
-    let mut clock = FrameClock::default();
+    let mut clock = FrameClock::starting_at(started);
     let mut refused: Option<String> = None;
     let mut last_tick = Instant::now();
     let tick = Duration::from_secs_f64(1.0 / config.daemon.tick_hz);
@@ -263,23 +266,29 @@ pub fn run(loaded: &LoadedConfig, options: &DaemonOptions) -> Result<DaemonSumma
         if link.telemetry().heartbeat.is_none() {
             let mut at = watch.no_heartbeat_warned;
             if watch.due(&mut at, now) {
-                warn(&mut summary, format!(
-                    "no heartbeat from the flight controller on {} after {:.0} s: is the autopilot running and sending MAVLink to this address?",
-                    config.link.url,
-                    now.duration_since(started).as_secs_f64()
-                ));
+                warn(
+                    &mut summary,
+                    format!(
+                        "no heartbeat from the flight controller on {} after {:.0} s: is the autopilot running and sending MAVLink to this address?",
+                        config.link.url,
+                        now.duration_since(started).as_secs_f64()
+                    ),
+                );
             }
             watch.no_heartbeat_warned = at;
         }
         if summary.frames == 0 && summary.bad_frames == 0 {
             let mut at = watch.no_frame_warned;
             if watch.due(&mut at, now) {
-                warn(&mut summary, format!(
-                    "no camera frame on {} after {:.0} s: is the camera (touchdown camera, or sim --sitl) running with daemon.bus_prefix = \"{}\"?",
-                    frames.service_name(),
-                    now.duration_since(started).as_secs_f64(),
-                    config.daemon.bus_prefix
-                ));
+                warn(
+                    &mut summary,
+                    format!(
+                        "no camera frame on {} after {:.0} s: is the camera (touchdown camera, or sim --sitl) running with daemon.bus_prefix = \"{}\"?",
+                        frames.service_name(),
+                        now.duration_since(started).as_secs_f64(),
+                        config.daemon.bus_prefix
+                    ),
+                );
             }
             watch.no_frame_warned = at;
         }
@@ -293,11 +302,14 @@ pub fn run(loaded: &LoadedConfig, options: &DaemonOptions) -> Result<DaemonSumma
             let writers = commands.publishers();
             if writers > 1 {
                 watch.second_commander_warned = true;
-                warn(&mut summary, format!(
-                    "{} publishers of {} on the bus: another daemon shares this camera and probably this vehicle; two commanders fight, stop one (or give each its own daemon.bus_prefix)",
-                    writers,
-                    commands.service_name()
-                ));
+                warn(
+                    &mut summary,
+                    format!(
+                        "{} publishers of {} on the bus: another daemon shares this camera and probably this vehicle; two commanders fight, stop one (or give each its own daemon.bus_prefix)",
+                        writers,
+                        commands.service_name()
+                    ),
+                );
             }
         }
         // The newest frame: after a slow step, older frames are stale and skipped.
@@ -420,9 +432,10 @@ pub fn run(loaded: &LoadedConfig, options: &DaemonOptions) -> Result<DaemonSumma
         };
         if let Some(e) = &event {
             tracing::info!("phase {:?} → {:?}: {}", e.from, e.to, e.reason);
+            // Seconds since the daemon started: frame times may count from the machine's boot.
             summary
                 .phases
-                .push((e.t_ns as f64 * 1e-9, e.to, e.reason.clone()));
+                .push((clock.since_start_s(e.t_ns), e.to, e.reason.clone()));
             let _ = events.publish(&DaemonEvent::Phase(e.clone()));
         }
         summary.phase = Some(phase);
@@ -474,8 +487,9 @@ pub fn run(loaded: &LoadedConfig, options: &DaemonOptions) -> Result<DaemonSumma
     summary.rss_anon_mb = proc_status_mb("RssAnon:").unwrap_or(f64::NAN);
     summary.rss_file_mb = proc_status_mb("RssFile:").unwrap_or(f64::NAN);
     summary.rss_shmem_mb = proc_status_mb("RssShmem:").unwrap_or(f64::NAN);
+    // A log that cannot be finished (a full disk) loses nothing else: the summary says why.
     if let Some(log) = log {
-        log.finish(&summary)?;
+        summary.log_error = log.finish_reporting(&summary).1;
     }
     link.close();
     if let Some(reason) = refused {
@@ -806,9 +820,9 @@ fn describe_link_event(event: &LinkEvent) -> String {
         } => format!(
             "another commander (system {system}, component {component}) sends message {message_id} to the vehicle on this link"
         ),
-        LinkEvent::UnconfirmedModeClaim { claim } => format!(
-            "a heartbeat claimed {claim} and the next contradicted it: not acted on"
-        ),
+        LinkEvent::UnconfirmedModeClaim { claim } => {
+            format!("a heartbeat claimed {claim} and the next contradicted it: not acted on")
+        }
     }
 }
 
@@ -823,14 +837,41 @@ fn last_reason(phases: &[(f64, Phase, String)]) -> String {
 }
 
 /// The frames' clock, continued between frames by the local monotonic clock.
-#[derive(Debug, Default)]
+#[derive(Debug)]
 struct FrameClock {
     last: Option<(u64, Instant)>,
+    /// When the daemon started ...
+    started: Instant,
+    /// ... on the frames' clock (from the first frame's arrival).
+    started_ns: Option<u64>,
+}
+
+impl Default for FrameClock {
+    fn default() -> Self {
+        Self::starting_at(Instant::now())
+    }
 }
 
 impl FrameClock {
+    fn starting_at(started: Instant) -> Self {
+        Self {
+            last: None,
+            started,
+            started_ns: None,
+        }
+    }
+
     fn on_frame(&mut self, t_ns: u64, arrived: Instant) {
         self.last = Some((t_ns, arrived));
+        if self.started_ns.is_none() {
+            let since = arrived.duration_since(self.started).as_nanos();
+            self.started_ns = Some(t_ns.saturating_sub(u64::try_from(since).unwrap_or(u64::MAX)));
+        }
+    }
+
+    /// A time on the frames' clock as seconds since the daemon started.
+    fn since_start_s(&self, t_ns: u64) -> f64 {
+        t_ns.saturating_sub(self.started_ns.unwrap_or(t_ns)) as f64 * 1e-9
     }
 
     fn now_ns(&self, now: Instant) -> Option<u64> {
@@ -905,6 +946,9 @@ pub fn print_summary(out: &mut impl std::io::Write, s: &DaemonSummary) -> Result
         "daemon stopped: {} ({} frames, {} with the pad, {} unusable)",
         s.reason, s.frames, s.detections, s.bad_frames
     )?;
+    if !s.phases.is_empty() {
+        writeln!(out, "  phases, s since the daemon started:")?;
+    }
     for (t, phase, reason) in &s.phases {
         writeln!(out, "  {t:9.2} s  {phase:?}: {reason}")?;
     }
@@ -915,11 +959,19 @@ pub fn print_summary(out: &mut impl std::io::Write, s: &DaemonSummary) -> Result
         writeln!(out, "  warning: {w}")?;
     }
     let t = &s.trust;
-    if t.impostor_frames + t.other_commander_messages + t.unconfirmed_mode_claims + t.ignored_ground_claim_frames > 0 {
+    if t.impostor_frames
+        + t.other_commander_messages
+        + t.unconfirmed_mode_claims
+        + t.ignored_ground_claim_frames
+        > 0
+    {
         writeln!(
             out,
             "  not believed: {} impostor frames, {} unconfirmed mode claims, {} frames of \"on the ground\" from metres up; {} messages from other commanders seen",
-            t.impostor_frames, t.unconfirmed_mode_claims, t.ignored_ground_claim_frames, t.other_commander_messages
+            t.impostor_frames,
+            t.unconfirmed_mode_claims,
+            t.ignored_ground_claim_frames,
+            t.other_commander_messages
         )?;
     }
     let l = &s.latency;
@@ -938,7 +990,10 @@ pub fn print_summary(out: &mut impl std::io::Write, s: &DaemonSummary) -> Result
         s.max_rss_mb, s.rss_anon_mb, s.rss_file_mb, s.rss_shmem_mb
     )?;
     if let Some(log) = &s.log {
-        writeln!(out, "  log {}", log.display())?;
+        match &s.log_error {
+            Some(e) => writeln!(out, "  log {} (INCOMPLETE: {e})", log.display())?,
+            None => writeln!(out, "  log {}", log.display())?,
+        }
     }
     Ok(())
 }
@@ -992,5 +1047,16 @@ mod tests {
         clock.on_frame(5_000, t0);
         assert_eq!(clock.now_ns(t0), Some(5_000));
         assert_eq!(clock.now_ns(t0 + Duration::from_millis(3)), Some(3_005_000));
+    }
+
+    #[test]
+    fn phase_times_count_from_the_daemons_start_not_the_cameras_clock() {
+        // A real camera stamps frames with CLOCK_MONOTONIC: seconds since the machine booted.
+        let started = Instant::now();
+        let mut clock = FrameClock::starting_at(started);
+        let boot_s = 5533u64;
+        clock.on_frame(boot_s * 1_000_000_000, started + Duration::from_secs(2));
+        let t = clock.since_start_s((boot_s + 3) * 1_000_000_000);
+        assert!((t - 5.0).abs() < 1e-9, "{t}");
     }
 }

@@ -74,6 +74,9 @@ impl DetectLine {
     }
 }
 
+/// Largest image side `touchdown detect` takes, px (the largest camera a config allows).
+pub const MAX_SIDE_PX: i32 = 16384;
+
 /// An image read from disk, as the detector wants it: 8-bit gray or BGR, continuous.
 #[derive(Debug)]
 pub struct LoadedImage {
@@ -93,6 +96,16 @@ impl LoadedImage {
             .with_context(|| format!("image {}: OpenCV could not read it", path.display()))?;
         if raw.empty() {
             bail!("image {}: not an image OpenCV can decode", path.display());
+        }
+        // Larger frames only exhaust memory inside OpenCV's feature detectors (SIFT doubles
+        // the image first): refuse them here, by name.
+        if raw.cols() > MAX_SIDE_PX || raw.rows() > MAX_SIDE_PX {
+            bail!(
+                "image {}: {} × {} px is larger than the detector takes ({MAX_SIDE_PX} px a side); scale it down",
+                path.display(),
+                raw.cols(),
+                raw.rows()
+            );
         }
         Self::from_mat(raw).with_context(|| format!("image {}", path.display()))
     }

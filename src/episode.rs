@@ -59,6 +59,10 @@ pub struct Summary {
     /// The run's log file, if it was logged.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub log: Option<std::path::PathBuf>,
+    /// Why the log could not be written in full (a full disk: the OS's reason and the file);
+    /// the landing went on without it.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub log_error: Option<String>,
 }
 
 impl Summary {
@@ -84,6 +88,7 @@ impl Summary {
             frame_ms: FrameTimes::default(),
             fcu_events: vec![],
             log: None,
+            log_error: None,
         }
     }
 }
@@ -264,9 +269,27 @@ impl Scorer {
                 (s / n as f64).sqrt()
             }
         };
+        // The daemon's verdict counts: a vehicle that came down after the daemon yielded or
+        // aborted, or while it was still servoing (a failsafe landed it), was landed by
+        // someone else, wherever it came down. Without phases (another client flew) the
+        // touchdown alone decides.
+        let handed_over = self
+            .phases
+            .last()
+            .filter(|p| !matches!(p.1, Phase::Final | Phase::Landed));
+        let reason = match handed_over {
+            Some((_, phase, why)) if touchdown_at.is_some() && reason == "landed" => match phase {
+                Phase::Yielded => format!("came down after the daemon yielded: {why}"),
+                Phase::Aborted => format!("came down after the daemon aborted: {why}"),
+                other => format!(
+                    "came down while the daemon was still in {other:?} (a failsafe or the pilot landed it)"
+                ),
+            },
+            _ => reason,
+        };
         Summary {
             seed,
-            landed: touchdown_at.is_some(),
+            landed: touchdown_at.is_some() && handed_over.is_none(),
             reason,
             // Time to touchdown: the first ground contact (the FCU's land detector confirms
             // later).
@@ -293,6 +316,7 @@ impl Scorer {
             wall_s: 0.0,
             frame_ms: FrameTimes::default(),
             log: None,
+            log_error: None,
         }
     }
 }
@@ -398,16 +422,42 @@ pub fn renderer_for(config: &Config, template: &detect::PadTemplate) -> Result<R
 }
 
 /// Set by SIGINT/SIGTERM (once [`watch_signals`] has run): the running episodes stop at the
-/// next frame, with the reason "interrupted", so that their logs are finished.
+/// next frame, with the reason [`INTERRUPTED_REASON`], so that their logs are finished.
 pub fn interrupted() -> &'static std::sync::Arc<std::sync::atomic::AtomicBool> {
     static FLAG: std::sync::OnceLock<std::sync::Arc<std::sync::atomic::AtomicBool>> =
         std::sync::OnceLock::new();
     FLAG.get_or_init(Default::default)
 }
 
-/// Makes SIGINT and SIGTERM set [`interrupted`] instead of killing the process.
+/// The signal that set [`interrupted`] (SIGINT = 2, SIGTERM = 15; 0: none yet).
+pub fn interrupting_signal() -> &'static std::sync::Arc<std::sync::atomic::AtomicUsize> {
+    static SIGNAL: std::sync::OnceLock<std::sync::Arc<std::sync::atomic::AtomicUsize>> =
+        std::sync::OnceLock::new();
+    SIGNAL.get_or_init(Default::default)
+}
+
+/// Reason of an episode that SIGINT/SIGTERM stopped: it was not flown to its end.
+pub const INTERRUPTED_REASON: &str = "interrupted (SIGINT/SIGTERM)";
+
+/// Makes the first SIGINT or SIGTERM set [`interrupted`] (and [`interrupting_signal`]) instead
+/// of killing the process; a second one exits at once, with 128 + the signal (130 for Ctrl-C),
+/// so that a stop that takes too long can always be cut short.
 pub fn watch_signals() -> Result<()> {
     for signal in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
+        // Registered before the flag is set, so that it sees the flag of an earlier signal
+        // only.
+        signal_hook::flag::register_conditional_shutdown(
+            signal,
+            128 + signal,
+            std::sync::Arc::clone(interrupted()),
+        )
+        .context("installing the signal handler")?;
+        signal_hook::flag::register_usize(
+            signal,
+            std::sync::Arc::clone(interrupting_signal()),
+            signal as usize,
+        )
+        .context("installing the signal handler")?;
         signal_hook::flag::register(signal, std::sync::Arc::clone(interrupted()))
             .context("installing the signal handler")?;
     }
@@ -450,8 +500,40 @@ pub fn run_observed(
     config: &Config,
     base_dir: &std::path::Path,
     episode: &Episode,
+    log: Option<&mut RunLog>,
+    observe: impl FnMut(&FrameSample<'_>) -> ControlFlow<()>,
+) -> Result<Summary> {
+    run_inner(config, base_dir, episode, log, observe, None)
+}
+
+/// [`run`] with faults injected (`touchdown faults`): the telemetry goes through the MAVLink
+/// receive path, and the injector changes frames, their delivery and the link.
+pub fn run_with_faults(
+    config: &Config,
+    base_dir: &std::path::Path,
+    episode: &Episode,
+    log: Option<&mut RunLog>,
+    faults: &mut crate::faults::Injector,
+) -> Result<Summary> {
+    let mut episode = episode.clone();
+    episode.wind = faults.wind(episode.wind);
+    run_inner(
+        config,
+        base_dir,
+        &episode,
+        log,
+        |_| ControlFlow::Continue(()),
+        Some(faults),
+    )
+}
+
+fn run_inner(
+    config: &Config,
+    base_dir: &std::path::Path,
+    episode: &Episode,
     mut log: Option<&mut RunLog>,
     mut observe: impl FnMut(&FrameSample<'_>) -> ControlFlow<()>,
+    mut faults: Option<&mut crate::faults::Injector>,
 ) -> Result<Summary> {
     if config.scenario.start != StartMode::Hovering {
         bail!(
@@ -488,7 +570,7 @@ pub fn run_observed(
 
     for k in 0..max_frames {
         if interrupted().load(std::sync::atomic::Ordering::Relaxed) {
-            reason = "interrupted (SIGINT/SIGTERM)".into();
+            reason = INTERRUPTED_REASON.into();
             break;
         }
         let t_ns = vehicle.time_ns();
@@ -504,21 +586,68 @@ pub fn run_observed(
         let t1 = Instant::now();
         scorer.rendered(&frame_buf, &state);
         let truth = truth_of(k, &state, &pad, &rendered, vehicle.wind_ned_mps());
+        // Faults change the frame (or withhold it) and reach the telemetry through the
+        // MAVLink receive path; without them the vehicle's telemetry is used as it is.
+        let (delivery, telemetry) = match faults.as_deref_mut() {
+            Some(f) => {
+                let (delivery, late) =
+                    f.frame(t_ns, &mut frame_buf, w as usize, h as usize, &rendered);
+                if late {
+                    frame_buf.copy_from_slice(&f.delivered);
+                }
+                (delivery, f.telemetry(t_ns, &mut vehicle))
+            }
+            None => (crate::faults::Delivery::Frame { t_ns }, vehicle.telemetry()),
+        };
         let frame = Frame::packed(&frame_buf, w, h, PixelFormat::Gray8)?;
         let input = FrameInput {
-            t_ns,
+            t_ns: match delivery {
+                crate::faults::Delivery::Frame { t_ns } => t_ns,
+                crate::faults::Delivery::Nothing => t_ns,
+            },
             sequence: k,
-            telemetry: vehicle.telemetry(),
+            telemetry,
         };
-        let out = pipeline.on_frame(&frame, &input);
+        let out = match delivery {
+            crate::faults::Delivery::Frame { .. } => pipeline.on_frame(&frame, &input),
+            // No frame: the daemon's tick steps the controller on.
+            crate::faults::Delivery::Nothing => {
+                let c = pipeline.on_tick(t_ns, &telemetry);
+                if let Some(log) = log.as_deref_mut() {
+                    log.tick(t_ns, &telemetry, &c);
+                }
+                FrameResult {
+                    t_ns,
+                    sequence: k,
+                    searched: false,
+                    observation: None,
+                    miss: Some("no frame (injected fault)".into()),
+                    track: pipeline
+                        .last_track()
+                        .unwrap_or_else(|| crate::pipeline::uninitialised_track(t_ns)),
+                    command: c.command,
+                    phase: c.phase,
+                    event: c.event,
+                    diagnostics: c.diagnostics,
+                }
+            }
+        };
         let t2 = Instant::now();
-        scorer.scored(&truth, out.searched, out.observation.as_ref(), &out.track);
+        // Only frames the pipeline saw as they were rendered are scored against the truth.
+        if input.t_ns == t_ns && matches!(delivery, crate::faults::Delivery::Frame { .. }) {
+            scorer.scored(&truth, out.searched, out.observation.as_ref(), &out.track);
+        }
         if let Some(e) = &out.event {
             scorer.phase(e);
         }
         if let Some(log) = log.as_deref_mut() {
-            log.frame(&frame, &input, &out);
+            if matches!(delivery, crate::faults::Delivery::Frame { .. }) {
+                log.frame(&frame, &input, &out);
+            }
             log.truth(&truth);
+        }
+        if let Some(f) = faults.as_deref_mut() {
+            f.commanded(&out.command);
         }
         command = apply(&mut vehicle, out.command, command, &mut offboard_requested);
         for e in vehicle.drain_events() {

@@ -12,12 +12,15 @@ pub mod daemon;
 pub mod detect_cmd;
 #[cfg(feature = "sim")]
 pub mod episode;
+#[cfg(feature = "sim")]
+pub mod faults;
 pub mod pad_cmd;
 pub mod pipeline;
 pub mod replay;
 pub mod runlog;
 #[cfg(feature = "sim")]
 pub mod scenario;
+pub mod signing_cmd;
 #[cfg(feature = "sim")]
 pub mod sim_cmd;
 #[cfg(feature = "sim")]

@@ -17,9 +17,10 @@ use tracing_subscriber::EnvFilter;
     version,
     about = "Vision-based precision landing for multicopters",
     long_about = "touchdown finds a known landing pad in a downward camera's frames, tracks it, \
-                  and flies the vehicle onto it: today in its simulator (sim, campaign); the \
-                  flight daemon comes next. Every subcommand is deterministic: the same input \
-                  gives the same output."
+                  and flies the vehicle onto it: the flight daemon (daemon, camera) on a \
+                  companion computer beside PX4 or ArduPilot, the same pipeline in its \
+                  simulator (sim, campaign), and tools for its logs (replay, log info). The \
+                  pipeline is deterministic: the same input gives the same output."
 )]
 struct Cli {
     /// Diagnostics level (error, warn, info, debug, trace); RUST_LOG overrides it.
@@ -35,7 +36,8 @@ enum Command {
     ///
     /// Each line has image, found, centre_px [x, y], corners_px (template order TL, TR, BR,
     /// BL), width_px, height_px, theta_deg, inliers, ms, and reason/reason_code when the pad
-    /// was not found. Exits 0 when every image could be read (found or not), 1 otherwise.
+    /// was not found. An image that cannot be read or searched is named on stderr and the
+    /// others still run. Exits 0 when every image was searched (found or not), 1 otherwise.
     Detect(DetectArgs),
     /// Write the built-in pad as a PNG, ready to print.
     ///
@@ -63,16 +65,34 @@ enum Command {
     /// Prints a table like the paper's Table III, writes a CSV of every episode and a PNG
     /// (touchdown points over the pad, the error histogram), and lists failed episodes with
     /// their seeds (rerun one with `touchdown sim --seed N`). Episode i uses seed S + i.
+    ///
+    /// Streams: each episode's CSV row is written and flushed as it finishes (in seed order),
+    /// and memory does not grow with --episodes. Ctrl-C (SIGINT) or SIGTERM stops it within
+    /// 2 s: the running episodes are not flown (not failures), the table covers those flown,
+    /// and the exit code is 130 (143 for SIGTERM); a second Ctrl-C quits at once. Exit 2 when
+    /// the CSV or PNG could not be written (after the table), else 0.
     #[cfg(feature = "sim")]
     Campaign(CampaignArgs),
+    /// The fault-injection campaign: landings with frame drops, latency spikes, a look-alike
+    /// pad, occlusions, telemetry dropouts, lost heartbeats, spoofed MAVLink, pilot takeovers
+    /// and gusts, each episode logged and read back; prints what the daemon did per fault and
+    /// its aborts by cause. Exits 1 when a rule broke (an error, a panic, a touchdown off the
+    /// pad without a logged reason, a lost log).
+    #[cfg(feature = "sim")]
+    Faults(FaultsArgs),
     /// The flight companion: camera frames from iceoryx2 → detect → track → control →
     /// MAVLink to the flight controller (PX4 or ArduPilot).
     ///
     /// Engages only as configured (daemon.engage: when the pilot switches to offboard, or by
-    /// asking for offboard itself); never arms unless daemon.arm says so. A lost link or a
-    /// pilot takeover stops commanding at once; stalled frames hold, then abort. Publishes its
-    /// observations, tracker state, commands and events on the bus and logs the run.
+    /// asking for offboard itself); never arms unless link.allow_arming says so. A lost link
+    /// or a pilot takeover stops commanding at once; stalled frames hold, then abort.
+    /// Publishes its observations, tracker state, commands and events on the bus and logs
+    /// the run.
     Daemon(DaemonArgs),
+    /// Turns MAVLink 2 signing on: makes a key (--generate) or takes one, hands it to the
+    /// disarmed autopilot with SETUP_SIGNING, then reconnects signed and checks that its
+    /// messages verify. Then set link.signing_key_file to the key file.
+    Signing(SigningArgs),
     /// Capture a camera (V4L2 via OpenCV, or a video file) and publish its frames on
     /// iceoryx2 for the daemon.
     Camera(CameraArgs),
@@ -123,6 +143,35 @@ fn parse_kind(s: &str) -> Result<DetectorKind, String> {
     s.parse()
 }
 
+/// A duration on the command line, s: a positive finite number (NaN or infinity would mean
+/// "never", a negative one "at once": neither is what anyone types on purpose).
+fn parse_duration_s(s: &str) -> Result<f64, String> {
+    match s.trim().parse::<f64>() {
+        Ok(v) if v.is_finite() && v > 0.0 => Ok(v),
+        _ => Err(format!(
+            "`{s}` is not a duration: give a positive number of seconds"
+        )),
+    }
+}
+
+/// A time from the start, s: finite and not negative.
+fn parse_time_s(s: &str) -> Result<f64, String> {
+    match s.trim().parse::<f64>() {
+        Ok(v) if v.is_finite() && v >= 0.0 => Ok(v),
+        _ => Err(format!(
+            "`{s}` is not a time: give a number of seconds, 0 or more"
+        )),
+    }
+}
+
+/// A rate or a factor: a positive finite number.
+fn parse_positive(s: &str) -> Result<f64, String> {
+    match s.trim().parse::<f64>() {
+        Ok(v) if v.is_finite() && v > 0.0 => Ok(v),
+        _ => Err(format!("`{s}` is not a positive number")),
+    }
+}
+
 fn parse_param(s: &str) -> Result<(String, f64), String> {
     let (name, value) = s
         .split_once('=')
@@ -164,10 +213,10 @@ struct SimArgs {
     #[arg(long)]
     sitl: bool,
     /// SITL: end after this much simulated time, s (default: scenario.timeout_s).
-    #[arg(long, requires = "sitl")]
+    #[arg(long, requires = "sitl", value_parser = parse_duration_s, allow_negative_numbers = true)]
     timeout: Option<f64>,
     /// SITL: simulated seconds per second (overrides sitl.speed).
-    #[arg(long, requires = "sitl")]
+    #[arg(long, requires = "sitl", value_parser = parse_positive, allow_negative_numbers = true)]
     speed: Option<f64>,
     /// SITL: address the simulated PX4 listens on (overrides sitl.mavlink.bind).
     #[arg(long, requires = "sitl")]
@@ -180,7 +229,7 @@ struct SimArgs {
     bus_prefix: Option<String>,
     /// SITL: stop publishing camera frames after this much simulated time, s (a camera
     /// failure, to watch the daemon's failsafes).
-    #[arg(long, requires = "sitl")]
+    #[arg(long, requires = "sitl", value_parser = parse_time_s, allow_negative_numbers = true)]
     camera_stop_s: Option<f64>,
     /// SITL with a real autopilot (px4 or ardupilot) running its own SITL: no vehicle is
     /// simulated; touchdown renders the camera from the autopilot's ground truth, takes off
@@ -197,7 +246,7 @@ struct SimArgs {
     truth: Option<String>,
     /// --autopilot: how long the autopilot may refuse to arm, s (overrides
     /// sitl.autopilot.ready_timeout_s).
-    #[arg(long, requires = "autopilot")]
+    #[arg(long, requires = "autopilot", value_parser = parse_duration_s, allow_negative_numbers = true)]
     ready_timeout: Option<f64>,
     /// --autopilot: set a parameter before arming, NAME=VALUE (repeatable; ArduPilot is
     /// rebooted when one changed), e.g. --param PLND_ENABLED=1 --param PLND_TYPE=1.
@@ -236,6 +285,28 @@ impl LogArgs {
 }
 
 #[derive(Args, Debug)]
+struct SigningArgs {
+    /// Config file (its [link] section: url, ids).
+    #[arg(long)]
+    config: Option<PathBuf>,
+    /// MAVLink connection (overrides link.url). Set signing up over a secure link (USB).
+    #[arg(long)]
+    link: Option<String>,
+    /// The key: 64 hexadecimal characters in a file.
+    #[arg(long)]
+    key_file: PathBuf,
+    /// Make a new random key at --key-file (never overwrites one).
+    #[arg(long)]
+    generate: bool,
+    /// How long to wait for the flight controller at each step, s.
+    #[arg(long, default_value_t = 10.0)]
+    timeout: f64,
+    /// End with the result as one JSON object.
+    #[arg(long)]
+    json: bool,
+}
+
+#[derive(Args, Debug)]
 struct DaemonArgs {
     /// Config file (TOML); see configs/odroid.toml for a flight setup.
     #[arg(long)]
@@ -251,7 +322,7 @@ struct DaemonArgs {
     #[arg(long)]
     once: bool,
     /// Exit after this many seconds.
-    #[arg(long)]
+    #[arg(long, value_parser = parse_duration_s, allow_negative_numbers = true)]
     timeout: Option<f64>,
     /// End with the run's summary as one JSON object.
     #[arg(long)]
@@ -271,7 +342,7 @@ struct CameraArgs {
     #[arg(long)]
     height: Option<u32>,
     /// Frames per second to ask for (or to play a file at).
-    #[arg(long)]
+    #[arg(long, value_parser = parse_positive, allow_negative_numbers = true)]
     rate_hz: Option<f64>,
     /// Config file: camera size and rate, and daemon.bus_prefix.
     #[arg(long)]
@@ -313,11 +384,34 @@ enum LogCommand {
     },
 }
 
+#[cfg(feature = "sim")]
+#[derive(Args, Debug)]
+struct FaultsArgs {
+    #[arg(long)]
+    config: Option<PathBuf>,
+    /// Number of landings.
+    #[arg(long, default_value_t = 1000)]
+    episodes: usize,
+    /// Seed of the first episode.
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
+    /// Worker threads (default: all cores).
+    #[arg(long)]
+    workers: Option<usize>,
+    /// Folder for the episodes' records (faults-seed<S>-n<N>.jsonl) and, while they are
+    /// checked, their logs.
+    #[arg(long, default_value = "runs")]
+    out: PathBuf,
+    /// End with the table as one JSON object.
+    #[arg(long)]
+    json: bool,
+}
+
 #[derive(Args, Debug)]
 struct CampaignArgs {
     #[arg(long)]
     config: Option<PathBuf>,
-    /// Number of landings.
+    /// Number of landings (any number: they are flown lazily and streamed to the CSV).
     #[arg(long, default_value_t = 100)]
     episodes: usize,
     /// Seed of the first episode.
@@ -386,11 +480,18 @@ fn run(command: Command) -> Result<std::process::ExitCode> {
     match command {
         Command::Detect(args) => run_detect(args),
         Command::Pad(args) => {
-            touchdown::pad_cmd::write_pad(&args.out, args.pixels, args.margin_px)?;
+            let side_px = touchdown::pad_cmd::write_pad(&args.out, args.pixels, args.margin_px)?;
+            let margin = if args.margin_px > 0 {
+                format!(
+                    ": the pad {} px and a white margin of {} px around it",
+                    args.pixels, args.margin_px
+                )
+            } else {
+                String::new()
+            };
             eprintln!(
-                "wrote {} ({} px). Print it so the black square's outer edge measures pad.side_m (default 0.9 m).",
+                "wrote {} ({side_px} × {side_px} px{margin}). Print it so the black square's outer edge measures pad.side_m (default 0.9 m).",
                 args.out.display(),
-                args.pixels
             );
             Ok(std::process::ExitCode::SUCCESS)
         }
@@ -398,6 +499,36 @@ fn run(command: Command) -> Result<std::process::ExitCode> {
         #[cfg(feature = "sim")]
         Command::Sim(args) => run_sim(args),
         Command::Daemon(args) => run_daemon(args),
+        Command::Signing(args) => {
+            let mut loaded = Config::load(args.config.as_deref())?;
+            if let Some(url) = args.link {
+                loaded.config.link.url = url;
+            }
+            let report = touchdown::signing_cmd::setup(
+                &loaded.config.link,
+                &touchdown::signing_cmd::SigningOptions {
+                    key_file: args.key_file,
+                    generate: args.generate,
+                    timeout_s: args.timeout,
+                },
+            )?;
+            let stdout = std::io::stdout();
+            let mut out = stdout.lock();
+            if args.json {
+                writeln!(out, "{}", serde_json::to_string(&report)?)?;
+            } else {
+                writeln!(
+                    out,
+                    "signing is on: {} verified {} signed messages with {}{}.\nNow set in [link]: signing_key_file = \"{}\"",
+                    report.autopilot,
+                    report.signed_messages_verified,
+                    report.key_file.display(),
+                    if report.generated { " (a new key)" } else { "" },
+                    report.key_file.display()
+                )?;
+            }
+            Ok(std::process::ExitCode::SUCCESS)
+        }
         Command::Camera(args) => run_camera(args),
         Command::Replay(args) => {
             let report = touchdown::replay::replay(&args.file, args.config.as_deref())?;
@@ -436,29 +567,43 @@ fn run(command: Command) -> Result<std::process::ExitCode> {
             if args.episodes == 0 {
                 bail!("--episodes must be at least 1");
             }
-            // Ctrl-C stops every episode at its next frame; the table shows what finished.
+            // Ctrl-C stops the campaign within a second: the table covers the episodes flown.
             touchdown::episode::watch_signals()?;
             let workers = args
                 .workers
                 .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()));
-            let (summaries, stats) = touchdown::sim_cmd::campaign(
-                &loaded,
-                args.episodes,
-                args.seed,
+            let options = touchdown::sim_cmd::CampaignOptions {
+                episodes: args.episodes,
+                seed: args.seed,
                 workers,
-                &args.out,
-                !args.json,
-                (args.log_episodes || loaded.config.log.campaign_episodes) && !args.no_log,
-            )?;
+                out_dir: args.out.clone(),
+                progress: !args.json,
+                log_episodes: (args.log_episodes || loaded.config.log.campaign_episodes)
+                    && !args.no_log,
+            };
+            let report = touchdown::sim_cmd::campaign(&loaded, &options)?;
             let stdout = std::io::stdout();
             let mut out = stdout.lock();
             if args.json {
-                writeln!(out, "{}", serde_json::to_string(&stats)?)?;
+                writeln!(out, "{}", serde_json::to_string(&report.stats)?)?;
             } else {
-                touchdown::sim_cmd::print_campaign(&mut out, &summaries, &stats)?;
+                touchdown::sim_cmd::print_campaign(&mut out, &report)?;
             }
-            Ok(std::process::ExitCode::SUCCESS)
+            out.flush()?;
+            // After the table: what could not be written (a full disk), then a non-zero exit.
+            for e in &report.stats.output_errors {
+                eprintln!("error: {e}");
+            }
+            if report.workers_still_running {
+                // Abandoned episodes are still on their way out: exit handlers (OpenCV's
+                // static destructors) must not run under them. Everything is written.
+                out.flush()?;
+                signal_hook::low_level::exit(i32::from(report.exit_code()));
+            }
+            Ok(std::process::ExitCode::from(report.exit_code()))
         }
+        #[cfg(feature = "sim")]
+        Command::Faults(args) => run_faults(args),
         Command::Config { config } => {
             let loaded = Config::load(config.as_deref())?;
             write!(std::io::stdout().lock(), "{}", loaded.config.to_toml()?)?;
@@ -550,6 +695,12 @@ fn print_sim_summary(
     } else {
         touchdown::sim_cmd::print_summary(&mut out, summary)?;
     }
+    out.flush()?;
+    // The whole summary first; then the log's trouble (a full disk) makes the exit non-zero.
+    if let Some(e) = &summary.log_error {
+        eprintln!("error: the log is incomplete: {e}");
+        return Ok(std::process::ExitCode::from(2));
+    }
     Ok(if summary.landed {
         std::process::ExitCode::SUCCESS
     } else {
@@ -579,6 +730,12 @@ fn run_daemon(args: DaemonArgs) -> Result<std::process::ExitCode> {
         writeln!(out, "{}", serde_json::to_string(&summary)?)?;
     } else {
         touchdown::daemon::print_summary(&mut out, &summary)?;
+    }
+    out.flush()?;
+    // The whole summary first; then the log's trouble (a full disk) makes the exit non-zero.
+    if let Some(e) = &summary.log_error {
+        eprintln!("error: the log is incomplete: {e}");
+        return Ok(std::process::ExitCode::from(2));
     }
     Ok(std::process::ExitCode::SUCCESS)
 }
@@ -644,7 +801,7 @@ fn run_detect(args: DetectArgs) -> Result<std::process::ExitCode> {
     }
     let stdout = std::io::stdout();
     let mut out = stdout.lock();
-    let mut unreadable = 0usize;
+    let mut failed = 0usize;
     let mut summary = DemoSummary::default();
     let emit = |out: &mut std::io::StdoutLock<'_>, line: &DetectLine| -> Result<()> {
         writeln!(out, "{}", serde_json::to_string(line)?)?;
@@ -676,26 +833,38 @@ fn run_detect(args: DetectArgs) -> Result<std::process::ExitCode> {
     }
     for path in &args.images {
         let name = path.display().to_string();
-        let image = match LoadedImage::read(path) {
-            Ok(i) => i,
+        // Keep going: one bad file (unreadable, too large, one OpenCV fails on) must not lose
+        // the results of the others. Each failure names its image.
+        let detected = LoadedImage::read(path).and_then(|image| {
+            let (d, ms) = image
+                .frame()
+                .and_then(|frame| detect_cmd::detect_timed(&mut detector, &frame))
+                .with_context(|| format!("image {name}"))?;
+            Ok((image, DetectLine::from_detection(name.clone(), &d, ms)))
+        });
+        let (image, line) = match detected {
+            Ok(done) => done,
             Err(e) => {
-                // Keep going: one bad file must not lose the results of the others.
                 eprintln!("error: {e:#}");
-                unreadable += 1;
+                failed += 1;
                 continue;
             }
         };
-        let (d, ms) = detect_cmd::detect_timed(&mut detector, &image.frame()?)?;
-        let line = DetectLine::from_detection(name.clone(), &d, ms);
         emit(&mut out, &line)?;
         if let Some(dir) = &args.save {
             let target = detect_cmd::annotated_path(dir, &name);
-            detect_cmd::write_image(&target, &detect_cmd::annotate(image.mat(), &line)?)?;
+            let saved = detect_cmd::annotate(image.mat(), &line)
+                .and_then(|annotated| detect_cmd::write_image(&target, &annotated))
+                .with_context(|| format!("image {name}: saving the annotated copy"));
+            if let Err(e) = saved {
+                eprintln!("error: {e:#}");
+                failed += 1;
+            }
         }
     }
-    if unreadable > 0 {
+    if failed > 0 {
         eprintln!(
-            "{unreadable} of {} images could not be read",
+            "{failed} of {} images failed (named above); the others are on stdout",
             args.images.len()
         );
         return Ok(std::process::ExitCode::FAILURE);
@@ -785,4 +954,54 @@ fn human_ns(ns: f64) -> String {
     } else {
         format!("{:.2} ms", ns / 1e6)
     }
+}
+
+#[cfg(feature = "sim")]
+fn run_faults(args: FaultsArgs) -> Result<std::process::ExitCode> {
+    let mut loaded = Config::load(args.config.as_deref())?;
+    if args.episodes == 0 {
+        bail!("--episodes must be at least 1");
+    }
+    // Every episode is logged and read back; one frame a second keeps the logs small.
+    loaded.config.log.record.image_every_n = loaded.config.log.record.image_every_n.max(30);
+    touchdown::episode::watch_signals()?;
+    let workers = args
+        .workers
+        .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()));
+    std::fs::create_dir_all(&args.out)
+        .with_context(|| format!("cannot create {}", args.out.display()))?;
+    let records = args
+        .out
+        .join(format!("faults-seed{}-n{}.jsonl", args.seed, args.episodes));
+    let mut file = std::io::BufWriter::new(
+        std::fs::File::create(&records)
+            .with_context(|| format!("cannot write {}", records.display()))?,
+    );
+    let log_dir = args.out.join(format!("faults-logs-{}", std::process::id()));
+    let report = touchdown::faults::campaign(
+        &loaded,
+        args.episodes,
+        args.seed,
+        workers,
+        &log_dir,
+        Some(&mut file),
+        !args.json,
+    );
+    let _ = std::fs::remove_dir_all(&log_dir);
+    let report = report?;
+    let stdout = std::io::stdout();
+    let mut out = stdout.lock();
+    if args.json {
+        writeln!(out, "{}", serde_json::to_string(&report)?)?;
+    } else {
+        report.print(&mut out)?;
+        writeln!(out, "every episode: {}", records.display())?;
+    }
+    Ok(
+        if report.broken_seeds.is_empty() && report.episodes == args.episodes {
+            std::process::ExitCode::SUCCESS
+        } else {
+            std::process::ExitCode::FAILURE
+        },
+    )
 }

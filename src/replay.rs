@@ -32,8 +32,13 @@ pub struct Difference {
 #[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
 pub struct Metrics {
     pub frames: u64,
-    /// Frames with a detection / frames searched.
+    /// Frames with a detection / frames with the pad fully in view, by the ground truth (NaN:
+    /// no truth): the `detection_rate` of `touchdown sim` and `campaign`.
     pub detection_rate: f64,
+    /// Frames with a detection / frames searched (with or without the pad in view): needs no
+    /// ground truth, so it is the figure for real flights.
+    #[serde(default)]
+    pub search_hit_rate: f64,
     /// Detector centre vs truth over the frames with the pad in view, px (NaN: no truth).
     pub detection_rmse_px: f64,
     /// Tracker centre vs truth, px (NaN: no truth).
@@ -62,8 +67,20 @@ pub struct ReplayReport {
     pub config: String,
     pub logged: Metrics,
     pub replayed: Metrics,
-    /// The log was complete (false: cut short, e.g. a killed run; the readable part was used).
+    /// The log was complete (false: cut short, e.g. a killed run, or damaged chunks skipped;
+    /// the readable part was used).
     pub log_complete: bool,
+    /// The log ends early (a killed run): what follows its last whole chunk is lost.
+    #[serde(default)]
+    pub log_cut_short: bool,
+    /// Damaged chunks of the log that were skipped (their frames and results are lost; the
+    /// rest was replayed).
+    #[serde(default)]
+    pub skipped_chunks: u64,
+    /// Frames from the first damaged chunk on: replayed (for the metrics) but not compared,
+    /// since the pipeline's state before them went with the chunk.
+    #[serde(default)]
+    pub frames_not_compared: u64,
     /// Frames the log has inputs for but no image (dropped or subsampled when recording), or no
     /// results (a log cut inside the frame): not replayed.
     pub frames_without_image: u64,
@@ -98,14 +115,14 @@ enum Step<'a> {
 /// Replays `path` (with `other_config` instead of the logged one, if given).
 pub fn replay(path: &Path, other_config: Option<&Path>) -> Result<ReplayReport> {
     let log = record::read(path).context("reading the log")?;
-    if !log.recovery.complete {
+    if let Some(error) = &log.recovery.error {
         tracing::warn!(
-            "{} is incomplete ({}): replaying the {} messages that were readable",
+            "{} is incomplete ({error}): replaying the {} messages that were readable",
             path.display(),
-            log.recovery.error.as_deref().unwrap_or("cut short"),
             log.recovery.messages
         );
     }
+    warn_skipped(path, &log.recovery);
     let loaded = config_for(&log, path, other_config)?;
     let config = &loaded.config;
     let template = config.pad.load_template(&loaded.base_dir())?;
@@ -147,8 +164,20 @@ pub fn replay(path: &Path, other_config: Option<&Path>) -> Result<ReplayReport> 
         logged: Metrics::default(),
         replayed: Metrics::default(),
         log_complete: log.recovery.complete,
+        log_cut_short: log.recovery.error.is_some(),
+        skipped_chunks: log.recovery.skipped_chunks.len() as u64,
+        frames_not_compared: 0,
         frames_without_image: 0,
     };
+    // From the first damaged chunk on, the replayed pipeline has missed frames the logged one
+    // saw: its outputs can no longer be expected to match.
+    let compare_until_ns = log
+        .recovery
+        .skipped_chunks
+        .iter()
+        .map(|c| c.message_start_time_ns)
+        .min()
+        .unwrap_or(u64::MAX);
     let differ = |report: &mut ReplayReport, d: Difference| {
         report.identical = false;
         report.differences += 1;
@@ -185,7 +214,13 @@ pub fn replay(path: &Path, other_config: Option<&Path>) -> Result<ReplayReport> 
                     (topics::TRACK, to_value(&track)?),
                     (topics::COMMAND, to_value(&command)?),
                 ];
-                for (topic, replayed) in mine {
+                let compared = if t < compare_until_ns {
+                    &mine[..]
+                } else {
+                    report.frames_not_compared += 1;
+                    &[]
+                };
+                for (topic, replayed) in compared.iter().cloned() {
                     let theirs = logged.get(topic, t, seq);
                     if theirs != replayed {
                         differ(
@@ -220,7 +255,7 @@ pub fn replay(path: &Path, other_config: Option<&Path>) -> Result<ReplayReport> 
                 };
                 let replayed = to_value(&command)?;
                 let theirs = logged.get(topics::COMMAND, tick.t_ns, None);
-                if theirs != replayed {
+                if theirs != replayed && tick.t_ns < compare_until_ns {
                     differ(
                         &mut report,
                         Difference {
@@ -239,6 +274,16 @@ pub fn replay(path: &Path, other_config: Option<&Path>) -> Result<ReplayReport> 
     report.replayed = replayed_out.metrics(&truth);
     report.logged = logged.outputs()?.metrics(&truth);
     Ok(report)
+}
+
+/// Names each damaged chunk that reading stepped over.
+fn warn_skipped(path: &Path, recovery: &record::Recovery) {
+    for chunk in &recovery.skipped_chunks {
+        tracing::warn!(
+            "{}: skipped a damaged chunk ({chunk}); read on after it",
+            path.display()
+        );
+    }
 }
 
 fn to_value<T: Serialize>(v: &T) -> Result<Value> {
@@ -349,6 +394,8 @@ fn truth_by_time(log: &record::Log) -> Result<BTreeMap<u64, ([f64; 2], bool)>> {
 struct Outputs {
     frames: u64,
     searched: u64,
+    /// Every frame: its time and whether the pad was found in it.
+    found: Vec<(u64, bool)>,
     detections: Vec<(u64, [f64; 2])>,
     tracks: Vec<(u64, [f64; 2])>,
     speeds: Vec<f64>,
@@ -368,6 +415,7 @@ impl Outputs {
         if let Some(searched) = searched {
             self.frames += 1;
             self.searched += u64::from(searched);
+            self.found.push((t, observation.is_some()));
         }
         if let Some(o) = observation {
             self.detections.push((t, o.centre_px));
@@ -400,9 +448,22 @@ impl Outputs {
                 (errors.iter().sum::<f64>() / errors.len() as f64).sqrt()
             }
         };
+        // As the simulator scores it: over the frames with the pad fully in view.
+        let (in_view, found_in_view) = self
+            .found
+            .iter()
+            .filter(|(t, _)| truth.get(t).is_some_and(|(_, in_view)| *in_view))
+            .fold((0u64, 0u64), |(n, k), (_, found)| {
+                (n + 1, k + u64::from(*found))
+            });
         Metrics {
             frames: self.frames,
-            detection_rate: if self.searched == 0 {
+            detection_rate: if in_view == 0 {
+                f64::NAN
+            } else {
+                found_in_view as f64 / in_view as f64
+            },
+            search_hit_rate: if self.searched == 0 {
                 0.0
             } else {
                 self.detections.len() as f64 / self.searched as f64
@@ -430,8 +491,21 @@ pub fn print_report(out: &mut impl std::io::Write, r: &ReplayReport) -> Result<(
         r.log.display(),
         r.config
     )?;
-    if !r.log_complete {
+    if r.log_cut_short {
         writeln!(out, "  the log was cut short: replayed what was readable")?;
+    }
+    if r.skipped_chunks > 0 {
+        writeln!(
+            out,
+            "  {} damaged chunk{} of the log {} skipped: the frames in {} not replayed, and \
+             the {} frames after the first one replayed but not compared (the pipeline's state \
+             before them was lost)",
+            r.skipped_chunks,
+            if r.skipped_chunks == 1 { "" } else { "s" },
+            if r.skipped_chunks == 1 { "was" } else { "were" },
+            if r.skipped_chunks == 1 { "it" } else { "them" },
+            r.frames_not_compared,
+        )?;
     }
     if r.frames_without_image > 0 {
         writeln!(
@@ -443,7 +517,12 @@ pub fn print_report(out: &mut impl std::io::Write, r: &ReplayReport) -> Result<(
     if r.identical {
         writeln!(
             out,
-            "  identical: every observation, track state and command matches the log"
+            "  identical: every observation, track state and command {}matches the log",
+            if r.frames_not_compared > 0 {
+                "compared "
+            } else {
+                ""
+            }
         )?;
     } else if let Some(d) = &r.first_difference {
         writeln!(
@@ -465,9 +544,15 @@ pub fn print_report(out: &mut impl std::io::Write, r: &ReplayReport) -> Result<(
     row(out, "frames", a.frames.to_string(), b.frames.to_string())?;
     row(
         out,
-        "detection rate",
+        "detection rate (in view)",
         format!("{:.3}", a.detection_rate),
         format!("{:.3}", b.detection_rate),
+    )?;
+    row(
+        out,
+        "search hit rate",
+        format!("{:.3}", a.search_hit_rate),
+        format!("{:.3}", b.search_hit_rate),
     )?;
     row(
         out,
@@ -487,11 +572,12 @@ pub fn print_report(out: &mut impl std::io::Write, r: &ReplayReport) -> Result<(
         format!("{:.3}", a.mean_speed_command_mps),
         format!("{:.3}", b.mean_speed_command_mps),
     )?;
+    let phase = |p: Option<Phase>| p.map_or_else(|| "none".to_string(), |p| format!("{p:?}"));
     row(
         out,
         "final phase",
-        format!("{:?}", a.final_phase),
-        format!("{:?}", b.final_phase),
+        phase(a.final_phase),
+        phase(b.final_phase),
     )?;
     Ok(())
 }
@@ -500,12 +586,29 @@ pub fn print_report(out: &mut impl std::io::Write, r: &ReplayReport) -> Result<(
 #[derive(Debug, Clone, Serialize)]
 pub struct LogInfo {
     pub log: PathBuf,
+    /// Read to its end with no chunk skipped.
     pub complete: bool,
+    /// Why reading stopped before the end (a cut file).
     pub error: Option<String>,
     pub messages: u64,
+    /// Damaged chunks stepped over (their messages are lost, the rest was read).
+    pub skipped_chunks: Vec<SkippedChunkLine>,
     pub duration_s: f64,
     pub channels: Vec<ChannelLine>,
     pub metadata: BTreeMap<String, BTreeMap<String, String>>,
+}
+
+/// A damaged chunk `log info` reports: where it is in the file and the time it covered.
+#[derive(Debug, Clone, Serialize)]
+pub struct SkippedChunkLine {
+    /// Byte offset of the chunk record in the file.
+    pub offset: u64,
+    /// Length of the record, bytes.
+    pub length: u64,
+    /// Log times of its first and last message (from the chunk's header), s.
+    pub start_s: f64,
+    pub end_s: f64,
+    pub reason: String,
 }
 
 #[derive(Debug, Clone, Serialize)]
@@ -517,6 +620,7 @@ pub struct ChannelLine {
 
 pub fn info(path: &Path) -> Result<LogInfo> {
     let log = record::read(path).context("reading the log")?;
+    warn_skipped(path, &log.recovery);
     let (first, last) = log.messages.iter().fold((u64::MAX, 0u64), |(lo, hi), m| {
         (lo.min(m.log_time_ns), hi.max(m.log_time_ns))
     });
@@ -525,6 +629,18 @@ pub fn info(path: &Path) -> Result<LogInfo> {
         complete: log.recovery.complete,
         error: log.recovery.error.clone(),
         messages: log.recovery.messages,
+        skipped_chunks: log
+            .recovery
+            .skipped_chunks
+            .iter()
+            .map(|c| SkippedChunkLine {
+                offset: c.offset,
+                length: c.length,
+                start_s: c.message_start_time_ns as f64 * 1e-9,
+                end_s: c.message_end_time_ns as f64 * 1e-9,
+                reason: c.reason.clone(),
+            })
+            .collect(),
         duration_s: if last >= first {
             (last - first) as f64 * 1e-9
         } else {
@@ -550,14 +666,38 @@ pub fn print_info(out: &mut impl std::io::Write, i: &LogInfo) -> Result<()> {
         i.log.display(),
         i.messages,
         i.duration_s,
-        if i.complete {
-            ""
-        } else {
+        if i.error.is_some() {
             " (cut short: what was readable)"
+        } else {
+            ""
         }
     )?;
     if let Some(e) = &i.error {
         writeln!(out, "  reading stopped at: {e}")?;
+    }
+    if !i.skipped_chunks.is_empty() {
+        writeln!(
+            out,
+            "  {} damaged chunk{} skipped ({} messages are lost; the rest was read):",
+            i.skipped_chunks.len(),
+            if i.skipped_chunks.len() == 1 { "" } else { "s" },
+            if i.skipped_chunks.len() == 1 {
+                "its"
+            } else {
+                "their"
+            }
+        )?;
+        for c in &i.skipped_chunks {
+            writeln!(
+                out,
+                "    bytes {}..{}, messages {:.3}–{:.3} s: {}",
+                c.offset,
+                c.offset + c.length,
+                c.start_s,
+                c.end_s,
+                c.reason
+            )?;
+        }
     }
     writeln!(
         out,

@@ -196,8 +196,9 @@ impl RunLog {
 
     fn json<T: Serialize + JsonSchema>(&mut self, topic: &str, t_ns: u64, message: &T) {
         if let Err(e) = self.recorder.json(topic, t_ns, message) {
-            // A log that cannot be written must not stop a flight: count, say it once.
-            if self.errors == 0 {
+            // A log that cannot be written must not stop a flight: count, say it once (a
+            // writer that stopped has said why already).
+            if self.errors == 0 && !matches!(e, record::RecordError::WriterFailed { .. }) {
                 tracing::error!("log {}: {e}", self.path.display());
             }
             self.errors += 1;
@@ -331,17 +332,15 @@ impl RunLog {
     /// Writes the summary and closes the file. Must be called: a log that is dropped is
     /// closed on a best-effort basis only.
     pub fn finish<T: Serialize>(self, summary: &T) -> Result<PathBuf> {
-        self.recorder
-            .attach_summary(summary)
-            .with_context(|| format!("writing the summary to {}", self.path.display()))?;
-        let stats = self
-            .recorder
-            .finish()
-            .with_context(|| format!("closing the log {}", self.path.display()))?;
+        // Closed even when the summary cannot be written: the file keeps what reached it.
+        let attached = self.recorder.attach_summary(summary);
+        let finished = self.recorder.finish();
         #[cfg(feature = "live")]
         if let Some(server) = self.live {
             server.stop();
         }
+        attached.with_context(|| format!("writing the summary to {}", self.path.display()))?;
+        let stats = finished.with_context(|| format!("closing the log {}", self.path.display()))?;
         tracing::info!(
             "log {}: {} messages, {} images dropped",
             self.path.display(),
@@ -349,6 +348,25 @@ impl RunLog {
             stats.images_dropped
         );
         Ok(self.path)
+    }
+}
+
+impl RunLog {
+    /// [`RunLog::finish`] for a run whose result must be reported whatever became of its log
+    /// (a full disk): the file, and why it is incomplete if it is — the file's name and the
+    /// OS's reason ("No space left on device"), said once, without the layers of wrapping.
+    pub fn finish_reporting<T: Serialize>(self, summary: &T) -> (PathBuf, Option<String>) {
+        let path = self.path.clone();
+        match self.finish(summary) {
+            Ok(path) => (path, None),
+            Err(e) => {
+                let first = e.chain().find_map(|c| match c.downcast_ref() {
+                    Some(record::RecordError::WriterFailed { reason, .. }) => Some(reason.clone()),
+                    _ => None,
+                });
+                (path, Some(first.unwrap_or_else(|| format!("{e:#}"))))
+            }
+        }
     }
 }
 

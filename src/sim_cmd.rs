@@ -1,10 +1,11 @@
 //! `touchdown sim` and `touchdown campaign`.
 
-use std::io::Write;
+use std::collections::BTreeMap;
+use std::io::{IsTerminal, Write};
 use std::path::{Path, PathBuf};
-use std::sync::Mutex;
-use std::sync::atomic::{AtomicUsize, Ordering};
-use std::time::Instant;
+use std::sync::atomic::{AtomicU64, AtomicUsize, Ordering};
+use std::sync::{Arc, mpsc};
+use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result};
 use indicatif::{ProgressBar, ProgressStyle};
@@ -36,14 +37,20 @@ pub fn run_one(
             .unwrap_or_else(|_| ProgressStyle::default_spinner()),
     );
     let start = Instant::now();
+    let mut log_error = None;
     let mut log = match log_path {
-        Some(path) => Some(RunLog::create(
-            path,
-            &loaded.config,
-            "sim",
-            Some(seed),
-            live_port,
-        )?),
+        Some(path) => match RunLog::create(path, &loaded.config, "sim", Some(seed), live_port) {
+            Ok(log) => Some(log),
+            // A log that cannot be written (a full disk) must not stop the landing: fly
+            // without it, and say why in the summary.
+            Err(e) if e.chain().any(|c| c.is::<std::io::Error>()) => {
+                let why = format!("{e:#}");
+                tracing::error!("{why}; flying without a log");
+                log_error = Some(why);
+                None
+            }
+            Err(e) => return Err(e),
+        },
         None => None,
     };
     let mut summary = episode::run(
@@ -64,8 +71,11 @@ pub fn run_one(
     )?;
     bar.finish_and_clear();
     summary.wall_s = start.elapsed().as_secs_f64();
+    summary.log_error = log_error;
     if let Some(log) = log {
-        summary.log = Some(log.finish(&summary)?);
+        let (path, error) = log.finish_reporting(&summary);
+        summary.log = Some(path);
+        summary.log_error = error;
     }
     Ok(summary)
 }
@@ -73,7 +83,13 @@ pub fn run_one(
 /// The summary for a person.
 pub fn print_summary(out: &mut impl Write, s: &Summary) -> Result<()> {
     if s.landed {
-        writeln!(out, "landed in {:.1} s (seed {})", s.time_s, s.seed)?;
+        // The first ground contact; the FCU's land detector confirms it later (the Landed
+        // phase below).
+        writeln!(
+            out,
+            "landed in {:.1} s (to the first ground contact; seed {})",
+            s.time_s, s.seed
+        )?;
     } else {
         writeln!(
             out,
@@ -87,43 +103,94 @@ pub fn print_summary(out: &mut impl Write, s: &Summary) -> Result<()> {
         s.error_m, s.error_x_m, s.error_y_m
     )?;
     writeln!(out, "  heading error     {:+.2}°", s.heading_error_deg)?;
+    // Only the figures this mode has: over SITL the tracking figures come from the daemon
+    // (none without one) and the detection time is the daemon's, not measured here.
+    let px = |v: f64| {
+        if v.is_finite() {
+            format!("{v:.2} px")
+        } else {
+            "none".to_string()
+        }
+    };
+    if s.centroid_rmse_px.is_finite() || s.detection_rmse_px.is_finite() {
+        writeln!(
+            out,
+            "  tracking error    {} RMSE (detector alone {})",
+            px(s.centroid_rmse_px),
+            px(s.detection_rmse_px)
+        )?;
+        writeln!(
+            out,
+            "  detection rate    {:.1} % of the frames with the pad in view ({} frames in all)",
+            s.detection_rate * 100.0,
+            s.frames
+        )?;
+    } else {
+        writeln!(
+            out,
+            "  tracking error    none: no tracker output matched the {} frames",
+            s.frames
+        )?;
+    }
+    let parts: Vec<String> = [
+        ("render", s.frame_ms.render),
+        ("detect", s.frame_ms.detect),
+        ("rest", s.frame_ms.rest),
+    ]
+    .iter()
+    .filter(|(_, ms)| ms.is_finite() && *ms > 0.0)
+    .map(|(what, ms)| format!("{what} {ms:.1} ms"))
+    .collect();
     writeln!(
         out,
-        "  tracking error    {:.2} px RMSE (detector alone {:.2} px)",
-        s.centroid_rmse_px, s.detection_rmse_px
-    )?;
-    writeln!(
-        out,
-        "  detection rate    {:.1} % of {} frames with the pad in view",
-        s.detection_rate * 100.0,
-        s.frames
-    )?;
-    writeln!(
-        out,
-        "  wall time         {:.1} s ({:.3} × simulated); per frame: render {:.1} ms, detect {:.1} ms, rest {:.1} ms",
+        "  wall time         {:.1} s ({:.3} × simulated){}",
         s.wall_s,
         s.wall_s / s.time_s.max(1e-9),
-        s.frame_ms.render,
-        s.frame_ms.detect,
-        s.frame_ms.rest
+        if parts.is_empty() {
+            String::new()
+        } else {
+            format!("; per frame: {}", parts.join(", "))
+        }
     )?;
+    if !s.phases.is_empty() {
+        writeln!(
+            out,
+            "  phases, s after the start (Landed: when the FCU confirmed the touchdown):"
+        )?;
+    }
     for (t, phase, reason) in &s.phases {
         writeln!(out, "  {t:6.1} s  {phase:?}: {reason}")?;
     }
     for (t, what) in &s.fcu_events {
         writeln!(out, "  {t:6.1} s  FCU: {what}")?;
     }
-    if let Some(log) = &s.log {
-        writeln!(out, "  log               {}", log.display())?;
+    match (&s.log, &s.log_error) {
+        (Some(log), None) => writeln!(out, "  log               {}", log.display())?,
+        (Some(log), Some(e)) => writeln!(
+            out,
+            "  log               {} (INCOMPLETE: {e})",
+            log.display()
+        )?,
+        (None, Some(e)) => writeln!(out, "  log               none: {e}")?,
+        (None, None) => {}
     }
     Ok(())
 }
 
-/// The campaign's numbers, as in the paper's Table III.
+/// The campaign's numbers, as in the paper's Table III, over the episodes flown.
 #[derive(Debug, Clone, Serialize)]
 pub struct CampaignStats {
+    /// Episodes asked for.
     pub episodes: usize,
-    pub landed: usize,
+    /// Episodes flown to their end (all of them unless interrupted).
+    pub flown: u64,
+    /// Episodes not flown because SIGINT/SIGTERM stopped the campaign (never counted as
+    /// failures).
+    pub not_flown: u64,
+    pub landed: u64,
+    /// Episodes flown that did not land.
+    pub failed: u64,
+    /// Landed / flown.
     pub success_rate: f64,
     pub error_x_m_mean: f64,
     pub error_x_m_std: f64,
@@ -131,6 +198,7 @@ pub struct CampaignStats {
     pub error_y_m_std: f64,
     pub error_m_mean: f64,
     pub error_m_std: f64,
+    /// Exact up to [`EXACT_P95_CAP`] landed episodes, then ±0.05 mm (a 0.1 mm histogram).
     pub error_m_p95: f64,
     pub heading_error_deg_mean: f64,
     pub heading_error_deg_std: f64,
@@ -139,6 +207,11 @@ pub struct CampaignStats {
     pub wall_s: f64,
     pub csv: String,
     pub png: String,
+    /// The signal that stopped the campaign ("SIGINT", "SIGTERM"), if one did.
+    pub interrupted: Option<String>,
+    /// Outputs that could not be written (a full disk): each names the file and the OS's
+    /// reason. The campaign flew on regardless.
+    pub output_errors: Vec<String>,
 }
 
 /// Mean and (population) standard deviation; NaN for no values.
@@ -163,123 +236,697 @@ pub fn percentile(v: &[f64], p: f64) -> f64 {
     s[idx.min(s.len() - 1)]
 }
 
-/// Runs `episodes` landings with seeds `seed`, `seed + 1`, … on `workers` threads.
-pub fn campaign(
+/// Mean and population standard deviation in constant memory (Welford's update).
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct RunningStats {
+    n: u64,
+    mean: f64,
+    m2: f64,
+}
+
+impl RunningStats {
+    pub fn push(&mut self, x: f64) {
+        self.n += 1;
+        let d = x - self.mean;
+        self.mean += d / self.n as f64;
+        self.m2 += d * (x - self.mean);
+    }
+
+    /// As [`mean_std`]: NaN for no values.
+    pub fn mean_std(&self) -> (f64, f64) {
+        if self.n == 0 {
+            return (f64::NAN, f64::NAN);
+        }
+        (self.mean, (self.m2 / self.n as f64).sqrt())
+    }
+}
+
+/// Landed episodes whose touchdown errors are kept exactly for the p95 (8 bytes each: 0.8 MB).
+pub const EXACT_P95_CAP: usize = 100_000;
+/// Resolution of the error histogram beyond [`EXACT_P95_CAP`], m.
+const P95_BIN_M: f64 = 1e-4;
+/// Range of that histogram, m (errors beyond it are counted, and only their maximum kept).
+const P95_RANGE_M: f64 = 10.0;
+
+/// Percentiles of the touchdown error in bounded memory (1.6 MB whatever the count): every
+/// value up to [`EXACT_P95_CAP`] of them (then [`percentile`] exactly), beyond that a histogram
+/// of 0.1 mm bins over 0–10 m (a bin's centre: within 0.05 mm).
+#[derive(Debug, Clone)]
+pub struct ErrorPercentiles {
+    exact: Vec<f64>,
+    bins: Vec<u64>,
+    /// Values beyond the histogram's range: how many, and the largest.
+    over: (u64, f64),
+    n: u64,
+}
+
+impl Default for ErrorPercentiles {
+    fn default() -> Self {
+        Self {
+            exact: Vec::new(),
+            bins: vec![0; (P95_RANGE_M / P95_BIN_M).round() as usize],
+            over: (0, f64::NAN),
+            n: 0,
+        }
+    }
+}
+
+impl ErrorPercentiles {
+    pub fn push(&mut self, error_m: f64) {
+        if !error_m.is_finite() || error_m < 0.0 {
+            return;
+        }
+        self.n += 1;
+        if self.exact.len() < EXACT_P95_CAP && self.exact.len() as u64 + 1 == self.n {
+            self.exact.push(error_m);
+        } else if !self.exact.is_empty() {
+            // From here on the histogram answers: give the memory back.
+            self.exact = Vec::new();
+        }
+        let bin = (error_m / P95_BIN_M) as usize;
+        match self.bins.get_mut(bin) {
+            Some(count) => *count += 1,
+            None => {
+                self.over.0 += 1;
+                self.over.1 = self.over.1.max(error_m);
+            }
+        }
+    }
+
+    /// The `p`-th percentile as [`percentile`] defines it; NaN for no values.
+    pub fn percentile(&self, p: f64) -> f64 {
+        if self.n == 0 {
+            return f64::NAN;
+        }
+        if self.exact.len() as u64 == self.n {
+            return percentile(&self.exact, p);
+        }
+        let rank = ((p / 100.0) * (self.n - 1) as f64).round() as u64;
+        let mut below = 0u64;
+        for (i, count) in self.bins.iter().enumerate() {
+            below += count;
+            if below > rank {
+                return (i as f64 + 0.5) * P95_BIN_M;
+            }
+        }
+        // Beyond 10 m: the largest seen (an upper bound).
+        self.over.1
+    }
+}
+
+/// One episode of a campaign as its CSV row and the Python table carry it.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct EpisodeRow {
+    pub seed: u64,
+    pub landed: bool,
+    pub reason: String,
+    pub time_s: f64,
+    pub error_x_m: f64,
+    pub error_y_m: f64,
+    pub error_m: f64,
+    pub heading_error_deg: f64,
+    pub centroid_rmse_px: f64,
+    pub detection_rmse_px: f64,
+    pub detection_rate: f64,
+    pub frames: u64,
+}
+
+impl From<&Summary> for EpisodeRow {
+    fn from(s: &Summary) -> Self {
+        Self {
+            seed: s.seed,
+            landed: s.landed,
+            reason: s.reason.clone(),
+            time_s: s.time_s,
+            error_x_m: s.error_x_m,
+            error_y_m: s.error_y_m,
+            error_m: s.error_m,
+            heading_error_deg: s.heading_error_deg,
+            centroid_rmse_px: s.centroid_rmse_px,
+            detection_rmse_px: s.detection_rmse_px,
+            detection_rate: s.detection_rate,
+            frames: s.frames,
+        }
+    }
+}
+
+/// The campaign CSV's first line.
+pub const CSV_HEADER: &str = "seed,landed,reason,time_s,error_x_m,error_y_m,error_m,heading_error_deg,centroid_rmse_px,detection_rmse_px,detection_rate,frames";
+
+impl EpisodeRow {
+    /// The row as a CSV line (without the newline).
+    pub fn csv_line(&self) -> String {
+        format!(
+            "{},{},\"{}\",{:.3},{:.5},{:.5},{:.5},{:.3},{:.3},{:.3},{:.4},{}",
+            self.seed,
+            self.landed,
+            self.reason.replace('"', "'"),
+            self.time_s,
+            self.error_x_m,
+            self.error_y_m,
+            self.error_m,
+            self.heading_error_deg,
+            self.centroid_rmse_px,
+            self.detection_rmse_px,
+            self.detection_rate,
+            self.frames
+        )
+    }
+}
+
+/// Failed episodes listed in the table (the CSV has them all).
+pub const LISTED_FAILURES: usize = 20;
+/// Landed episodes drawn in the picture (the first ones, in seed order).
+pub const PICTURE_POINTS: usize = 10_000;
+/// How far ahead of the oldest unfinished episode a worker may start one: finished episodes
+/// wait in a reorder buffer of at most this many rows, so that the CSV comes out in seed order
+/// and the statistics (summed in seed order) are the same for any number of workers.
+const REORDER_WINDOW: usize = 1024;
+/// After SIGINT/SIGTERM, how long the campaign waits for the running episodes to stop at their
+/// next frame before it abandons them and prints the table: the stop must take ≤ 2 s, also on
+/// a loaded machine.
+const ABANDON_AFTER: Duration = Duration::from_millis(750);
+/// A plain progress line at least this often when stderr is not a terminal.
+const PROGRESS_LINE_EVERY: Duration = Duration::from_secs(5);
+
+/// What `touchdown campaign` runs.
+#[derive(Debug, Clone)]
+pub struct CampaignOptions {
+    pub episodes: usize,
+    /// Seed of the first episode; episode i uses `seed + i`.
+    pub seed: u64,
+    pub workers: usize,
+    /// Folder of the CSV and the PNG.
+    pub out_dir: PathBuf,
+    /// Show progress on stderr (a bar on a terminal, plain lines otherwise).
+    pub progress: bool,
+    /// One MCAP log per episode.
+    pub log_episodes: bool,
+}
+
+/// A campaign's outcome: the statistics and what the table lists.
+#[derive(Debug, Clone)]
+pub struct CampaignReport {
+    pub stats: CampaignStats,
+    /// The first [`LISTED_FAILURES`] failed episodes: (seed, reason).
+    pub failures: Vec<(u64, String)>,
+    /// Episodes that were running when the campaign was interrupted (abandoned, not flown).
+    pub abandoned: u64,
+    /// Workers were still stopping when the table was made (interrupted): the process should
+    /// end without running exit handlers, which would tear OpenCV down under them.
+    pub workers_still_running: bool,
+}
+
+impl CampaignReport {
+    /// 128 + the signal when interrupted (130 for SIGINT), 2 when an output could not be
+    /// written, else 0 (failed landings are results, not errors).
+    pub fn exit_code(&self) -> u8 {
+        match self.stats.interrupted.as_deref() {
+            Some("SIGTERM") => 143,
+            Some(_) => 130,
+            None if !self.stats.output_errors.is_empty() => 2,
+            None => 0,
+        }
+    }
+}
+
+/// The CSV, written a line at a time and flushed, so that a reader (or a crash) sees every
+/// episode finished so far. A write error (a full disk) is kept, said once, and ends the
+/// writing; the campaign goes on.
+struct CsvSink {
+    path: PathBuf,
+    file: Option<std::io::BufWriter<std::fs::File>>,
+    /// Bytes of whole lines in the file.
+    good_bytes: u64,
+    error: Option<String>,
+}
+
+impl CsvSink {
+    fn create(path: &Path) -> Result<Self> {
+        let file = std::fs::File::create(path)
+            .with_context(|| format!("cannot write {}", path.display()))?;
+        let mut sink = Self {
+            path: path.to_path_buf(),
+            file: Some(std::io::BufWriter::new(file)),
+            good_bytes: 0,
+            error: None,
+        };
+        sink.line(CSV_HEADER);
+        Ok(sink)
+    }
+
+    fn line(&mut self, line: &str) {
+        let Some(file) = self.file.as_mut() else {
+            return;
+        };
+        match writeln!(file, "{line}").and_then(|()| file.flush()) {
+            Ok(()) => self.good_bytes += line.len() as u64 + 1,
+            Err(e) => {
+                let error = format!("cannot write {}: {e}", self.path.display());
+                eprintln!("error: {error}; the campaign goes on, the table will follow");
+                self.error = Some(error);
+                // Nothing more, and whole lines only: cut off what a short write left (this
+                // needs no space), without the buffer's flush on drop.
+                if let Some(writer) = self.file.take() {
+                    let (file, _unwritten) = writer.into_parts();
+                    let _ = file.set_len(self.good_bytes);
+                }
+            }
+        }
+    }
+}
+
+/// What the finished episodes add up to, in bounded memory.
+#[derive(Debug, Default)]
+struct Tally {
+    flown: u64,
+    landed: u64,
+    failed: u64,
+    error_x_m: RunningStats,
+    error_y_m: RunningStats,
+    error_m: RunningStats,
+    heading_abs_deg: RunningStats,
+    time_s: RunningStats,
+    percentiles: ErrorPercentiles,
+    failures: Vec<(u64, String)>,
+    /// (north, east, total) error of the first [`PICTURE_POINTS`] landed episodes, m.
+    points: Vec<(f64, f64, f64)>,
+    log_errors: u64,
+    first_log_error: Option<String>,
+}
+
+impl Tally {
+    fn add(&mut self, row: &EpisodeRow, log_error: Option<String>) {
+        self.flown += 1;
+        if let Some(e) = log_error {
+            self.log_errors += 1;
+            self.first_log_error.get_or_insert(e);
+        }
+        if !row.landed {
+            self.failed += 1;
+            if self.failures.len() < LISTED_FAILURES {
+                self.failures.push((row.seed, row.reason.clone()));
+            }
+            return;
+        }
+        self.landed += 1;
+        self.error_x_m.push(row.error_x_m);
+        self.error_y_m.push(row.error_y_m);
+        self.error_m.push(row.error_m);
+        self.heading_abs_deg.push(row.heading_error_deg.abs());
+        self.time_s.push(row.time_s);
+        self.percentiles.push(row.error_m);
+        if self.points.len() < PICTURE_POINTS {
+            self.points
+                .push((row.error_x_m, row.error_y_m, row.error_m));
+        }
+    }
+}
+
+/// Progress on stderr: a bar that ticks on a terminal, a plain line now and then otherwise.
+enum CampaignProgress {
+    Hidden,
+    Bar(ProgressBar),
+    Lines { last: Instant, tenths: u128 },
+}
+
+impl CampaignProgress {
+    fn new(show: bool, episodes: usize) -> Self {
+        if !show {
+            return Self::Hidden;
+        }
+        if !std::io::stderr().is_terminal() {
+            // A first line at once (then every 5 s or 10 %), so a log shows it started.
+            let now = Instant::now();
+            return Self::Lines {
+                last: now.checked_sub(PROGRESS_LINE_EVERY).unwrap_or(now),
+                tenths: 0,
+            };
+        }
+        let bar = ProgressBar::new(episodes as u64);
+        bar.set_style(
+            ProgressStyle::with_template(
+                "{spinner} {bar:30} {pos}/{len} episodes, {elapsed} ({eta} left) {msg}",
+            )
+            .unwrap_or_else(|_| ProgressStyle::default_bar())
+            .progress_chars("=> "),
+        );
+        // Episodes take seconds: tick meanwhile so that the bar does not look stuck.
+        bar.enable_steady_tick(Duration::from_millis(250));
+        Self::Bar(bar)
+    }
+
+    fn update(&mut self, done: u64, failed: u64, episodes: usize, started: Instant) {
+        match self {
+            Self::Hidden => {}
+            Self::Bar(bar) => {
+                bar.set_position(done);
+                bar.set_message(format!("{failed} failed"));
+            }
+            Self::Lines { last, tenths } => {
+                let now_tenths = u128::from(done) * 10 / (episodes.max(1) as u128);
+                if now_tenths > *tenths || last.elapsed() >= PROGRESS_LINE_EVERY {
+                    *tenths = now_tenths;
+                    *last = Instant::now();
+                    let elapsed_s = started.elapsed().as_secs_f64();
+                    let left = if done == 0 {
+                        String::new()
+                    } else {
+                        let per_episode_s = elapsed_s / done as f64;
+                        let remaining = episodes as f64 - done as f64;
+                        format!(", ~{} left", human_duration(per_episode_s * remaining))
+                    };
+                    eprintln!(
+                        "campaign: {done}/{episodes} episodes, {failed} failed, {}{left}",
+                        human_duration(elapsed_s)
+                    );
+                }
+            }
+        }
+    }
+
+    fn finish(&self) {
+        if let Self::Bar(bar) = self {
+            bar.finish_and_clear();
+        }
+    }
+
+    fn println(&self, line: &str) {
+        match self {
+            Self::Bar(bar) => bar.suspend(|| eprintln!("{line}")),
+            _ => eprintln!("{line}"),
+        }
+    }
+}
+
+/// "45 s", "5 min", "3.2 h", "12 days", "31.7 years".
+fn human_duration(s: f64) -> String {
+    if !s.is_finite() {
+        return "?".into();
+    }
+    if s < 90.0 {
+        format!("{s:.0} s")
+    } else if s < 90.0 * 60.0 {
+        format!("{:.0} min", s / 60.0)
+    } else if s < 48.0 * 3600.0 {
+        format!("{:.1} h", s / 3600.0)
+    } else if s < 730.0 * 86400.0 {
+        format!("{:.0} days", s / 86400.0)
+    } else {
+        format!("{:.1} years", s / (365.25 * 86400.0))
+    }
+}
+
+/// What a worker hands back: the episode's index, its row (or why it was not flown: None) and
+/// its log's error.
+type Finished = (usize, Option<EpisodeRow>, Option<String>);
+
+/// Counters the workers and the collecting thread share.
+#[derive(Debug, Default)]
+struct Shared {
+    /// The next episode to start.
+    next: AtomicUsize,
+    /// Every episode below this has been written (the reorder buffer's start).
+    written: AtomicUsize,
+    /// Episodes started.
+    started: AtomicU64,
+}
+
+/// One worker: takes the next episode until there are none or the campaign is interrupted.
+fn campaign_worker(
     loaded: &LoadedConfig,
-    episodes: usize,
-    seed: u64,
-    workers: usize,
-    out_dir: &Path,
-    progress: bool,
-    log_episodes: bool,
-) -> Result<(Vec<Summary>, CampaignStats)> {
+    options: &CampaignOptions,
+    shared: &Shared,
+    tx: &mpsc::Sender<Finished>,
+) {
+    let stop = episode::interrupted();
+    loop {
+        if stop.load(Ordering::Relaxed) {
+            return;
+        }
+        let Ok(i) = shared
+            .next
+            .fetch_update(Ordering::AcqRel, Ordering::Acquire, |n| {
+                (n < options.episodes).then_some(n + 1)
+            })
+        else {
+            return;
+        };
+        // Keep the reorder buffer bounded: wait while this episode is too far ahead.
+        while i
+            >= shared
+                .written
+                .load(Ordering::Acquire)
+                .saturating_add(REORDER_WINDOW)
+        {
+            if stop.load(Ordering::Relaxed) {
+                return;
+            }
+            std::thread::sleep(Duration::from_millis(5));
+        }
+        shared.started.fetch_add(1, Ordering::Relaxed);
+        let episode_seed = options.seed.wrapping_add(i as u64);
+        let log_path = options.log_episodes.then(|| {
+            loaded
+                .config
+                .log
+                .path_for("campaign", &format!("seed{episode_seed}"))
+        });
+        // A panic is one failed episode, not a campaign that waits forever for its row.
+        let ran = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+            run_one(loaded, episode_seed, false, log_path.as_deref(), None)
+        }));
+        let interrupted = stop.load(Ordering::Relaxed);
+        let finished = match ran {
+            // Cut short by the signal: not flown, whatever it got to.
+            Ok(Ok(s)) if s.reason == episode::INTERRUPTED_REASON => (i, None, None),
+            Ok(Err(_)) | Err(_) if interrupted => (i, None, None),
+            Ok(Ok(s)) => {
+                let log_error = s.log_error.clone();
+                (i, Some(EpisodeRow::from(&s)), log_error)
+            }
+            Ok(Err(e)) => (
+                i,
+                Some(EpisodeRow::from(&Summary::failed(
+                    episode_seed,
+                    &format!("{e:#}"),
+                ))),
+                None,
+            ),
+            Err(panic) => {
+                let what = panic
+                    .downcast_ref::<String>()
+                    .cloned()
+                    .or_else(|| panic.downcast_ref::<&str>().map(|s| s.to_string()))
+                    .unwrap_or_else(|| "unknown panic".into());
+                let reason = format!("panicked: {what}");
+                (
+                    i,
+                    Some(EpisodeRow::from(&Summary::failed(episode_seed, &reason))),
+                    None,
+                )
+            }
+        };
+        if tx.send(finished).is_err() {
+            // The campaign has stopped listening (it was interrupted and went on without us).
+            return;
+        }
+    }
+}
+
+/// Runs `episodes` landings with seeds `seed`, `seed + 1`, … on `workers` threads, streaming
+/// each finished episode to the CSV (in seed order, flushed line by line) and into the
+/// statistics, in memory that does not grow with the number of episodes. SIGINT/SIGTERM (with
+/// [`episode::watch_signals`]) stops it within about a second: running episodes stop at their
+/// next frame or are abandoned, and are not flown.
+pub fn campaign(loaded: &LoadedConfig, options: &CampaignOptions) -> Result<CampaignReport> {
+    let episodes = options.episodes;
+    let out_dir = &options.out_dir;
     std::fs::create_dir_all(out_dir)
         .with_context(|| format!("cannot create {}", out_dir.display()))?;
     // Each worker runs its own pipeline; OpenCV's own threads would only fight them.
     opencv::core::set_num_threads(1).context("setting OpenCV threads")?;
-    let bar = if progress {
-        ProgressBar::new(episodes as u64)
-    } else {
-        ProgressBar::hidden()
-    };
-    bar.set_style(
-        ProgressStyle::with_template("{bar:30} {pos}/{len} episodes, {elapsed} ({eta} left) {msg}")
-            .unwrap_or_else(|_| ProgressStyle::default_bar())
-            .progress_chars("=> "),
-    );
-    let next = AtomicUsize::new(0);
-    let results: Mutex<Vec<Option<Result<Summary, String>>>> = Mutex::new(vec![None; episodes]);
-    let failures = AtomicUsize::new(0);
+    let seed = options.seed;
+    let csv_path = out_dir.join(format!("campaign-seed{seed}-n{episodes}.csv"));
+    let png_path = out_dir.join(format!("campaign-seed{seed}-n{episodes}.png"));
+    let mut csv = CsvSink::create(&csv_path)?;
+
     let start = Instant::now();
-    std::thread::scope(|scope| {
-        for _ in 0..workers.max(1) {
-            scope.spawn(|| {
-                loop {
-                    let i = next.fetch_add(1, Ordering::Relaxed);
-                    if i >= episodes {
-                        break;
-                    }
-                    let episode_seed = seed.wrapping_add(i as u64);
-                    let log_path = log_episodes.then(|| {
-                        loaded
-                            .config
-                            .log
-                            .path_for("campaign", &format!("seed{episode_seed}"))
-                    });
-                    let r = run_one(loaded, episode_seed, false, log_path.as_deref(), None)
-                        .map_err(|e| format!("{e:#}"));
-                    if !matches!(&r, Ok(s) if s.landed) {
-                        failures.fetch_add(1, Ordering::Relaxed);
-                    }
-                    if let Ok(mut all) = results.lock() {
-                        all[i] = Some(r);
-                    }
-                    bar.set_message(format!("{} failed", failures.load(Ordering::Relaxed)));
-                    bar.inc(1);
+    let mut progress = CampaignProgress::new(options.progress, episodes);
+    let shared = Arc::new(Shared::default());
+    let (tx, rx) = mpsc::channel::<Finished>();
+    let mut workers = Vec::new();
+    for w in 0..options.workers.clamp(1, episodes.max(1)) {
+        let (loaded, options, shared, tx) = (
+            loaded.clone(),
+            options.clone(),
+            Arc::clone(&shared),
+            tx.clone(),
+        );
+        let spawned = std::thread::Builder::new()
+            .name(format!("campaign-{w}"))
+            .spawn(move || campaign_worker(&loaded, &options, &shared, &tx))
+            .context("starting a campaign worker")?;
+        workers.push(spawned);
+    }
+    // The workers hold the only senders: the channel closes when the last one is done.
+    drop(tx);
+
+    let stop = episode::interrupted();
+    let mut tally = Tally::default();
+    // Finished episodes waiting for an earlier one, by index (None: not flown).
+    let mut pending: BTreeMap<usize, (Option<EpisodeRow>, Option<String>)> = BTreeMap::new();
+    let mut written = 0usize;
+    let mut received = 0u64;
+    let mut cut_short = 0u64;
+    let mut stopping_since: Option<Instant> = None;
+    let all_reported = loop {
+        match rx.recv_timeout(Duration::from_millis(100)) {
+            Ok((i, row, log_error)) => {
+                received += 1;
+                cut_short += u64::from(row.is_none());
+                pending.insert(i, (row, log_error));
+                while let Some((row, log_error)) = pending.remove(&written) {
+                    emit(&mut tally, &mut csv, row, log_error);
+                    written += 1;
                 }
-            });
+                shared.written.store(written, Ordering::Release);
+            }
+            Err(mpsc::RecvTimeoutError::Timeout) => {}
+            Err(mpsc::RecvTimeoutError::Disconnected) => break true,
         }
-    });
-    bar.finish_and_clear();
-    let wall_s = start.elapsed().as_secs_f64();
-    let results = results
-        .into_inner()
-        .map_err(|_| anyhow::anyhow!("a campaign worker panicked"))?;
-    let mut summaries = Vec::with_capacity(episodes);
-    for (i, r) in results.into_iter().enumerate() {
-        match r {
-            Some(Ok(s)) => summaries.push(s),
-            Some(Err(e)) => summaries.push(Summary::failed(seed.wrapping_add(i as u64), &e)),
-            None => anyhow::bail!("episode {i} did not run"),
+        if stop.load(Ordering::Relaxed) && stopping_since.is_none() {
+            stopping_since = Some(Instant::now());
+            progress.println(&format!(
+                "campaign: {}: stopping; the running episodes are not flown (again to quit at once)",
+                signal_name(episode::interrupting_signal().load(Ordering::Relaxed))
+            ));
+        }
+        if stopping_since.is_some_and(|t| t.elapsed() >= ABANDON_AFTER) {
+            break false;
+        }
+        progress.update(tally.flown, tally.failed, episodes, start);
+    };
+    // Rows after a gap (an episode abandoned mid-flight) still go out, in seed order.
+    for (_, (row, log_error)) in std::mem::take(&mut pending) {
+        emit(&mut tally, &mut csv, row, log_error);
+    }
+    progress.finish();
+    let interrupted = stop.load(Ordering::Relaxed);
+    if all_reported {
+        for w in workers {
+            if w.join().is_err() {
+                tracing::error!("a campaign worker panicked");
+            }
         }
     }
-    let ok: Vec<&Summary> = summaries.iter().filter(|s| s.landed).collect();
-    let col = |f: fn(&Summary) -> f64| ok.iter().map(|s| f(s)).collect::<Vec<f64>>();
-    let (exm, exs) = mean_std(&col(|s| s.error_x_m));
-    let (eym, eys) = mean_std(&col(|s| s.error_y_m));
-    let (em, es) = mean_std(&col(|s| s.error_m));
-    let (hm, hs) = mean_std(&col(|s| s.heading_error_deg.abs()));
-    let (tm, ts) = mean_std(&col(|s| s.time_s));
-    let csv = out_dir.join(format!("campaign-seed{seed}-n{episodes}.csv"));
-    write_csv(&csv, &summaries)?;
-    let png = out_dir.join(format!("campaign-seed{seed}-n{episodes}.png"));
-    write_png(loaded, &png, &summaries)?;
+    // Else the workers still running are left to stop at their next frame: the process ends
+    // with the table.
+    let abandoned = shared
+        .started
+        .load(Ordering::Relaxed)
+        .saturating_sub(received)
+        + cut_short;
+    let wall_s = start.elapsed().as_secs_f64();
+
+    let mut output_errors = Vec::new();
+    if let Some(e) = csv.error.take() {
+        output_errors.push(e);
+    }
+    if let Err(e) = write_png(loaded, &png_path, &tally) {
+        output_errors.push(format!("{e:#}"));
+    }
+    if let Some(first) = &tally.first_log_error {
+        output_errors.push(format!(
+            "{} episode logs could not be written in full; the first: {first}",
+            tally.log_errors
+        ));
+    }
+    let (exm, exs) = tally.error_x_m.mean_std();
+    let (eym, eys) = tally.error_y_m.mean_std();
+    let (em, es) = tally.error_m.mean_std();
+    let (hm, hs) = tally.heading_abs_deg.mean_std();
+    let (tm, ts) = tally.time_s.mean_std();
     let stats = CampaignStats {
         episodes,
-        landed: ok.len(),
-        success_rate: ok.len() as f64 / episodes.max(1) as f64,
+        flown: tally.flown,
+        not_flown: episodes as u64 - tally.flown,
+        landed: tally.landed,
+        failed: tally.failed,
+        success_rate: tally.landed as f64 / tally.flown.max(1) as f64,
         error_x_m_mean: exm,
         error_x_m_std: exs,
         error_y_m_mean: eym,
         error_y_m_std: eys,
         error_m_mean: em,
         error_m_std: es,
-        error_m_p95: percentile(&col(|s| s.error_m), 95.0),
+        error_m_p95: tally.percentiles.percentile(95.0),
         heading_error_deg_mean: hm,
         heading_error_deg_std: hs,
         time_s_mean: tm,
         time_s_std: ts,
         wall_s,
-        csv: csv.display().to_string(),
-        png: png.display().to_string(),
+        csv: csv_path.display().to_string(),
+        png: png_path.display().to_string(),
+        interrupted: interrupted.then(|| {
+            signal_name(episode::interrupting_signal().load(Ordering::Relaxed)).to_string()
+        }),
+        output_errors,
     };
-    Ok((summaries, stats))
+    Ok(CampaignReport {
+        stats,
+        failures: std::mem::take(&mut tally.failures),
+        abandoned,
+        workers_still_running: !all_reported,
+    })
+}
+
+fn signal_name(signal: usize) -> &'static str {
+    match signal {
+        15 => "SIGTERM",
+        _ => "SIGINT",
+    }
+}
+
+/// A finished episode, in seed order, into the CSV and the statistics (None: not flown).
+fn emit(tally: &mut Tally, csv: &mut CsvSink, row: Option<EpisodeRow>, log_error: Option<String>) {
+    if let Some(row) = row {
+        csv.line(&row.csv_line());
+        tally.add(&row, log_error);
+    }
 }
 
 /// The table for a person, like the paper's Table III.
-pub fn print_campaign(
-    out: &mut impl Write,
-    summaries: &[Summary],
-    s: &CampaignStats,
-) -> Result<()> {
-    writeln!(
-        out,
-        "{} episodes, {} landed ({:.1} %), {:.0} s wall",
-        s.episodes,
-        s.landed,
-        s.success_rate * 100.0,
-        s.wall_s
-    )?;
+pub fn print_campaign(out: &mut impl Write, report: &CampaignReport) -> Result<()> {
+    let s = &report.stats;
+    if s.not_flown == 0 {
+        writeln!(
+            out,
+            "{} episodes, {} landed ({:.1} %), {:.0} s wall",
+            s.episodes,
+            s.landed,
+            s.success_rate * 100.0,
+            s.wall_s
+        )?;
+    } else {
+        writeln!(
+            out,
+            "{} of {} episodes flown, {} landed ({:.1} % of those flown), {:.0} s wall",
+            s.flown,
+            s.episodes,
+            s.landed,
+            s.success_rate * 100.0,
+            s.wall_s
+        )?;
+        writeln!(
+            out,
+            "interrupted by {}: {} episodes not flown ({} in flight, abandoned; {} never started), not counted as failures",
+            s.interrupted.as_deref().unwrap_or("a signal"),
+            s.not_flown,
+            report.abandoned,
+            s.not_flown.saturating_sub(report.abandoned)
+        )?;
+    }
     writeln!(
         out,
         "{:<22} {:>10} {:>10}",
@@ -311,61 +958,33 @@ pub fn print_campaign(
         "time (s)", s.time_s_mean, s.time_s_std
     )?;
     writeln!(out, "error p95: {:.4} m", s.error_m_p95)?;
-    let failed: Vec<&Summary> = summaries.iter().filter(|x| !x.landed).collect();
-    if !failed.is_empty() {
+    if s.failed > 0 {
         writeln!(
             out,
             "failed episodes (rerun one with `touchdown sim --seed N`):"
         )?;
-        for f in failed {
-            writeln!(out, "  seed {}: {}", f.seed, f.reason)?;
+        for (seed, reason) in &report.failures {
+            writeln!(out, "  seed {seed}: {reason}")?;
+        }
+        let more = s.failed.saturating_sub(report.failures.len() as u64);
+        if more > 0 {
+            writeln!(out, "  and {more} more, see the CSV")?;
         }
     }
     writeln!(out, "every episode: {}\npicture: {}", s.csv, s.png)?;
-    Ok(())
-}
-
-fn write_csv(path: &Path, summaries: &[Summary]) -> Result<()> {
-    let mut f = std::io::BufWriter::new(
-        std::fs::File::create(path).with_context(|| format!("cannot write {}", path.display()))?,
-    );
-    writeln!(
-        f,
-        "seed,landed,reason,time_s,error_x_m,error_y_m,error_m,heading_error_deg,centroid_rmse_px,detection_rmse_px,detection_rate,frames"
-    )?;
-    for s in summaries {
-        let reason = s.reason.replace('"', "'");
-        writeln!(
-            f,
-            "{},{},\"{}\",{:.3},{:.5},{:.5},{:.5},{:.3},{:.3},{:.3},{:.4},{}",
-            s.seed,
-            s.landed,
-            reason,
-            s.time_s,
-            s.error_x_m,
-            s.error_y_m,
-            s.error_m,
-            s.heading_error_deg,
-            s.centroid_rmse_px,
-            s.detection_rmse_px,
-            s.detection_rate,
-            s.frames
-        )?;
+    for e in &s.output_errors {
+        writeln!(out, "not written: {e}")?;
     }
-    f.flush()?;
     Ok(())
 }
 
-/// Touchdown points over the pad (top view) and the error histogram.
-fn write_png(loaded: &LoadedConfig, path: &Path, summaries: &[Summary]) -> Result<()> {
+/// Touchdown points over the pad (top view) and the error histogram, of the first
+/// [`PICTURE_POINTS`] landed episodes.
+fn write_png(loaded: &LoadedConfig, path: &Path, tally: &Tally) -> Result<()> {
     const SIDE: i32 = 480;
     let side_m = loaded.config.pad.side_m;
     // Show a square of 0.2 m around the pad centre (or the spread, if wider), so centimetres show.
-    let spread = summaries
-        .iter()
-        .filter(|s| s.landed)
-        .map(|s| s.error_m)
-        .fold(0.0, f64::max);
+    let spread = tally.points.iter().map(|p| p.2).fold(0.0, f64::max);
     let half_view_m = (spread * 1.2).clamp(0.1, side_m.max(0.1));
     let px_per_m = SIDE as f64 / (2.0 * half_view_m);
     let mut canvas = Mat::new_rows_cols_with_default(
@@ -418,11 +1037,11 @@ fn write_png(loaded: &LoadedConfig, path: &Path, summaries: &[Summary]) -> Resul
         1,
         imgproc::LINE_AA,
     )?;
-    for s in summaries.iter().filter(|s| s.landed) {
+    for (north_m, east_m, _) in &tally.points {
         // North up, east right.
         let p = Point::new(
-            centre.x + (s.error_y_m * px_per_m).round() as i32,
-            centre.y - (s.error_x_m * px_per_m).round() as i32,
+            centre.x + (east_m * px_per_m).round() as i32,
+            centre.y - (north_m * px_per_m).round() as i32,
         );
         imgproc::circle(
             &mut canvas,
@@ -457,11 +1076,7 @@ fn write_png(loaded: &LoadedConfig, path: &Path, summaries: &[Summary]) -> Resul
         24,
     )?;
     // Histogram of the touchdown error.
-    let errors: Vec<f64> = summaries
-        .iter()
-        .filter(|s| s.landed)
-        .map(|s| s.error_m)
-        .collect();
+    let errors: Vec<f64> = tally.points.iter().map(|p| p.2).collect();
     let max_e = errors.iter().copied().fold(0.0, f64::max).max(0.01);
     const BINS: usize = 20;
     let mut counts = [0usize; BINS];
@@ -492,20 +1107,37 @@ fn write_png(loaded: &LoadedConfig, path: &Path, summaries: &[Summary]) -> Resul
         imgproc::LINE_8,
         0,
     )?;
+    let shown = if errors.len() as u64 == tally.landed {
+        format!("{} landed of {}", tally.landed, tally.flown)
+    } else {
+        format!(
+            "first {} of {} landed, of {}",
+            errors.len(),
+            tally.landed,
+            tally.flown
+        )
+    };
     text(
         &mut canvas,
-        &format!(
-            "touchdown error, 0 to {:.3} m ({} landed of {})",
-            max_e,
-            errors.len(),
-            summaries.len()
-        ),
+        &format!("touchdown error, 0 to {max_e:.3} m ({shown})"),
         x0,
         24,
     )?;
     text(&mut canvas, "0", x0, y0 + 18)?;
     text(&mut canvas, &format!("{max_e:.3} m"), x0 + w - 50, y0 + 18)?;
-    crate::detect_cmd::write_image(path, &canvas)
+    // Encoded here and written by std, so that a failure names the OS's reason (ENOSPC).
+    let mut png = core::Vector::<u8>::new();
+    let encoded = opencv::imgcodecs::imencode_def(".png", &canvas, &mut png)
+        .with_context(|| format!("cannot encode {}", path.display()))?;
+    if !encoded {
+        anyhow::bail!("cannot encode {}", path.display());
+    }
+    if let Err(e) = std::fs::write(path, png.as_slice()) {
+        // No half picture left behind to be taken for a whole one.
+        let _ = std::fs::remove_file(path);
+        return Err(e).with_context(|| format!("cannot write {}", path.display()));
+    }
+    Ok(())
 }
 
 /// Where campaign outputs go by default.

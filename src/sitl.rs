@@ -282,8 +282,9 @@ pub fn run(loaded: &LoadedConfig, options: &SitlOptions) -> Result<Summary> {
         ));
     }
     summary.log = options.log_path.clone();
+    // A log that cannot be finished (a full disk) loses nothing else: the summary says why.
     if let Some(log) = log {
-        log.finish(&summary)?;
+        summary.log_error = log.finish_reporting(&summary).1;
     }
     Ok(summary)
 }

@@ -528,3 +528,75 @@ fn ardupilot_landings_refusal_and_guided_timeout() {
         assert_landed_on_pad(&s, 0.25);
     }
 }
+
+#[test]
+fn ardupilot_takes_a_signing_key_and_a_wrong_key_hears_nothing() {
+    let Some(run) = run_script("TOUCHDOWN_ARDUPILOT_SITL") else {
+        return;
+    };
+    let _ports = ports();
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path();
+    // Its own ArduPilot: the key stays in that one's eeprom.
+    let _ardupilot = ardupilot(&run, dir);
+    let key = dir.join("signing.key");
+    let out = touchdown(&[
+        "signing",
+        "--link",
+        "udpin:0.0.0.0:14550",
+        "--key-file",
+        key.to_str().unwrap(),
+        "--generate",
+        "--timeout",
+        "30",
+        "--json",
+    ])
+    .output()
+    .unwrap();
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        out.status.success(),
+        "{stdout}\n{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let report: Value = serde_json::from_str(stdout.lines().last().unwrap()).unwrap();
+    assert_eq!(report["autopilot"], "ArduPilot", "{report}");
+    assert!(
+        report["signed_messages_verified"].as_u64().unwrap() >= 1,
+        "{report}"
+    );
+    // A daemon with another key verifies nothing from it: no connection, and it says so.
+    let wrong = dir.join("wrong.key");
+    std::fs::write(&wrong, format!("{}\n", "ab".repeat(32))).unwrap();
+    let config = dir.join("wrong.toml");
+    std::fs::write(
+        &config,
+        format!(
+            "[link]\nurl = \"udpin:0.0.0.0:14550\"\nsigning_key_file = \"{}\"\n",
+            wrong.display()
+        ),
+    )
+    .unwrap();
+    let out = touchdown(&[
+        "daemon",
+        "--config",
+        config.to_str().unwrap(),
+        "--json",
+        "--no-log",
+        "--timeout",
+        "7",
+    ])
+    .output()
+    .unwrap();
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    let summary: Value =
+        serde_json::from_str(stdout.lines().rev().find(|l| l.starts_with('{')).unwrap()).unwrap();
+    let events = summary["link_events"].to_string();
+    assert!(!events.contains("connected"), "{summary:#}");
+    assert!(
+        summary["warnings"]
+            .to_string()
+            .contains("no heartbeat from the flight controller"),
+        "{summary:#}"
+    );
+}

@@ -211,3 +211,135 @@ fn the_papers_gazebo_frame_through_the_cli() {
     let err = (c[0].as_f64().unwrap() - 242.3).hypot(c[1].as_f64().unwrap() - 133.9);
     assert!(err < 1.0, "{l}");
 }
+
+/// Issue 15: one image OpenCV cannot take stopped the batch without naming it.
+#[test]
+fn a_batch_names_each_bad_image_and_carries_on() {
+    let dir = tempfile::tempdir().unwrap();
+    let pose = PadPose {
+        centre_px: [320.0, 240.0],
+        size_px: 150.0,
+        yaw_deg: 10.0,
+        tilt_deg: 0.0,
+        tilt_axis_deg: 0.0,
+    };
+    let (a, _) = write_scene(dir.path(), "a.png", Some(pose));
+    let (b, _) = write_scene(dir.path(), "b.png", Some(pose));
+    // Wider than the detector takes (cheap to write: one row).
+    let huge = dir.path().join("huge.png");
+    let wide = opencv::core::Mat::new_rows_cols_with_default(
+        1,
+        16385,
+        opencv::core::CV_8UC1,
+        opencv::core::Scalar::all(128.0),
+    )
+    .unwrap();
+    opencv::imgcodecs::imwrite_def(huge.to_str().unwrap(), &wide).unwrap();
+    let garbage = dir.path().join("garbage.jpg");
+    std::fs::write(&garbage, b"not a jpeg").unwrap();
+    // Saving b's annotated copy fails: a folder is in the way.
+    let save = dir.path().join("annotated");
+    std::fs::create_dir_all(save.join("b.detect.png")).unwrap();
+    let out = touchdown(&[
+        "detect",
+        "--save",
+        save.to_str().unwrap(),
+        a.to_str().unwrap(),
+        huge.to_str().unwrap(),
+        garbage.to_str().unwrap(),
+        b.to_str().unwrap(),
+    ]);
+    let err = stderr(&out);
+    assert_eq!(out.status.code(), Some(1), "{err}");
+    // The good images' results, in order.
+    let lines = json_lines(&out);
+    let images: Vec<&str> = lines.iter().map(|l| l["image"].as_str().unwrap()).collect();
+    assert_eq!(images, [a.to_str().unwrap(), b.to_str().unwrap()], "{err}");
+    assert!(lines.iter().all(|l| l["found"] == true), "{lines:?}");
+    // Each failure named, with its reason.
+    assert!(
+        err.contains(huge.to_str().unwrap()) && err.contains("16385 × 1 px"),
+        "{err}"
+    );
+    assert!(err.contains(garbage.to_str().unwrap()), "{err}");
+    assert!(
+        err.contains(&format!("image {}: saving", b.display())),
+        "{err}"
+    );
+    assert!(err.contains("3 of 4 images failed"), "{err}");
+    assert!(save.join("a.detect.png").is_file());
+}
+
+/// Issue 15: `--timeout nan` meant no timeout and a negative one exited at once.
+#[test]
+fn durations_that_are_not_positive_and_finite_are_refused() {
+    for args in [
+        vec!["daemon", "--timeout"],
+        vec!["sim", "--sitl", "--timeout"],
+        vec!["sim", "--sitl", "--autopilot", "px4", "--ready-timeout"],
+        vec!["sim", "--sitl", "--speed"],
+        vec!["camera", "--rate-hz"],
+    ] {
+        for bad in ["nan", "-1", "-0.5", "inf", "0", "soon"] {
+            let mut full = args.clone();
+            full.push(bad);
+            let out = touchdown(&full);
+            let err = stderr(&out);
+            assert_eq!(out.status.code(), Some(2), "{full:?}: {err}");
+            assert!(
+                err.contains(&format!("`{bad}`")) && err.contains("positive"),
+                "{full:?}: {err}"
+            );
+        }
+    }
+    for bad in ["nan", "-1", "inf"] {
+        let out = touchdown(&["sim", "--sitl", "--camera-stop-s", bad]);
+        assert_eq!(out.status.code(), Some(2));
+        assert!(stderr(&out).contains("0 or more"), "{}", stderr(&out));
+    }
+}
+
+#[test]
+fn the_help_names_settings_that_exist_and_says_what_is_there() {
+    let out = touchdown(&["daemon", "--help"]);
+    let help = String::from_utf8_lossy(&out.stdout);
+    assert!(help.contains("link.allow_arming"), "{help}");
+    assert!(!help.contains("daemon.arm "), "{help}");
+    let out = touchdown(&["--help"]);
+    let help = String::from_utf8_lossy(&out.stdout);
+    assert!(!help.contains("comes next"), "{help}");
+    assert!(help.contains("daemon"), "{help}");
+}
+
+#[test]
+fn pad_reports_the_size_it_wrote_margin_included() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("pad.png");
+    let out = touchdown(&[
+        "pad",
+        "--out",
+        path.to_str().unwrap(),
+        "--pixels",
+        "200",
+        "--margin-px",
+        "30",
+    ]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    let image = opencv::imgcodecs::imread_def(path.to_str().unwrap()).unwrap();
+    use opencv::prelude::MatTraitConst;
+    assert_eq!((image.cols(), image.rows()), (260, 260));
+    let err = stderr(&out);
+    assert!(
+        err.contains("260 × 260 px") && err.contains("30 px"),
+        "{err}"
+    );
+    let out = touchdown(&[
+        "pad",
+        "--out",
+        path.to_str().unwrap(),
+        "--margin-px",
+        "4000000000",
+    ]);
+    assert!(!out.status.success());
+    assert!(stderr(&out).contains("--margin-px"), "{}", stderr(&out));
+}

@@ -503,6 +503,14 @@ fn replay_reproduces_a_sim_log_with_its_config_and_compares_honestly_with_orb() 
         (rmse - summary["detection_rmse_px"].as_f64().unwrap()).abs() < 1e-9,
         "{own}\n{summary}"
     );
+    // One name, one definition: replay's detection rate is the simulator's (over the frames
+    // with the pad in view); the per-frame-searched figure has its own name.
+    let rate = own["logged"]["detection_rate"].as_f64().unwrap();
+    assert!(
+        (rate - summary["detection_rate"].as_f64().unwrap()).abs() < 1e-12,
+        "{own}\n{summary}"
+    );
+    assert!(own["logged"]["search_hit_rate"].as_f64().is_some(), "{own}");
 
     let orb = dir.path().join("orb.toml");
     std::fs::write(&orb, "[detector]\nkind = \"orb\"\n").unwrap();
@@ -592,6 +600,130 @@ fn a_log_cut_at_sixty_percent_replays_its_readable_part() {
     assert!(
         stderr.contains("incomplete") && stderr.contains(s(&cut)),
         "{stderr}"
+    );
+}
+
+/// The top-level records of an MCAP file: (offset, opcode, body).
+fn records(bytes: &[u8]) -> Vec<(usize, u8, &[u8])> {
+    let mut out = Vec::new();
+    let mut at = 8;
+    while at + 9 <= bytes.len() {
+        let len = u64::from_le_bytes(bytes[at + 1..at + 9].try_into().unwrap()) as usize;
+        out.push((at, bytes[at], &bytes[at + 9..at + 9 + len]));
+        if bytes[at] == 0x02 {
+            break; // the footer
+        }
+        at += 9 + len;
+    }
+    out
+}
+
+/// Messages a chunk holds, by the message index records that follow it (MCAP's own index: a
+/// channel id, then a byte length and 16 bytes per message).
+fn messages_indexed_after(records: &[(usize, u8, &[u8])], chunk: usize) -> u64 {
+    records[chunk + 1..]
+        .iter()
+        .take_while(|(_, op, _)| *op == 0x07)
+        .map(|(_, _, body)| u64::from(u32::from_le_bytes(body[2..6].try_into().unwrap())) / 16)
+        .sum()
+}
+
+/// Issue 15: one flipped byte inside a chunk hid everything after it (420 of 895 messages).
+#[test]
+fn a_flipped_byte_in_a_log_hides_only_its_chunk() {
+    let _machine = shared_machine();
+    let dir = tempfile::tempdir().unwrap();
+    // Small chunks, so that the damaged one is one of many.
+    let config = short_config(
+        dir.path(),
+        "short.toml",
+        "[log.record]\nchunk_size_bytes = 262144\n",
+    );
+    let log = dir.path().join("run.mcap");
+    let summary = sim(&config, 2, &log);
+    let full = log_info(&log);
+    assert_eq!(full["complete"], true, "{full}");
+    let bytes = std::fs::read(&log).unwrap();
+    let recs = records(&bytes);
+    let chunks: Vec<usize> = (0..recs.len()).filter(|&i| recs[i].1 == 0x06).collect();
+    assert!(chunks.len() >= 5, "{} chunks", chunks.len());
+    let k = chunks[chunks.len() / 2];
+    let (offset, _, body) = recs[k];
+    let lost = messages_indexed_after(&recs, k);
+    assert!(lost > 0);
+    let mut damaged = bytes.clone();
+    // The middle of the chunk's zstd-compressed records.
+    damaged[offset + 9 + body.len() / 2] ^= 0x01;
+    let bad = dir.path().join("flipped.mcap");
+    std::fs::write(&bad, &damaged).unwrap();
+
+    // log info: every other chunk's messages, and the skip with where it was.
+    let info = log_info(&bad);
+    assert_eq!(info["error"], Value::Null, "read to the end: {info}");
+    assert_eq!(info["complete"], false, "{info}");
+    let total = |i: &Value| i["messages"].as_u64().unwrap();
+    assert_eq!(total(&info), total(&full) - lost, "{info}");
+    let skipped = info["skipped_chunks"].as_array().unwrap();
+    assert_eq!(skipped.len(), 1, "{info}");
+    assert_eq!(skipped[0]["offset"], offset, "{info}");
+    assert_eq!(skipped[0]["length"], 9 + body.len(), "{info}");
+    assert!(skipped[0]["end_s"].as_f64() >= skipped[0]["start_s"].as_f64());
+    // Only that chunk's messages are missing, on every topic; the run's summary, written
+    // after the damage, is there.
+    for (topic, n) in info_counts(&full) {
+        assert!(
+            info_counts(&info).get(&topic).copied().unwrap_or(0) <= n,
+            "{topic}"
+        );
+    }
+    assert!(info["metadata"]["summary"]["json"].is_string(), "{info}");
+    let out = touchdown(&["log", "info", s(&bad)]);
+    let printed = text(&out.stdout);
+    assert!(
+        printed.contains("1 damaged chunk skipped")
+            && printed.contains(&format!("bytes {offset}..")),
+        "{printed}"
+    );
+
+    // The Python mcap package, skipping the chunks whose CRC fails, reads the same.
+    let script =
+        Path::new(env!("CARGO_MANIFEST_DIR")).join("crates/record/tests/py/skip_damaged.py");
+    let out = Command::new(python())
+        .arg(&script)
+        .arg(&bad)
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "{}", text(&out.stderr));
+    let theirs: Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(theirs["messages"].as_u64(), Some(total(&info)), "{theirs}");
+    assert_eq!(counts(&theirs["topics"]), info_counts(&info));
+
+    // replay: the frames outside the chunk, reproduced, and the skip said.
+    let out = touchdown(&["replay", s(&bad), "--json"]);
+    let r = last_json(&out);
+    assert!(out.status.success(), "{r}\n{}", text(&out.stderr));
+    assert_eq!(r["skipped_chunks"], 1, "{r}");
+    assert_eq!(r["log_cut_short"], false, "{r}");
+    // Identical up to the damage; after it the pipeline has missed frames, so the rest is
+    // replayed but not compared.
+    assert_eq!(r["identical"], true, "{r}");
+    assert!(r["frames_not_compared"].as_u64().unwrap() > 0, "{r}");
+    let inputs = info_counts(&info)["/pipeline/input"];
+    assert_eq!(
+        r["frames"].as_u64().unwrap() + r["frames_without_image"].as_u64().unwrap(),
+        inputs,
+        "{r}"
+    );
+    assert!(r["frames"].as_u64().unwrap() < summary["frames"].as_u64().unwrap());
+    let stderr = text(&out.stderr);
+    assert!(stderr.contains("skipped a damaged chunk"), "{stderr}");
+    let out = touchdown(&["replay", s(&bad)]);
+    assert!(text(&out.stdout).contains("1 damaged chunk of the log was skipped"));
+    eprintln!(
+        "flipped byte at {}: log info reads {} of {} messages ({lost} in the damaged chunk)",
+        offset + 9 + body.len() / 2,
+        total(&info),
+        total(&full)
     );
 }
 

@@ -210,6 +210,13 @@ fn killing_the_daemon_mid_descent_triggers_the_offboard_loss_failsafe() {
             .any(|e| e.contains("Land (offboard loss failsafe)")),
         "{events:?}"
     );
+    // Down, but not landed by the daemon: the run says so.
+    assert_eq!(flown["landed"], false, "{flown:#}");
+    let reason = flown["reason"].as_str().unwrap();
+    assert!(
+        reason.starts_with("came down while the daemon was still in Descend"),
+        "{reason}"
+    );
 }
 
 #[test]
@@ -270,10 +277,8 @@ fn heartbeat_dropping_proxy(
             }
             vehicle = Some(from);
             // MAVLink 2 frames from system 1, one per datagram (as the simulated PX4 sends).
-            let heartbeat = n >= 10
-                && datagram[0] == 0xFD
-                && datagram[5] == 1
-                && datagram[7..10] == [0, 0, 0];
+            let heartbeat =
+                n >= 10 && datagram[0] == 0xFD && datagram[5] == 1 && datagram[7..10] == [0, 0, 0];
             if heartbeat {
                 heartbeats += 1;
                 if heartbeats == drop_heartbeat {
@@ -388,7 +393,8 @@ fn a_lost_heartbeat_and_a_spoofer_with_the_autopilots_ids_do_not_end_the_landing
     assert!(error < 0.10, "touchdown {error:.3} m from the pad centre");
     let p = phases(&flown);
     assert!(
-        !p.iter().any(|p| p.starts_with("yielded") || p.contains("while descending")),
+        !p.iter()
+            .any(|p| p.starts_with("yielded") || p.contains("while descending")),
         "{p:?}"
     );
     assert!(
@@ -435,10 +441,9 @@ fn a_daemon_without_fcu_or_camera_says_so_and_two_daemons_on_one_bus_are_noticed
         let out = child.wait_with_output().unwrap();
         let stdout = String::from_utf8_lossy(&out.stdout);
         let stderr = String::from_utf8_lossy(&out.stderr);
-        let summary: Value = serde_json::from_str(
-            stdout.lines().rev().find(|l| l.starts_with('{')).unwrap(),
-        )
-        .unwrap();
+        let summary: Value =
+            serde_json::from_str(stdout.lines().rev().find(|l| l.starts_with('{')).unwrap())
+                .unwrap();
         let warnings: Vec<&str> = summary["warnings"]
             .as_array()
             .unwrap()
@@ -446,7 +451,9 @@ fn a_daemon_without_fcu_or_camera_says_so_and_two_daemons_on_one_bus_are_noticed
             .map(|w| w.as_str().unwrap())
             .collect();
         assert!(
-            warnings.iter().any(|w| w.starts_with("no heartbeat from the flight controller")),
+            warnings
+                .iter()
+                .any(|w| w.starts_with("no heartbeat from the flight controller")),
             "{warnings:?}\n{stderr}"
         );
         assert!(

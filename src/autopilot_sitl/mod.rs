@@ -811,8 +811,9 @@ pub fn run(loaded: &LoadedConfig, options: &Options) -> Result<Summary> {
     summary.wall_s = started.elapsed().as_secs_f64();
     summary.frame_ms.render = render_s * 1e3 / frames_rendered.max(1) as f64;
     summary.log = options.log_path.clone();
+    // A log that cannot be finished (a full disk) loses nothing else: the summary says why.
     if let Some(log) = log {
-        log.finish(&summary)?;
+        summary.log_error = log.finish_reporting(&summary).1;
     }
     Ok(summary)
 }

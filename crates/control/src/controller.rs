@@ -380,7 +380,12 @@ impl Controller {
                 let engaged =
                     tel.link_ok && tel.offboard && tel.armed && tel.landed != LandedState::OnGround;
                 if engaged && self.locked_frames >= p.acquire_locked_frames {
-                    let reason = format!("pad locked for {} frames", self.locked_frames);
+                    // The frames locked so far: more than needed when the pilot engaged
+                    // after the lock (the daemon), exactly as many when already engaged.
+                    let reason = format!(
+                        "pad locked for {} frames in a row ({} needed)",
+                        self.locked_frames, p.acquire_locked_frames
+                    );
                     return (command, Some((Phase::Acquire, reason)));
                 }
                 (command, None)

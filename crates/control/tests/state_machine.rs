@@ -173,6 +173,9 @@ fn rows() -> Vec<Row> {
         r(Descend,    0.0, 2.0, Lost,      Flying,        0.0,  1,  d,           Hold,     Stop),
         r(Descend,    0.0, 0.6, Coasting,  Flying,        0.0,  1,  d,           Final,    Down),
         r(Descend,    0.0, 1.0, Centred,   OnGround,      0.0,  1,  d,           Landed,   Land),
+        // "On the ground" while the pad (80 px: about 6 m) and the rangefinder (3 m) say
+        // otherwise is not believed: a forged or mistaken claim must not end the descent.
+        r(Descend,    0.0, 3.0, Centred,   OnGround,      0.0,  3,  d,           Descend,  Down),
         r(Descend,    0.0, 2.0, Centred,   LinkLost,      0.0,  1,  d,           Yielded,  Nothing),
         r(Descend,    0.0, 2.0, Centred,   PilotTookOver, 0.0,  1,  d,           Yielded,  Nothing),
         r(Descend,    0.0, 2.0, Centred,   Flying,        0.8,  1,  d,           Hold,     Stop),

@@ -1042,6 +1042,21 @@ impl Link {
         }
     }
 
+    /// Sends MAV_CMD-less SETUP_SIGNING to the flight controller: from now on it signs with
+    /// `secret_key` and wants signed messages (ArduPilot stores the key; PX4 ≥ 1.15 with
+    /// MAV_SIGN_CFG too). `initial_timestamp` is the signing clock (10 µs since 2015-01-01).
+    /// Sent three times (UDP may drop one); the spec wants it sent over a secure link (USB).
+    pub fn setup_signing(&self, secret_key: [u8; 32], initial_timestamp: u64) {
+        let message = MavMessage::SETUP_SIGNING(mavlink::dialects::common::SETUP_SIGNING_DATA {
+            initial_timestamp,
+            target_system: self.shared.config.target_system,
+            target_component: self.shared.config.target_component,
+            secret_key,
+        });
+        self.shared
+            .send_all(&[message.clone(), message.clone(), message]);
+    }
+
     /// Events since the last call, oldest first.
     pub fn drain_events(&self) -> Vec<LinkEvent> {
         self.shared.state().rx.drain_events()

@@ -485,15 +485,14 @@ impl Receiver {
     }
 
     fn impostor(&mut self, from: SocketAddr, message_id: u32) {
-        let count = if self.impostors.len() < MAX_FOREIGN_SOURCES
-            || self.impostors.contains_key(&from)
-        {
-            let c = self.impostors.entry(from).or_insert(0);
-            *c += 1;
-            *c
-        } else {
-            self.stats.impostor
-        };
+        let count =
+            if self.impostors.len() < MAX_FOREIGN_SOURCES || self.impostors.contains_key(&from) {
+                let c = self.impostors.entry(from).or_insert(0);
+                *c += 1;
+                *c
+            } else {
+                self.stats.impostor
+            };
         // The first frame from an address, then every power of ten: logged, not flooded.
         if is_power_of_ten(count) {
             let autopilot = self
@@ -1166,8 +1165,16 @@ mod tests {
         let mut forged = Encoder::new(1, 1, None, 0);
         for i in 0..12u64 {
             let h = rx.handle_datagram_from(&on_ground(&mut forged), spoofer, ms(t0, 10 + i));
-            assert_eq!(h, Handled::default(), "an impostor is no peer worth answering");
-            rx.handle_datagram_from(&heartbeat(&mut forged, POSCTL, false), spoofer, ms(t0, 20 + i));
+            assert_eq!(
+                h,
+                Handled::default(),
+                "an impostor is no peer worth answering"
+            );
+            rx.handle_datagram_from(
+                &heartbeat(&mut forged, POSCTL, false),
+                spoofer,
+                ms(t0, 20 + i),
+            );
         }
         assert_eq!(rx.stats().impostor, 24);
         assert_eq!(rx.stats().messages_accepted, 1);
@@ -1197,7 +1204,11 @@ mod tests {
         // The real autopilot is still believed.
         rx.handle_datagram_from(&on_ground(&mut fcu), autopilot, ms(t0, 100));
         assert_eq!(
-            rx.telemetry().extended_sys_state.unwrap().value.landed_state,
+            rx.telemetry()
+                .extended_sys_state
+                .unwrap()
+                .value
+                .landed_state,
             LandedState::OnGround
         );
     }
@@ -1206,12 +1217,20 @@ mod tests {
     fn a_restarted_autopilot_may_come_back_on_another_port_only_after_a_loss() {
         let (mut rx, mut fcu, t0) = setup();
         rx.handle_datagram_from(&heartbeat(&mut fcu, OFFBOARD, true), addr(1000), t0);
-        rx.handle_datagram_from(&heartbeat(&mut fcu, OFFBOARD, true), addr(2000), ms(t0, 500));
+        rx.handle_datagram_from(
+            &heartbeat(&mut fcu, OFFBOARD, true),
+            addr(2000),
+            ms(t0, 500),
+        );
         assert_eq!(rx.autopilot_addr(), Some(addr(1000)));
         rx.check_timeouts(ms(t0, 4000));
         assert!(rx.is_lost());
         rx.drain_events();
-        rx.handle_datagram_from(&heartbeat(&mut fcu, OFFBOARD, true), addr(2000), ms(t0, 5000));
+        rx.handle_datagram_from(
+            &heartbeat(&mut fcu, OFFBOARD, true),
+            addr(2000),
+            ms(t0, 5000),
+        );
         assert_eq!(rx.autopilot_addr(), Some(addr(2000)));
         let events = rx.drain_events();
         assert!(events.contains(&LinkEvent::AutopilotMoved {
@@ -1232,7 +1251,10 @@ mod tests {
         rx.handle_datagram(&heartbeat(&mut fcu, POSCTL, true), ms(t0, 1000));
         assert!(rx.claim_pending());
         assert!(rx.snapshot(0, ms(t0, 1000)).offboard, "not believed yet");
-        assert!(rx.link_ok(ms(t0, 2400)), "the claim still counts as a heartbeat");
+        assert!(
+            rx.link_ok(ms(t0, 2400)),
+            "the claim still counts as a heartbeat"
+        );
         rx.handle_datagram(&heartbeat(&mut fcu, OFFBOARD, true), ms(t0, 2000));
         assert!(!rx.claim_pending() && !rx.take_yield());
         assert_eq!(
@@ -1338,13 +1360,17 @@ mod tests {
                 MavMessage::SET_POSITION_TARGET_LOCAL_NED(SET_POSITION_TARGET_LOCAL_NED_DATA {
                     target_system: target,
                     yaw_rate: 0.1,
-                    type_mask: mavlink::dialects::common::PositionTargetTypemask::from_bits_retain(0xff),
+                    type_mask: mavlink::dialects::common::PositionTargetTypemask::from_bits_retain(
+                        0xff,
+                    ),
                     ..Default::default()
                 }),
                 MavMessage::SET_POSITION_TARGET_GLOBAL_INT(SET_POSITION_TARGET_GLOBAL_INT_DATA {
                     target_system: target,
                     yaw_rate: 0.1,
-                    type_mask: mavlink::dialects::common::PositionTargetTypemask::from_bits_retain(0xff),
+                    type_mask: mavlink::dialects::common::PositionTargetTypemask::from_bits_retain(
+                        0xff,
+                    ),
                     ..Default::default()
                 }),
             ]
@@ -1359,7 +1385,11 @@ mod tests {
         for m in commands(1) {
             rx.handle_datagram(&gcs.encode(&m), t0);
         }
-        assert_eq!(rx.stats().other_commander_messages, 8, "every form is recognised");
+        assert_eq!(
+            rx.stats().other_commander_messages,
+            8,
+            "every form is recognised"
+        );
         assert_eq!(
             rx.drain_events(),
             vec![LinkEvent::OtherCommander {

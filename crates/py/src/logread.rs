@@ -2,8 +2,9 @@
 //! are kept, everything else (camera frames, protobuf) is only located, to be fetched on demand.
 //!
 //! It reads exactly what [`record::read`] reads, with the same recovery rules: records front to
-//! back from the start without the summary section, a chunk used only whole and with a good
-//! CRC, reading stopped at the first record that cannot be read. What differs is the work: the
+//! back from the start, a chunk used only whole and with a good CRC, a damaged chunk skipped
+//! (and listed in [`Recovery::skipped_chunks`]) and reading gone on after it, reading stopped
+//! only where the records can no longer be followed. What differs is the work: the
 //! top-level records are walked first (chunk bodies skipped with a seek), then the chunks are
 //! decompressed by worker threads while the calling thread takes their records in file order.
 
@@ -16,7 +17,7 @@ use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
 use std::sync::{Mutex, mpsc};
 
 use mcap::records::{Record, op};
-use record::Recovery;
+use record::{Recovery, SkippedChunk};
 
 /// Largest record the reader accepts, bytes (the same limit as `record::read`).
 const RECORD_LENGTH_LIMIT: u64 = 1 << 30;
@@ -89,6 +90,13 @@ pub struct MessageRef {
 /// A chunk record of the file.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct ChunkInfo {
+    /// File offset of the chunk record (its opcode byte).
+    pub record_offset: u64,
+    /// Length of the whole record, bytes.
+    pub record_length: u64,
+    /// Log times of its first and last message (from its header), ns.
+    pub message_start_time_ns: u64,
+    pub message_end_time_ns: u64,
     /// File offset of the compressed records.
     pub data_offset: u64,
     pub compressed_size: u64,
@@ -163,6 +171,8 @@ enum Item {
     },
     /// The chunk with this index.
     Chunk(usize),
+    /// A chunk whose header could not be used: stepped over.
+    Skipped(SkippedChunk),
 }
 
 /// Reads the log at `path`. `keep(channel)` says whose messages to keep in memory; the others
@@ -182,10 +192,12 @@ pub fn read(
 
     let mut acc = Acc::default();
     let mut state = State {
+        path,
         schemas: HashMap::new(),
         channel_index: HashMap::new(),
         saw_footer: false,
         keep: &keep,
+        summary: None,
     };
 
     let next_chunk = AtomicUsize::new(0);
@@ -243,7 +255,17 @@ pub fn read(
                             Err(_) => break Err("a decompression thread stopped".to_string()),
                         }
                     };
-                    match result {
+                    // A damaged chunk is skipped whole; the next one is read as usual.
+                    let checked = result.and_then(|buf| match check_chunk(&buf) {
+                        Ok(()) => Ok(buf),
+                        Err(e) => {
+                            if let Ok(mut p) = pool.lock() {
+                                p.push(buf);
+                            }
+                            Err(e)
+                        }
+                    });
+                    match checked {
                         Ok(buf) => {
                             let outcome = state.chunk(&mut acc, *i as u32, &buf);
                             if let Ok(mut p) = pool.lock() {
@@ -251,8 +273,22 @@ pub fn read(
                             }
                             outcome
                         }
-                        Err(e) => Err(e),
+                        Err(reason) => {
+                            let c = &chunks[*i];
+                            acc.recovery.skipped_chunks.push(SkippedChunk {
+                                offset: c.record_offset,
+                                length: c.record_length,
+                                message_start_time_ns: c.message_start_time_ns,
+                                message_end_time_ns: c.message_end_time_ns,
+                                reason,
+                            });
+                            Ok(())
+                        }
                     }
+                }
+                Item::Skipped(skipped) => {
+                    acc.recovery.skipped_chunks.push(skipped.clone());
+                    Ok(())
                 }
             };
             if let Err(e) = outcome {
@@ -265,12 +301,12 @@ pub fn read(
     });
 
     let error = error.or(walk_error);
-    acc.recovery.complete = state.saw_footer && error.is_none();
     acc.recovery.error = match error {
         Some(e) => Some(e),
-        None if !acc.recovery.complete => Some("the file ends before its footer".into()),
+        None if !state.saw_footer => Some("the file ends before its footer".into()),
         None => None,
     };
+    acc.recovery.complete = acc.recovery.error.is_none() && acc.recovery.skipped_chunks.is_empty();
     Ok(FastLog {
         path: path.to_path_buf(),
         file,
@@ -295,10 +331,14 @@ struct Acc {
 
 /// What the consumer knows so far.
 struct State<'k, K> {
+    path: &'k Path,
     schemas: HashMap<u16, (String, String)>,
     channel_index: HashMap<u16, usize>,
     saw_footer: bool,
     keep: &'k K,
+    /// The summary section's channels, read once a message's channel record was lost with a
+    /// skipped chunk (None: not read yet).
+    summary: Option<HashMap<u16, record::ChannelInfo>>,
 }
 
 impl<K: Fn(&Channel) -> bool> State<'_, K> {
@@ -342,22 +382,54 @@ impl<K: Fn(&Channel) -> bool> State<'_, K> {
                     .get(&channel.schema_id)
                     .cloned()
                     .unwrap_or_default();
-                let info = Channel {
-                    id: channel.id,
-                    topic: channel.topic,
-                    schema_name,
-                    schema_encoding,
-                    message_encoding: channel.message_encoding,
-                    count: 0,
-                };
-                let kept = (self.keep)(&info).then(Kept::default);
-                self.channel_index.insert(channel.id, log.channels.len());
-                log.channels.push(info);
-                log.kept.push(kept);
-                log.refs.push(Vec::new());
+                self.add_channel(
+                    log,
+                    Channel {
+                        id: channel.id,
+                        topic: channel.topic,
+                        schema_name,
+                        schema_encoding,
+                        message_encoding: channel.message_encoding,
+                        count: 0,
+                    },
+                );
             }
             _ => {}
         }
+    }
+
+    fn add_channel(&mut self, log: &mut Acc, info: Channel) -> usize {
+        let index = log.channels.len();
+        let kept = (self.keep)(&info).then(Kept::default);
+        self.channel_index.insert(info.id, index);
+        log.channels.push(info);
+        log.kept.push(kept);
+        log.refs.push(Vec::new());
+        index
+    }
+
+    /// A channel whose record was in a skipped chunk, from the summary section (None: no
+    /// chunk was skipped, or the summary does not have it either).
+    fn lost_channel(&mut self, log: &mut Acc, id: u16) -> Option<usize> {
+        if log.recovery.skipped_chunks.is_empty() {
+            return None;
+        }
+        let path = self.path;
+        let summary = self
+            .summary
+            .get_or_insert_with(|| record::summary_channels(path).unwrap_or_default());
+        let c = summary.remove(&id)?;
+        Some(self.add_channel(
+            log,
+            Channel {
+                id: c.id,
+                topic: c.topic,
+                schema_name: c.schema_name,
+                schema_encoding: c.schema_encoding,
+                message_encoding: c.message_encoding,
+                count: 0,
+            },
+        ))
     }
 
     /// A message record's body found at `offset` of `source`.
@@ -376,10 +448,13 @@ impl<K: Fn(&Channel) -> bool> State<'_, K> {
         }
         let channel_id = u16::from_le_bytes([body[0], body[1]]);
         let log_time_ns = u64::from_le_bytes(le8(&body[6..14]));
-        let Some(&index) = self.channel_index.get(&channel_id) else {
-            return Err(format!(
-                "message at {log_time_ns} ns on channel {channel_id} before that channel's record"
-            ));
+        let index = match self.channel_index.get(&channel_id) {
+            Some(&index) => index,
+            None => self.lost_channel(log, channel_id).ok_or_else(|| {
+                format!(
+                    "message at {log_time_ns} ns on channel {channel_id} before that channel's record"
+                )
+            })?,
         };
         let data = &body[MESSAGE_HEADER..];
         log.channels[index].count += 1;
@@ -433,6 +508,42 @@ impl<K: Fn(&Channel) -> bool> State<'_, K> {
     }
 }
 
+/// Checks that a decompressed chunk's records can all be taken (every record whole, every
+/// message at least its header, every other record parsing), so that a damaged chunk is
+/// skipped whole rather than half read.
+fn check_chunk(records: &[u8]) -> Result<(), String> {
+    let mut at = 0usize;
+    while at < records.len() {
+        let Some(prefix) = records.get(at..at + RECORD_PREFIX) else {
+            return Err("a record header is cut off".into());
+        };
+        let opcode = prefix[0];
+        let len = u64::from_le_bytes(le8(&prefix[1..9]));
+        let start = at + RECORD_PREFIX;
+        let Some(end) = usize::try_from(len)
+            .ok()
+            .and_then(|l| start.checked_add(l))
+            .filter(|&e| e <= records.len())
+        else {
+            return Err(format!("a record of {len} bytes runs past the chunk's end"));
+        };
+        let body = &records[start..end];
+        if opcode == op::MESSAGE {
+            if body.len() < MESSAGE_HEADER {
+                return Err(format!(
+                    "a message of {} bytes is shorter than its header",
+                    body.len()
+                ));
+            }
+        } else {
+            mcap::parse_record(opcode, body)
+                .map_err(|e| format!("record 0x{opcode:02x} in the chunk: {e}"))?;
+        }
+        at = end;
+    }
+    Ok(())
+}
+
 fn le8(b: &[u8]) -> [u8; 8] {
     let mut out = [0u8; 8];
     out.copy_from_slice(&b[..8]);
@@ -483,67 +594,32 @@ fn walk(path: &Path, file: &File, file_len: u64) -> Result<Walk, ReadError> {
             if len > remaining {
                 return Ok((items, chunks, Some("unexpected end of file".into())));
             }
-            let mut fixed = [0u8; CHUNK_HEADER_FIXED];
-            if (len as usize) < CHUNK_HEADER_FIXED + 8 {
-                return Ok((
-                    items,
-                    chunks,
-                    Some(format!("chunk record of {len} bytes is too short")),
-                ));
+            let record_offset = pos;
+            let record_length = RECORD_PREFIX as u64 + len;
+            let (header, consumed) = chunk_header(&mut reader, len).map_err(io_error)?;
+            match header {
+                Ok(header) => {
+                    chunks.push(ChunkInfo {
+                        record_offset,
+                        record_length,
+                        data_offset: body_at + header.header_len,
+                        ..header.info
+                    });
+                    items.push(Item::Chunk(chunks.len() - 1));
+                }
+                // The record's length still frames it: step over it to the next record.
+                Err((times, reason)) => items.push(Item::Skipped(SkippedChunk {
+                    offset: record_offset,
+                    length: record_length,
+                    message_start_time_ns: times[0],
+                    message_end_time_ns: times[1],
+                    reason,
+                })),
             }
-            reader.read_exact(&mut fixed).map_err(io_error)?;
-            let uncompressed_size = u64::from_le_bytes(le8(&fixed[16..24]));
-            let crc = u32::from_le_bytes([fixed[24], fixed[25], fixed[26], fixed[27]]);
-            let compression_len = u32::from_le_bytes([fixed[28], fixed[29], fixed[30], fixed[31]]);
-            let header_len = CHUNK_HEADER_FIXED as u64 + u64::from(compression_len) + 8;
-            if header_len > len {
-                return Ok((
-                    items,
-                    chunks,
-                    Some(format!(
-                        "chunk header of {header_len} bytes is longer than its record ({len})"
-                    )),
-                ));
-            }
-            let mut compression = vec![0u8; compression_len as usize];
-            reader.read_exact(&mut compression).map_err(io_error)?;
-            let mut size = [0u8; 8];
-            reader.read_exact(&mut size).map_err(io_error)?;
-            let compressed_size = u64::from_le_bytes(size);
-            if compressed_size > len - header_len {
-                return Ok((
-                    items,
-                    chunks,
-                    Some(format!(
-                        "chunk data of {compressed_size} bytes is longer than its record"
-                    )),
-                ));
-            }
-            if compressed_size > RECORD_LENGTH_LIMIT || uncompressed_size > RECORD_LENGTH_LIMIT {
-                return Ok((
-                    items,
-                    chunks,
-                    Some(format!("chunk too large ({uncompressed_size} bytes)")),
-                ));
-            }
-            let Ok(compression) = String::from_utf8(compression) else {
-                return Ok((
-                    items,
-                    chunks,
-                    Some("chunk compression name is not UTF-8".into()),
-                ));
-            };
-            chunks.push(ChunkInfo {
-                data_offset: body_at + header_len,
-                compressed_size,
-                uncompressed_size,
-                crc,
-                compression,
-            });
-            items.push(Item::Chunk(chunks.len() - 1));
-            let skip = len - header_len;
             pos = body_at + len;
-            reader.seek_relative(skip as i64).map_err(io_error)?;
+            reader
+                .seek_relative((len - consumed) as i64)
+                .map_err(io_error)?;
             continue;
         }
         if len > RECORD_LENGTH_LIMIT {
@@ -586,6 +662,81 @@ fn walk(path: &Path, file: &File, file_len: u64) -> Result<Walk, ReadError> {
             return Ok((items, chunks, error));
         }
     }
+}
+
+/// A chunk header as [`chunk_header`] read it.
+struct Header {
+    /// The chunk, without its offsets in the file.
+    info: ChunkInfo,
+    /// Bytes from the record's body to its compressed records.
+    header_len: u64,
+}
+
+/// Why a chunk header is unusable: the message time range if it was read, and the reason.
+type BadHeader = ([u64; 2], String);
+
+/// Reads the header of a chunk record whose body (`len` bytes, all in the file) starts at the
+/// reader's position. Returns the header or why it is unusable, and the bytes consumed.
+fn chunk_header(
+    reader: &mut impl Read,
+    len: u64,
+) -> std::io::Result<(Result<Header, BadHeader>, u64)> {
+    if len < (CHUNK_HEADER_FIXED + 8) as u64 {
+        return Ok((
+            Err(([0, 0], format!("chunk record of {len} bytes is too short"))),
+            0,
+        ));
+    }
+    let mut fixed = [0u8; CHUNK_HEADER_FIXED];
+    reader.read_exact(&mut fixed)?;
+    let times = [
+        u64::from_le_bytes(le8(&fixed[0..8])),
+        u64::from_le_bytes(le8(&fixed[8..16])),
+    ];
+    let uncompressed_size = u64::from_le_bytes(le8(&fixed[16..24]));
+    let crc = u32::from_le_bytes([fixed[24], fixed[25], fixed[26], fixed[27]]);
+    let compression_len = u32::from_le_bytes([fixed[28], fixed[29], fixed[30], fixed[31]]);
+    let header_len = CHUNK_HEADER_FIXED as u64 + u64::from(compression_len) + 8;
+    let bad = |reason: String| Err((times, reason));
+    if header_len > len {
+        return Ok((
+            bad(format!(
+                "chunk header of {header_len} bytes is longer than its record ({len})"
+            )),
+            CHUNK_HEADER_FIXED as u64,
+        ));
+    }
+    let mut compression = vec![0u8; compression_len as usize];
+    reader.read_exact(&mut compression)?;
+    let mut size = [0u8; 8];
+    reader.read_exact(&mut size)?;
+    let compressed_size = u64::from_le_bytes(size);
+    let header = if compressed_size > len - header_len {
+        bad(format!(
+            "chunk data of {compressed_size} bytes is longer than its record"
+        ))
+    } else if compressed_size > RECORD_LENGTH_LIMIT || uncompressed_size > RECORD_LENGTH_LIMIT {
+        bad(format!("chunk too large ({uncompressed_size} bytes)"))
+    } else {
+        match String::from_utf8(compression) {
+            Ok(compression) => Ok(Header {
+                info: ChunkInfo {
+                    record_offset: 0,
+                    record_length: 0,
+                    message_start_time_ns: times[0],
+                    message_end_time_ns: times[1],
+                    data_offset: 0,
+                    compressed_size,
+                    uncompressed_size,
+                    crc,
+                    compression,
+                },
+                header_len,
+            }),
+            Err(_) => bad("chunk compression name is not UTF-8".into()),
+        }
+    };
+    Ok((header, header_len))
 }
 
 fn read_up_to(reader: &mut impl Read, buf: &mut [u8]) -> std::io::Result<usize> {
@@ -774,6 +925,25 @@ mod tests {
             got.recovery.error.is_some(),
             expected.recovery.error.is_some()
         );
+        // The same chunks skipped (the reasons are worded by different decoders).
+        let places = |r: &Recovery| -> Vec<(u64, u64, u64, u64)> {
+            r.skipped_chunks
+                .iter()
+                .map(|c| {
+                    (
+                        c.offset,
+                        c.length,
+                        c.message_start_time_ns,
+                        c.message_end_time_ns,
+                    )
+                })
+                .collect()
+        };
+        assert_eq!(
+            places(&got.recovery),
+            places(&expected.recovery),
+            "{path:?}"
+        );
         assert_eq!(got.metadata, expected.metadata);
         assert_eq!(got.channels.len(), expected.channels.len());
         let mut decoder = Decoder::default();
@@ -865,12 +1035,29 @@ mod tests {
         assert!(recovered[5] > 0, "{recovered:?}");
     }
 
+    /// Messages in chunk `c` of `log`, counted in its decompressed records.
+    fn messages_in_chunk(log: &FastLog, c: usize) -> u64 {
+        let mut buf = Vec::new();
+        Decoder::default()
+            .load(&log.file, &log.chunks[c], &mut buf)
+            .unwrap();
+        let (mut at, mut n) = (0, 0);
+        while at < buf.len() {
+            let len = u64::from_le_bytes(le8(&buf[at + 1..at + 9])) as usize;
+            n += u64::from(buf[at] == op::MESSAGE);
+            at += RECORD_PREFIX + len;
+        }
+        n
+    }
+
     #[test]
-    fn a_damaged_chunk_stops_the_read_there() {
+    fn a_damaged_chunk_is_skipped_and_the_rest_still_reads() {
         let dir = tempfile::tempdir().unwrap();
         let path = dir.path().join("run.mcap");
         write_log(&path, 30, PixelFormat::Gray8, ImageEncoding::Raw);
         let log = read(&path, 2, json).unwrap();
+        let lost = messages_in_chunk(&log, 4);
+        assert!(lost > 0);
         let mut bytes = std::fs::read(&path).unwrap();
         // Flip bytes in the middle of the fifth chunk's compressed data.
         let c = &log.chunks[4];
@@ -882,9 +1069,46 @@ mod tests {
         std::fs::write(&bad, &bytes).unwrap();
         assert_same(&bad);
         let damaged = read(&bad, 2, json).unwrap();
+        // Read to the end, every other chunk's messages there, the skip reported.
         assert!(!damaged.recovery.complete);
-        assert!(damaged.recovery.messages < log.recovery.messages);
-        assert!(damaged.recovery.messages > 0);
+        assert_eq!(damaged.recovery.error, None);
+        assert_eq!(damaged.recovery.messages, log.recovery.messages - lost);
+        assert_eq!(damaged.recovery.skipped_chunks.len(), 1);
+        let skipped = &damaged.recovery.skipped_chunks[0];
+        assert_eq!(
+            (skipped.offset, skipped.length),
+            (c.record_offset, c.record_length)
+        );
+        assert_eq!(
+            (skipped.message_start_time_ns, skipped.message_end_time_ns),
+            (c.message_start_time_ns, c.message_end_time_ns)
+        );
+        assert!(skipped.reason.contains("CRC") || skipped.reason.contains("zstd"));
+        let t = log.channel_index("/telemetry").unwrap();
+        let last = |l: &FastLog| *l.kept[t].as_ref().unwrap().log_time_ns.last().unwrap();
+        assert_eq!(last(&damaged), last(&log));
+        assert_eq!(damaged.metadata, log.metadata);
+    }
+
+    #[test]
+    fn a_chunk_with_a_damaged_header_is_stepped_over() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("run.mcap");
+        write_log(&path, 30, PixelFormat::Gray8, ImageEncoding::Raw);
+        let log = read(&path, 2, json).unwrap();
+        let lost = messages_in_chunk(&log, 3);
+        let mut bytes = std::fs::read(&path).unwrap();
+        // The compression name's length: the header no longer fits its record.
+        let c = &log.chunks[3];
+        bytes[c.record_offset as usize + 9 + 28 + 3] ^= 0x40;
+        let bad = dir.path().join("bad.mcap");
+        std::fs::write(&bad, &bytes).unwrap();
+        assert_same(&bad);
+        let damaged = read(&bad, 2, json).unwrap();
+        assert_eq!(damaged.recovery.error, None);
+        assert_eq!(damaged.recovery.messages, log.recovery.messages - lost);
+        assert_eq!(damaged.recovery.skipped_chunks.len(), 1);
+        assert_eq!(damaged.recovery.skipped_chunks[0].offset, c.record_offset);
     }
 
     #[test]

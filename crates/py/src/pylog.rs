@@ -71,7 +71,8 @@ fn load(path: PathBuf) -> Result<Loaded, logread::ReadError> {
 /// Every JSON channel becomes a :class:`Table` of numpy columns, built in Rust. Camera frames
 /// are located but decoded only when asked for (:meth:`Log.image`, :meth:`Log.images`). A
 /// truncated log (a killed run) reads up to its last whole chunk: see :attr:`Log.complete` and
-/// :attr:`Log.error`.
+/// :attr:`Log.error`. A damaged chunk is skipped and the rest still read, with a
+/// RuntimeWarning naming it (and :attr:`Log.skipped_chunks`).
 ///
 /// Raises FileNotFoundError when there is no such file, ValueError when it is not MCAP.
 #[pyfunction]
@@ -92,6 +93,26 @@ pub fn read_log(py: Python<'_>, path: PathBuf) -> PyResult<PyLog> {
             }
             other => PyValueError::new_err(other.to_string()),
         })?;
+        // Data lost in the middle of a log must not pass unnoticed: say so the Python way.
+        let skipped = &loaded.log.recovery.skipped_chunks;
+        if !skipped.is_empty() {
+            let places: Vec<String> = skipped.iter().map(ToString::to_string).collect();
+            let message = format!(
+                "{}: skipped {} damaged chunk{} (their messages are lost; the rest was read): {}",
+                path.display(),
+                skipped.len(),
+                if skipped.len() == 1 { "" } else { "s" },
+                places.join("; ")
+            );
+            let text = std::ffi::CString::new(message)
+                .map_err(|e| PyValueError::new_err(format!("internal: {e}")))?;
+            PyErr::warn(
+                py,
+                py.get_type::<pyo3::exceptions::PyRuntimeWarning>().as_any(),
+                &text,
+                1,
+            )?;
+        }
         PyLog::new(py, loaded)
     })
 }
@@ -518,10 +539,28 @@ impl PyLog {
         self.summary.clone_ref(py)
     }
 
-    /// The file ended with its footer: nothing was lost.
+    /// The file was read to its footer and no chunk was skipped: nothing was lost.
     #[getter]
     fn complete(&self) -> bool {
         self.log.recovery.complete
+    }
+
+    /// Damaged chunks that were skipped (the rest of the file was still read), in file order:
+    /// dicts with ``offset`` and ``length`` (bytes), ``start_time_ns`` and ``end_time_ns`` (the
+    /// log times the chunk covered) and ``reason``.
+    #[getter]
+    fn skipped_chunks<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyList>> {
+        let list = PyList::empty(py);
+        for c in &self.log.recovery.skipped_chunks {
+            let d = PyDict::new(py);
+            d.set_item("offset", c.offset)?;
+            d.set_item("length", c.length)?;
+            d.set_item("start_time_ns", c.message_start_time_ns)?;
+            d.set_item("end_time_ns", c.message_end_time_ns)?;
+            d.set_item("reason", &c.reason)?;
+            list.append(d)?;
+        }
+        Ok(list)
     }
 
     /// Messages recovered, all channels.
@@ -530,7 +569,7 @@ impl PyLog {
         self.log.recovery.messages
     }
 
-    /// Why reading stopped early (None when complete).
+    /// Why reading stopped before the end of the file (None when it read to the end).
     #[getter]
     fn error(&self) -> Option<String> {
         self.log.recovery.error.clone()
@@ -615,10 +654,13 @@ impl PyLog {
             self.log.path.display().to_string(),
             self.log.channels.len(),
             self.log.recovery.messages,
-            if self.log.recovery.complete {
-                ""
-            } else {
-                ", truncated"
+            match (
+                &self.log.recovery.error,
+                self.log.recovery.skipped_chunks.len()
+            ) {
+                (Some(_), _) => ", truncated".to_string(),
+                (None, 0) => String::new(),
+                (None, n) => format!(", {n} damaged chunks skipped"),
             }
         )
     }

@@ -1,5 +1,6 @@
 //! `touchdown.simulate`, `touchdown.campaign`, `touchdown.campaign_stats`.
 
+use std::collections::HashMap;
 use std::ops::ControlFlow;
 use std::path::{Path, PathBuf};
 use std::sync::Mutex;
@@ -10,11 +11,11 @@ use msgs::{Command, TrackStatus};
 use numpy::{PyArray1, PyReadonlyArray1};
 use pyo3::exceptions::{PyFileNotFoundError, PyTypeError, PyValueError};
 use pyo3::prelude::*;
-use pyo3::types::{PyDict, PyList, PyString};
+use pyo3::types::{PyDict, PyInt, PyList, PyString};
 use touchdown::config::{Config, LoadedConfig};
 use touchdown::episode::{self, FrameSample, Summary};
 use touchdown::runlog::RunLog;
-use touchdown::sim_cmd::{mean_std, percentile};
+use touchdown::sim_cmd::{EpisodeRow, mean_std, percentile};
 
 use crate::convert::{anyhow_error, guard, py_to_toml, to_py, type_name};
 
@@ -507,20 +508,26 @@ const FLOAT_COLUMNS: [&str; 8] = [
     "detection_rate",
 ];
 
-fn table<'py>(py: Python<'py>, summaries: &[Summary]) -> PyResult<Bound<'py, PyDict>> {
+fn table<'py>(py: Python<'py>, rows: &[EpisodeRow]) -> PyResult<Bound<'py, PyDict>> {
     let d = PyDict::new(py);
-    let ints = |f: fn(&Summary) -> u64| summaries.iter().map(|s| f(s) as i64).collect::<Vec<_>>();
-    let floats = |f: fn(&Summary) -> f64| summaries.iter().map(f).collect::<Vec<_>>();
+    let ints = |f: fn(&EpisodeRow) -> u64| rows.iter().map(|s| f(s) as i64).collect::<Vec<_>>();
+    let floats = |f: fn(&EpisodeRow) -> f64| rows.iter().map(f).collect::<Vec<_>>();
     d.set_item("seed", PyArray1::from_vec(py, ints(|s| s.seed)))?;
     d.set_item(
         "landed",
-        PyArray1::from_vec(py, summaries.iter().map(|s| s.landed).collect::<Vec<_>>()),
+        PyArray1::from_vec(py, rows.iter().map(|s| s.landed).collect::<Vec<_>>()),
     )?;
-    d.set_item(
-        "reason",
-        PyList::new(py, summaries.iter().map(|s| s.reason.as_str()))?,
-    )?;
-    let getters: [fn(&Summary) -> f64; 8] = [
+    // Reasons repeat ("landed", "timed out"): one str object each, not one per row.
+    let mut interned: HashMap<&str, Bound<'py, PyString>> = HashMap::new();
+    let reasons = PyList::empty(py);
+    for row in rows {
+        let reason = interned
+            .entry(row.reason.as_str())
+            .or_insert_with(|| PyString::new(py, &row.reason));
+        reasons.append(reason.clone())?;
+    }
+    d.set_item("reason", reasons)?;
+    let getters: [fn(&EpisodeRow) -> f64; 8] = [
         |s| s.time_s,
         |s| s.error_x_m,
         |s| s.error_y_m,
@@ -537,6 +544,11 @@ fn table<'py>(py: Python<'py>, summaries: &[Summary]) -> PyResult<Bound<'py, PyD
     Ok(d)
 }
 
+/// The most episodes :func:`campaign` runs in one call. It returns every row in memory (about
+/// 150 bytes an episode in Rust while it runs, then about 100 in numpy: some 2.5 GB at the
+/// limit); `touchdown campaign` streams rows to a CSV in bounded memory for more.
+pub const MAX_CAMPAIGN_EPISODES: usize = 10_000_000;
+
 /// Runs ``episodes`` simulated landings with seeds ``seed``, ``seed + 1``, … on ``workers``
 /// threads (default: all cores) and returns the campaign table: column name → numpy array
 /// (``reason``: list of str), one row per episode in seed order, ready for
@@ -545,26 +557,60 @@ fn table<'py>(py: Python<'py>, summaries: &[Summary]) -> PyResult<Bound<'py, PyD
 ///
 /// Each episode equals ``simulate(config, seed, **overrides).summary``. An episode that fails
 /// to run is a row with reason ``error: …`` and NaN numbers, as ``touchdown campaign`` records
-/// it. Releases the GIL; Ctrl-C stops every worker (KeyboardInterrupt).
+/// it. At most 10,000,000 episodes (ValueError beyond: the table is held in memory; use
+/// ``touchdown campaign`` for more). Releases the GIL; Ctrl-C stops every worker within a
+/// frame (KeyboardInterrupt).
 #[pyfunction]
 #[pyo3(signature = (episodes, seed = 1, overrides = None, workers = None, config = None))]
 pub fn campaign<'py>(
     py: Python<'py>,
-    episodes: i64,
+    episodes: &Bound<'py, PyAny>,
     seed: i128,
     overrides: Option<&Bound<'py, PyDict>>,
     workers: Option<i64>,
     config: Option<&Bound<'py, PyAny>>,
 ) -> PyResult<Bound<'py, PyDict>> {
     guard(|| {
+        let given = episodes.str().map(|s| s.to_string()).unwrap_or_default();
+        let episodes: i128 = match episodes.extract::<i128>() {
+            Ok(n) => n,
+            // An int beyond 128 bits is only too large (or too small): say which, below.
+            Err(_) if episodes.is_instance_of::<PyInt>() => {
+                if episodes.lt(0)? {
+                    -1
+                } else {
+                    i128::MAX
+                }
+            }
+            Err(_) => {
+                return Err(PyTypeError::new_err(format!(
+                    "episodes must be an int, not {}",
+                    type_name(episodes)
+                )));
+            }
+        };
         let episodes = usize::try_from(episodes)
-            .map_err(|_| PyValueError::new_err(format!("episodes must be ≥ 0, got {episodes}")))?;
+            .ok()
+            .filter(|n| *n <= MAX_CAMPAIGN_EPISODES)
+            .ok_or_else(|| {
+                if episodes < 0 {
+                    PyValueError::new_err(format!("episodes must be ≥ 0, got {given}"))
+                } else {
+                    PyValueError::new_err(format!(
+                        "episodes = {given} is more than campaign() runs at once \
+                         ({MAX_CAMPAIGN_EPISODES}): it returns every episode's row in memory \
+                         (about 250 bytes each, 2.5 GB at the limit). Split it into several \
+                         calls with other seeds, or run `touchdown campaign --episodes N`, \
+                         which streams rows to a CSV in bounded memory"
+                    ))
+                }
+            })?;
         let seed = seed_of(seed, "seed")?;
         let workers = match workers {
             None => std::thread::available_parallelism()
                 .map(|n| n.get())
                 .unwrap_or(1),
-            Some(w) if w >= 1 => w as usize,
+            Some(w) if w >= 1 => usize::try_from(w).unwrap_or(usize::MAX),
             Some(w) => {
                 return Err(PyValueError::new_err(format!(
                     "workers must be ≥ 1, got {w}"
@@ -573,9 +619,18 @@ pub fn campaign<'py>(
         };
         let source = config_source(config)?;
         let loaded = build_config(&source, &overrides_of(overrides)?)?;
-        let summaries = run_campaign(py, &loaded, episodes, seed, workers)?;
-        table(py, &summaries)
+        let rows = run_campaign(py, &loaded, episodes, seed, workers)?;
+        table(py, &rows)
     })
+}
+
+/// A panic's message.
+fn panic_text(payload: &(dyn std::any::Any + Send)) -> String {
+    payload
+        .downcast_ref::<String>()
+        .cloned()
+        .or_else(|| payload.downcast_ref::<&str>().map(|s| s.to_string()))
+        .unwrap_or_else(|| "unknown panic".into())
 }
 
 fn run_campaign(
@@ -584,12 +639,14 @@ fn run_campaign(
     episodes: usize,
     seed: u64,
     workers: usize,
-) -> PyResult<Vec<Summary>> {
+) -> PyResult<Vec<EpisodeRow>> {
     let next = AtomicUsize::new(0);
     let stop = AtomicBool::new(false);
     let workers = workers.clamp(1, episodes.max(1));
     let running = AtomicUsize::new(workers);
-    let results: Mutex<Vec<Option<Summary>>> = Mutex::new(vec![None; episodes]);
+    // Rows as they finish (grown as they come, not allocated for every episode up front),
+    // put in seed order at the end.
+    let results: Mutex<Vec<(usize, EpisodeRow)>> = Mutex::new(Vec::new());
     let mut interrupted: Option<PyErr> = None;
     // Each worker runs its own pipeline; OpenCV's own threads would only fight them (as
     // `touchdown campaign` does). Restored afterwards.
@@ -605,21 +662,32 @@ fn run_campaign(
                         if stop.load(Ordering::Relaxed) {
                             break;
                         }
-                        let i = next.fetch_add(1, Ordering::Relaxed);
-                        if i >= episodes {
+                        let Ok(i) = next.fetch_update(Ordering::AcqRel, Ordering::Acquire, |n| {
+                            (n < episodes).then_some(n + 1)
+                        }) else {
                             break;
-                        }
+                        };
                         let episode_seed = seed.wrapping_add(i as u64);
-                        let r = run_episode(loaded, episode_seed, None, None, &mut || {
-                            stop.load(Ordering::Relaxed)
-                        });
+                        // A panic is that episode's failure: it must neither cross into
+                        // Python nor leave this thread uncounted in `running`.
+                        let r = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+                            run_episode(loaded, episode_seed, None, None, &mut || {
+                                stop.load(Ordering::Relaxed)
+                            })
+                        }));
                         if stop.load(Ordering::Relaxed) {
                             break;
                         }
-                        let s =
-                            r.unwrap_or_else(|e| Summary::failed(episode_seed, &format!("{e:#}")));
+                        let s = match r {
+                            Ok(Ok(s)) => s,
+                            Ok(Err(e)) => Summary::failed(episode_seed, &format!("{e:#}")),
+                            Err(p) => Summary::failed(
+                                episode_seed,
+                                &format!("panicked: {}", panic_text(p.as_ref())),
+                            ),
+                        };
                         if let Ok(mut all) = results.lock() {
-                            all[i] = Some(s);
+                            all.push((i, EpisodeRow::from(&s)));
                         }
                     }
                     running.fetch_sub(1, Ordering::Relaxed);
@@ -643,14 +711,21 @@ fn run_campaign(
     if let Some(e) = interrupted {
         return Err(e);
     }
-    let results = results
+    let mut results = results
         .into_inner()
         .map_err(|_| PyValueError::new_err("a campaign worker failed"))?;
-    results
-        .into_iter()
+    results.sort_unstable_by_key(|(i, _)| *i);
+    if let Some(missing) = results
+        .iter()
         .enumerate()
-        .map(|(i, s)| s.ok_or_else(|| PyValueError::new_err(format!("episode {i} did not run"))))
-        .collect()
+        .find_map(|(k, (i, _))| (k != *i).then_some(k))
+        .or_else(|| (results.len() < episodes).then_some(results.len()))
+    {
+        return Err(PyValueError::new_err(format!(
+            "episode {missing} did not run"
+        )));
+    }
+    Ok(results.into_iter().map(|(_, row)| row).collect())
 }
 
 fn column<'py, T: numpy::Element + Clone>(

@@ -252,6 +252,47 @@ def test_truncated_log_reads_what_reached_the_disk(sim_log, log, tmp_path):
     assert not empty.complete and empty.recovered_messages == 0 and empty.tables == {}
 
 
+def test_a_damaged_chunk_is_skipped_with_a_warning_and_the_rest_reads(sim_log, log, tmp_path):
+    from mcap.reader import make_reader
+
+    data = bytearray(sim_log[0].read_bytes())
+    with open(sim_log[0], "rb") as f:
+        summary = make_reader(f).get_summary()
+    chunks = sorted(summary.chunk_indexes, key=lambda c: c.chunk_start_offset)
+    middle = chunks[len(chunks) // 2]
+    # Messages in that chunk, by MCAP's own index (a 16-byte entry per message).
+    with open(sim_log[0], "rb") as f:
+        from mcap.stream_reader import StreamReader
+        from mcap.records import MessageIndex
+        f.seek(middle.chunk_start_offset + middle.chunk_length)
+        lost = 0
+        for record in StreamReader(f, skip_magic=True).records:
+            if not isinstance(record, MessageIndex):
+                break
+            lost += len(record.records)
+    assert lost > 0
+    # One flipped byte in the middle of its compressed records.
+    end = middle.chunk_start_offset + middle.chunk_length
+    data[end - middle.compressed_size // 2] ^= 0x01
+    bad = tmp_path / "flipped.mcap"
+    bad.write_bytes(bytes(data))
+    with pytest.warns(RuntimeWarning, match="skipped 1 damaged chunk"):
+        damaged = touchdown.read_log(bad)
+    assert not damaged.complete and damaged.error is None
+    assert damaged.recovered_messages == log.recovered_messages - lost
+    [skipped] = damaged.skipped_chunks
+    assert skipped["offset"] == middle.chunk_start_offset
+    assert skipped["length"] == middle.chunk_length
+    assert (skipped["start_time_ns"], skipped["end_time_ns"]) == (middle.message_start_time,
+                                                                  middle.message_end_time)
+    assert "CRC" in skipped["reason"] or "zstd" in skipped["reason"]
+    # What follows the damage is there: the summary and the last frame's input.
+    assert damaged.summary == log.summary
+    assert (damaged.tables["/pipeline/input"]["t_ns"][-1]
+            == log.tables["/pipeline/input"]["t_ns"][-1])
+    assert log.skipped_chunks == []
+
+
 def test_bad_files_raise(tmp_path):
     with pytest.raises(FileNotFoundError, match="no log file"):
         touchdown.read_log(tmp_path / "missing.mcap")
@@ -469,7 +510,9 @@ def test_campaign_stats_are_the_binarys(campaign4, touchdown_bin, tmp_path):
     printed = run_json([touchdown_bin, "campaign", "--episodes", "4", "--seed", "5",
                         "--workers", "2", "--json", "--out", tmp_path], tmp_path)
     stats = touchdown.campaign_stats(campaign4)
-    assert set(stats) == set(printed) - {"wall_s", "csv", "png"}
+    # The binary's extra keys: wall time, its files, and how the run went (not in a table).
+    assert set(stats) == set(printed) - {"wall_s", "csv", "png", "flown", "not_flown", "failed",
+                                          "interrupted", "output_errors"}
     for k, v in stats.items():
         want = math.nan if printed[k] is None else printed[k]
         assert _same(v, want) or v == pytest.approx(want, rel=1e-12, abs=0), (k, v, want)

@@ -94,3 +94,19 @@ def test_command_line_names_a_missing_log(tmp_path):
     assert done.returncode == 2
     assert "gone.mcap" in done.stderr
     assert not (tmp_path / "x.html").exists()
+
+
+def test_without_matplotlib_the_report_says_how_to_install_it(logs, tmp_path, monkeypatch,
+                                                              capsys):
+    from touchdown import report
+
+    # As if it were not installed: importing it fails the way a missing module does.
+    monkeypatch.setitem(sys.modules, "matplotlib", None)
+    out = tmp_path / "x.html"
+    assert report.main([str(logs[0][0]), "--out", str(out)]) == 1
+    err = capsys.readouterr().err
+    assert "matplotlib" in err and "pip install" in err, err
+    assert "Traceback" not in err
+    assert not out.exists()
+    with pytest.raises(ModuleNotFoundError, match="pip install"):
+        analysis.plot_top_view([logs[0][0]])

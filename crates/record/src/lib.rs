@@ -31,7 +31,9 @@ pub use foxglove_msgs::TrackedBox;
 pub use image_codec::DecodedImage;
 #[cfg(feature = "live")]
 pub use live::LiveServer;
-pub use reader::{ChannelInfo, Log, LogMessage, Recovery, Scan, read, scan};
+pub use reader::{
+    ChannelInfo, Log, LogMessage, Recovery, Scan, SkippedChunk, read, scan, summary_channels,
+};
 pub use writer::{RecordStats, Recorder};
 
 /// Name of the metadata record that describes the run (written first, by [`Recorder::create`]).

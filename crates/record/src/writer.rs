@@ -654,6 +654,23 @@ impl Drop for Recorder {
     }
 }
 
+/// An error with its causes, "outer: inner: …": the MCAP writer's I/O error says only "I/O
+/// error from writing", and the OS's reason ("No space left on device (os error 28)") is its
+/// source.
+pub(crate) fn error_chain(error: &dyn std::error::Error) -> String {
+    let mut text = error.to_string();
+    let mut source = error.source();
+    while let Some(cause) = source {
+        let more = cause.to_string();
+        if !text.contains(&more) {
+            text.push_str(": ");
+            text.push_str(&more);
+        }
+        source = cause.source();
+    }
+    text
+}
+
 /// The JSON Schema of `T` as the channels carry it.
 pub(crate) fn json_schema_of<T: schemars::JsonSchema>() -> Vec<u8> {
     let generator = schemars::generate::SchemaSettings::draft2020_12()
@@ -730,9 +747,12 @@ impl WriterThread {
         self.shared.writer_busy_ns.fetch_add(ns, Ordering::Relaxed);
     }
 
-    fn fail(&mut self, what: &str, error: impl std::fmt::Display) {
-        self.shared
-            .fail(format!("{}: {what}: {error}", self.path.display()));
+    fn fail(&mut self, what: &str, error: &dyn std::error::Error) {
+        self.shared.fail(format!(
+            "{}: {what}: {}",
+            self.path.display(),
+            error_chain(error)
+        ));
     }
 
     fn writer(&mut self) -> Option<&mut McapWriter> {
@@ -763,7 +783,7 @@ impl WriterThread {
                     name,
                     metadata: entries,
                 }) {
-                    self.fail("writing metadata", e);
+                    self.fail("writing metadata", &e);
                 }
                 self.mark_unflushed();
             }
@@ -785,7 +805,7 @@ impl WriterThread {
             });
         let mcap_id = match added {
             Ok(mcap_id) => mcap_id,
-            Err(e) => return self.fail(&format!("adding channel {topic}"), e),
+            Err(e) => return self.fail(&format!("adding channel {topic}"), &e),
         };
         #[cfg(feature = "live")]
         let live = self.live.as_ref().and_then(|context| {
@@ -970,7 +990,7 @@ impl WriterThread {
         let topic = slot.topic.clone();
         let Some(writer) = self.writer() else { return };
         if let Err(e) = writer.write_to_known_channel(&header, data) {
-            return self.fail(&format!("writing a message on {topic}"), e);
+            return self.fail(&format!("writing a message on {topic}"), &e);
         }
         self.shared.messages.fetch_add(1, Ordering::Relaxed);
         self.shared
@@ -987,7 +1007,7 @@ impl WriterThread {
         self.unflushed_since = None;
         let Some(writer) = self.writer() else { return };
         if let Err(e) = writer.flush() {
-            self.fail("flushing", e);
+            self.fail("flushing", &e);
         }
     }
 
@@ -1002,7 +1022,7 @@ impl WriterThread {
             return;
         }
         if let Err(e) = writer.finish() {
-            return self.fail("writing the summary section", e);
+            return self.fail("writing the summary section", &e);
         }
         let counting = match writer.into_inner().into_inner() {
             Ok(counting) => counting,
@@ -1010,7 +1030,7 @@ impl WriterThread {
         };
         // The file is complete once finish() returns, even if the power goes next.
         if let Err(e) = counting.file.sync_data() {
-            self.fail("syncing", e);
+            self.fail("syncing", &e);
         }
     }
 }
@@ -1018,6 +1038,15 @@ impl WriterThread {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn error_chain_names_the_os_reason() {
+        let io = std::io::Error::from_raw_os_error(28);
+        let mcap = mcap::McapError::Io(std::io::Error::from_raw_os_error(28));
+        let text = error_chain(&mcap);
+        assert!(text.contains(&io.to_string()), "{text}");
+        assert!(text.starts_with("I/O error"), "{text}");
+    }
 
     #[test]
     fn recorder_can_be_shared_between_threads() {

@@ -146,3 +146,52 @@ fn python_mcap_reads_validates_and_decodes_our_logs() {
         }
     }
 }
+
+/// A flipped byte in a middle chunk: the Python `mcap` package, skipping the chunks whose CRC
+/// fails, reads what we read, and skips the same chunk.
+#[test]
+fn python_mcap_skips_the_same_damaged_chunk() {
+    let python = python();
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("full.mcap");
+    let config = RecordConfig {
+        chunk_size_bytes: 8 << 10,
+        ..RecordConfig::default()
+    };
+    write_full_log(&path, &config);
+    let mut bytes = std::fs::read(&path).unwrap();
+    let summary = mcap::Summary::read(&bytes).unwrap().unwrap();
+    let index = summary.chunk_indexes[summary.chunk_indexes.len() / 2].clone();
+    let end = (index.chunk_start_offset + index.chunk_length) as usize;
+    bytes[end - index.compressed_size as usize / 2] ^= 0x10;
+    let bad = dir.path().join("flipped.mcap");
+    std::fs::write(&bad, &bytes).unwrap();
+
+    let ours = record::read(&bad).unwrap();
+    assert_eq!(ours.recovery.error, None);
+    assert_eq!(ours.recovery.skipped_chunks.len(), 1);
+    let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/py/skip_damaged.py");
+    let output = Process::new(&python)
+        .arg(&script)
+        .arg(&bad)
+        .output()
+        .unwrap();
+    assert!(
+        output.status.success(),
+        "skip_damaged.py: {}",
+        String::from_utf8_lossy(&output.stderr)
+    );
+    let theirs: serde_json::Value = serde_json::from_slice(&output.stdout).unwrap();
+    assert_eq!(theirs["messages"], ours.recovery.messages, "{theirs}");
+    assert_eq!(theirs["topics"], topic_counts(&ours));
+    let skipped = theirs["skipped"].as_array().unwrap();
+    assert_eq!(skipped.len(), 1, "{theirs}");
+    assert_eq!(
+        skipped[0]["start_ns"],
+        ours.recovery.skipped_chunks[0].message_start_time_ns
+    );
+    assert_eq!(
+        skipped[0]["end_ns"],
+        ours.recovery.skipped_chunks[0].message_end_time_ns
+    );
+}

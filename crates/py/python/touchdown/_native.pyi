@@ -74,13 +74,17 @@ class Log:
         if the run did not finish writing it."""
     @property
     def complete(self) -> bool:
-        """The file ended with its footer: nothing was lost."""
+        """The file was read to its footer and no chunk was skipped: nothing was lost."""
+    @property
+    def skipped_chunks(self) -> List[Dict[str, Any]]:
+        """Damaged chunks that were skipped (the rest was still read): ``offset``, ``length``
+        (bytes), ``start_time_ns``, ``end_time_ns``, ``reason``."""
     @property
     def recovered_messages(self) -> int:
         """Messages recovered, all channels."""
     @property
     def error(self) -> Optional[str]:
-        """Why reading stopped early (None when complete)."""
+        """Why reading stopped before the end of the file (None when it read to the end)."""
     def image_count(self, topic: str = "/camera/image") -> int:
         """Frames on ``topic`` (0 without such a channel)."""
     def image_times(self, topic: str = "/camera/image") -> npt.NDArray[np.int64]:
@@ -92,8 +96,9 @@ class Log:
 
 def read_log(path: StrPath) -> Log:
     """Reads an MCAP log: JSON channels to numpy tables, frames on demand, metadata, summary.
-    Truncated logs read up to their last whole chunk (:attr:`Log.complete`). Raises
-    FileNotFoundError, or ValueError for a file that is not MCAP."""
+    Truncated logs read up to their last whole chunk (:attr:`Log.complete`); a damaged chunk
+    is skipped with a RuntimeWarning (:attr:`Log.skipped_chunks`). Raises FileNotFoundError,
+    or ValueError for a file that is not MCAP."""
 
 class SimResult:
     """The result of :func:`simulate`."""
@@ -133,7 +138,9 @@ def campaign(episodes: int, seed: int = 1, overrides: Optional[Mapping[str, Any]
     """``episodes`` landings with seeds ``seed``, ``seed + 1``, … on ``workers`` threads →
     columns seed (int64), landed (bool), reason (list of str), time_s, error_x_m, error_y_m,
     error_m, heading_error_deg, centroid_rmse_px, detection_rmse_px, detection_rate
-    (float64), frames (int64). Releases the GIL; Ctrl-C raises KeyboardInterrupt."""
+    (float64), frames (int64). At most 10,000,000 episodes (ValueError beyond: the table is
+    held in memory; ``touchdown campaign`` streams to a CSV for more). Releases the GIL;
+    Ctrl-C raises KeyboardInterrupt within a frame."""
 
 def campaign_stats(table: Any) -> Dict[str, Any]:
     """Table III as ``touchdown campaign`` computes it: over the landed episodes, mean and

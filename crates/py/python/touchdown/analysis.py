@@ -678,8 +678,25 @@ def table_iii(campaign: Any):
 # Figures
 
 
+def require_matplotlib(what: str = "touchdown's figures") -> None:
+    """Raises ModuleNotFoundError saying how to install matplotlib when it is missing (it is an
+    optional dependency: ``pip install 'touchdown[matplotlib]'``)."""
+    try:
+        import matplotlib  # noqa: F401
+    except ModuleNotFoundError as e:
+        if e.name != "matplotlib":
+            raise
+        import sys
+
+        raise ModuleNotFoundError(
+            f"{what} need matplotlib, which this Python ({sys.executable}) does not have: "
+            f"install it with `{sys.executable} -m pip install matplotlib` "
+            "(or `pip install 'touchdown[matplotlib]'`)", name="matplotlib") from None
+
+
 def _new_figure(figsize: Tuple[float, float], dpi: int, nrows: int = 1, ncols: int = 1,
                 **kw: Any):
+    require_matplotlib()
     # A Figure not registered with pyplot: no global state, nothing to close, thread-safe, and
     # it renders with Agg whatever backend the user has chosen.
     from matplotlib.figure import Figure

@@ -164,6 +164,8 @@ def write_report(logs: Sequence[Union[str, os.PathLike, Any]],
     returns the paths written."""
     if not logs:
         raise ValueError("a report needs at least one log")
+    # Before reading any log: a report without its figures is not what was asked for.
+    analysis.require_matplotlib("the report's figures")
     runs = [_run_of(log, i) for i, log in enumerate(logs)]
     title = title or (f"touchdown report: {Path(runs[0].name).name}" if len(runs) == 1
                       else f"touchdown report: {len(runs)} runs")
@@ -251,6 +253,9 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         parser.error(f"no such log: {', '.join(missing)}")
     try:
         written = write_report(args.logs, out=args.out, pdf=args.pdf, title=args.title)
+    except ModuleNotFoundError as e:  # an optional dependency: the message says how to get it
+        print(f"touchdown.report: {e}", file=sys.stderr)
+        return 1
     except Exception as e:  # a damaged log: say which and why, no traceback for a CLI user
         print(f"touchdown.report: {type(e).__name__}: {e}", file=sys.stderr)
         return 1

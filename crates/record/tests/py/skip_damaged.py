@@ -1,0 +1,51 @@
+#!/usr/bin/env python3
+"""Reads an MCAP file front to back with the `mcap` package, skipping chunks that fail their
+CRC (or do not decompress), the way touchdown's reader does, independently of it.
+
+Prints a JSON report on stdout: messages read (top level and in good chunks), per topic, and
+the skipped chunks' message start and end times.
+
+Usage: skip_damaged.py FILE
+"""
+
+import json
+import sys
+
+from mcap.records import Channel, Chunk, Message
+from mcap.stream_reader import StreamReader, breakup_chunk
+
+
+def main():
+    topics = {}
+    channels = {}
+    skipped = []
+    messages = 0
+
+    def take(record):
+        nonlocal messages
+        if isinstance(record, Channel):
+            channels.setdefault(record.id, record.topic)
+        elif isinstance(record, Message):
+            topic = channels[record.channel_id]
+            topics[topic] = topics.get(topic, 0) + 1
+            messages += 1
+
+    with open(sys.argv[1], "rb") as f:
+        for record in StreamReader(f, emit_chunks=True).records:
+            if isinstance(record, Chunk):
+                try:
+                    inner = breakup_chunk(record, validate_crc=True)
+                except Exception as e:  # a bad CRC, or data that does not decompress
+                    skipped.append({"start_ns": record.message_start_time,
+                                    "end_ns": record.message_end_time,
+                                    "reason": f"{type(e).__name__}: {e}"})
+                    continue
+                for r in inner:
+                    take(r)
+            else:
+                take(record)
+    json.dump({"messages": messages, "topics": topics, "skipped": skipped}, sys.stdout)
+
+
+if __name__ == "__main__":
+    main()
