@@ -12,12 +12,12 @@ use std::collections::VecDeque;
 use std::net::SocketAddr;
 use std::time::{Duration, Instant};
 
+use detect::scene::SplitMix64;
 use mavlink_link::mavlink::dialects::common::{
     ATTITUDE_DATA, DISTANCE_SENSOR_DATA, EXTENDED_SYS_STATE_DATA, HEARTBEAT_DATA,
     LOCAL_POSITION_NED_DATA, MavAutopilot, MavDistanceSensor, MavLandedState, MavMessage,
     MavModeFlag, MavSensorOrientation, MavState, MavType,
 };
-use detect::scene::SplitMix64;
 use mavlink_link::{Encoder, LinkConfig, Receiver};
 use msgs::{LandedState, Telemetry};
 use serde::{Deserialize, Serialize};
