@@ -204,6 +204,8 @@ fn table() -> Vec<(String, Range)> {
     add("control.phases.final_align_timeout_s", R::above(0.0, 600.0));
     add("control.phases.final_descent_mps", R::above(0.0, 3.0));
     add("control.phases.contact_height_m", R::closed(0.0, 2.0));
+    add("control.phases.final_hold_gain_per_s", R::closed(0.0, 10.0));
+    add("control.failsafe.final_drift_abort_m", R::above(0.0, 10.0));
     add("control.failsafe.hold_time_s", R::closed(0.0, 600.0));
     // 120 m: the usual legal ceiling for small unmanned aircraft.
     add("control.failsafe.search_height_m", R::above(0.0, 120.0));

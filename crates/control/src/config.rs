@@ -136,6 +136,9 @@ pub struct PhaseConfig {
     pub final_descent_mps: f64,
     /// Without an FCU landed state: the height at which touchdown is assumed, m.
     pub contact_height_m: f64,
+    /// Blind final: the gain pulling the vehicle back over where the pad was last seen, by
+    /// the FCU's local position, 1/s (0: no hold).
+    pub final_hold_gain_per_s: f64,
 }
 
 impl Default for PhaseConfig {
@@ -153,6 +156,7 @@ impl Default for PhaseConfig {
             final_action: FinalAction::Descend,
             final_descent_mps: 0.7,
             contact_height_m: 0.05,
+            final_hold_gain_per_s: 1.0,
         }
     }
 }
@@ -182,6 +186,9 @@ pub struct FailsafeConfig {
     /// vehicle higher than this (a rangefinder reading below it confirms the claim too): a
     /// forged or mistaken landed state must not end a descent metres up, m.
     pub ground_claim_max_height_m: f64,
+    /// Blind final: carried this far from where the pad was last seen (the FCU's position),
+    /// the vehicle climbs to find the pad again instead of touching down off it, m.
+    pub final_drift_abort_m: f64,
 }
 
 impl Default for FailsafeConfig {
@@ -197,6 +204,7 @@ impl Default for FailsafeConfig {
             frame_abort_s: 3.0,
             blind_commit_height_m: 0.8,
             ground_claim_max_height_m: 1.0,
+            final_drift_abort_m: 0.3,
         }
     }
 }
@@ -344,6 +352,7 @@ impl ControlConfig {
         positive("phases.final_align_timeout_s", p.final_align_timeout_s)?;
         positive("phases.final_descent_mps", p.final_descent_mps)?;
         non_negative("phases.contact_height_m", p.contact_height_m)?;
+        non_negative("phases.final_hold_gain_per_s", p.final_hold_gain_per_s)?;
         let f = &self.failsafe;
         non_negative("failsafe.hold_time_s", f.hold_time_s)?;
         positive("failsafe.search_height_m", f.search_height_m)?;
@@ -361,6 +370,7 @@ impl ControlConfig {
             "failsafe.ground_claim_max_height_m",
             f.ground_claim_max_height_m,
         )?;
+        positive("failsafe.final_drift_abort_m", f.final_drift_abort_m)?;
         let ff = &self.feedforward;
         positive("feedforward.time_constant_s", ff.time_constant_s)?;
         non_negative("feedforward.max_mps", ff.max_mps)?;

@@ -99,6 +99,9 @@ pub struct Controller {
     locked_frames: u32,
     aligned_since_ns: Option<u64>,
     searches: u32,
+    /// Where the pad was last seen, in the FCU's local frame (north, east, m) and when (ns):
+    /// the blind final holds the vehicle over it.
+    pad_anchor: Option<([f64; 2], u64)>,
     last_t_ns: Option<u64>,
     height_estimate_m: Option<f64>,
     last_vz_mps: f64,
@@ -147,6 +150,7 @@ impl Controller {
             locked_frames: 0,
             aligned_since_ns: None,
             searches: 0,
+            pad_anchor: None,
             last_t_ns: None,
             height_estimate_m: None,
             last_vz_mps: 0.0,
@@ -244,6 +248,17 @@ impl Controller {
             let err = [v.centre_px[0] - sp[0], v.centre_px[1] - sp[1]];
             let f = self.camera.focal_px();
             pad_offset_body_m = Some(image_to_body(&self.camera, err).map(|x| x * h / f));
+        }
+        // The pad's place on the ground in the FCU's frame, for the blind final.
+        if let (Some(off), Some(p)) = (pad_offset_body_m, tel.position_ned_m) {
+            let (s, c) = tel.yaw_rad.sin_cos();
+            self.pad_anchor = Some((
+                [
+                    p[0] + c * off[0] - s * off[1],
+                    p[1] + s * off[0] + c * off[1],
+                ],
+                t,
+            ));
         }
         let observed = input
             .observed_centre_px
@@ -496,12 +511,25 @@ impl Controller {
                         Some((Phase::Landed, "touchdown reported by the FCU".into())),
                     );
                 }
-                let lateral = view.map(|v| {
-                    let (lateral, _, c, h) = self.servo(t, v, height);
-                    diagnostics.centre_error_px = Some(c);
-                    diagnostics.heading_error_deg = Some(h);
-                    lateral
-                });
+                let lateral = match view {
+                    Some(v) => {
+                        let (lateral, _, c, h) = self.servo(t, v, height);
+                        diagnostics.centre_error_px = Some(c);
+                        diagnostics.heading_error_deg = Some(h);
+                        Some(lateral)
+                    }
+                    // Blind: hold over where the pad was last seen, by the FCU's own position
+                    // (a gust must not carry the vehicle off the pad unnoticed).
+                    None => match self.blind_hold(t, &tel) {
+                        Some((_, drift_m)) if drift_m > fs.final_drift_abort_m => {
+                            return self.start_search(format!(
+                                "drifted {drift_m:.2} m from the pad in the blind final"
+                            ));
+                        }
+                        Some((lateral, _)) => Some(lateral),
+                        None => None,
+                    },
+                };
                 (self.final_command(lateral), None)
             }
             Phase::Landed => (Command::Land, None),
@@ -609,6 +637,29 @@ impl Controller {
             vz_mps: vz,
             ..VelocityCommand::default()
         })
+    }
+
+    /// The blind final's lateral command (body forward, right, m/s) towards where the pad was
+    /// last seen (moved on by its estimated velocity), and how far off it the vehicle is, m.
+    /// None without the FCU's position or a sighting.
+    fn blind_hold(&self, t: u64, tel: &Telemetry) -> Option<([f64; 2], f64)> {
+        let ((anchor, seen_ns), p) = (self.pad_anchor?, tel.position_ned_m?);
+        let since_s = t.saturating_sub(seen_ns) as f64 * 1e-9;
+        let v_pad = self.motion.feedforward_ned(t);
+        let error_ned = [
+            anchor[0] + v_pad[0] * since_s - p[0],
+            anchor[1] + v_pad[1] * since_s - p[1],
+        ];
+        let drift_m = error_ned[0].hypot(error_ned[1]);
+        let (s, c) = tel.yaw_rad.sin_cos();
+        let k = self.config.phases.final_hold_gain_per_s;
+        let [ff_x, ff_y] = self.feedforward_mps;
+        // (The step's clamp keeps it within the lateral limit.)
+        let body = [
+            ff_x + k * (c * error_ned[0] + s * error_ned[1]),
+            ff_y + k * (-s * error_ned[0] + c * error_ned[1]),
+        ];
+        Some((body, drift_m))
     }
 
     fn final_command(&self, lateral: Option<[f64; 2]>) -> Command {

@@ -356,3 +356,39 @@ fn search_climb_stops_at_the_search_height_without_a_height_sensor() {
     );
     assert_eq!(last, Cmd::Stop);
 }
+
+#[test]
+fn the_blind_final_holds_over_the_pad_and_climbs_when_carried_off_it() {
+    let mut c = Controller::new(ControlConfig::default(), CameraModel::default(), 0.9).unwrap();
+    c.force_phase(Phase::Final, T0, Some(0.5));
+    let step = |c: &mut Controller, t: u64, pad: Pad, north_m: f64| {
+        let mut tel = telemetry(Fcu::Flying, 0.5, t);
+        tel.position_ned_m = Some([north_m, 0.0, -0.5]);
+        c.step(&ControlInput {
+            t_ns: t,
+            track: track(pad, t),
+            last_frame_t_ns: Some(t),
+            observed_centre_px: None,
+            telemetry: tel,
+        })
+    };
+    // The pad seen centred below the vehicle at the origin: that is where it is.
+    let out = step(&mut c, T0 + S / 10, Pad::Centred, 0.0);
+    assert_eq!(out.phase, Phase::Final);
+    // Out of view, a gust carries the vehicle 0.2 m north: it is pulled back south.
+    let out = step(&mut c, T0 + 2 * S / 10, Pad::Lost, 0.2);
+    assert_eq!(out.phase, Phase::Final);
+    let Command::Velocity(v) = out.command else {
+        panic!("{:?}", out.command)
+    };
+    assert!(v.vx_mps < -0.1 && v.vz_mps > 0.0, "{v:?}");
+    // Carried 0.35 m off: it climbs to find the pad rather than touch down off it.
+    let out = step(&mut c, T0 + 3 * S / 10, Pad::Lost, 0.35);
+    assert_eq!(out.phase, Phase::Search, "{out:?}");
+    assert_eq!(kind(&out.command), Cmd::Climb);
+    let reason = out.event.unwrap().reason;
+    assert!(
+        reason.starts_with("drifted 0.35 m from the pad in the blind final"),
+        "{reason}"
+    );
+}
