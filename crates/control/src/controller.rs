@@ -520,7 +520,7 @@ impl Controller {
                     }
                     // Blind: hold over where the pad was last seen, by the FCU's own position
                     // (a gust must not carry the vehicle off the pad unnoticed).
-                    None => match self.blind_hold(t, &tel) {
+                    None => match self.blind_hold(t, tel) {
                         Some((_, drift_m)) if drift_m > fs.final_drift_abort_m => {
                             return self.start_search(format!(
                                 "drifted {drift_m:.2} m from the pad in the blind final"
