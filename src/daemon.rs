@@ -129,35 +129,24 @@ pub struct TrustStats {
 
 /// Warnings about what the daemon waits for or shares the vehicle with: said once (then
 /// again every `REPEAT`), never silently.
-#[derive(Debug)]
+#[derive(Debug, Default)]
 struct Watch {
-    started: Instant,
     no_heartbeat_warned: Option<Instant>,
     no_frame_warned: Option<Instant>,
     second_commander_warned: bool,
     ground_claim_ignored: bool,
-    last_bus_check: Option<Instant>,
+    last_check: Option<Instant>,
 }
 
 impl Watch {
     const FIRST: Duration = Duration::from_secs(5);
     const REPEAT: Duration = Duration::from_secs(30);
 
-    fn new(started: Instant) -> Self {
-        Self {
-            started,
-            no_heartbeat_warned: None,
-            no_frame_warned: None,
-            second_commander_warned: false,
-            ground_claim_ignored: false,
-            last_bus_check: None,
-        }
-    }
-
-    /// Whether a "still waiting" warning is due (`warned` is when it was last said).
-    fn due(&self, warned: &mut Option<Instant>, now: Instant) -> bool {
+    /// Whether a "still waiting" warning is due (`warned`: when it was last said; set when
+    /// due).
+    fn due(started: Instant, warned: &mut Option<Instant>, now: Instant) -> bool {
         let due = match *warned {
-            None => now.duration_since(self.started) >= Self::FIRST,
+            None => now.duration_since(started) >= Self::FIRST,
             Some(at) => now.duration_since(at) >= Self::REPEAT,
         };
         if due {
@@ -227,7 +216,7 @@ pub fn run(loaded: &LoadedConfig, options: &DaemonOptions) -> Result<DaemonSumma
     let tick = Duration::from_secs_f64(1.0 / config.daemon.tick_hz);
     let mut latency = LatencySamples::default();
     let mut was_armed = false;
-    let mut watch = Watch::new(started);
+    let mut watch = Watch::default();
     // Normally the pilot arms. With link.allow_arming the daemon arms the vehicle itself.
     if config.link.allow_arming {
         link.request(Request::Arm);
@@ -262,45 +251,42 @@ pub fn run(loaded: &LoadedConfig, options: &DaemonOptions) -> Result<DaemonSumma
         if let Some(reason) = &refused {
             break format!("refused to fly: {reason}");
         }
+        // What the daemon waits for or shares the vehicle with: looked at once a second, not
+        // at every poll of the loop.
         let now = Instant::now();
-        if link.telemetry().heartbeat.is_none() {
-            let mut at = watch.no_heartbeat_warned;
-            if watch.due(&mut at, now) {
+        if watch
+            .last_check
+            .is_none_or(|t| now.duration_since(t) >= Duration::from_secs(1))
+        {
+            watch.last_check = Some(now);
+            let waited_s = now.duration_since(started).as_secs_f64();
+            if link.telemetry().heartbeat.is_none()
+                && Watch::due(started, &mut watch.no_heartbeat_warned, now)
+            {
                 warn(
                     &mut summary,
                     format!(
-                        "no heartbeat from the flight controller on {} after {:.0} s: is the autopilot running and sending MAVLink to this address?",
+                        "no heartbeat from the flight controller on {} after {waited_s:.0} s: is the autopilot running and sending MAVLink to this address?",
                         config.link.url,
-                        now.duration_since(started).as_secs_f64()
                     ),
                 );
             }
-            watch.no_heartbeat_warned = at;
-        }
-        if summary.frames == 0 && summary.bad_frames == 0 {
-            let mut at = watch.no_frame_warned;
-            if watch.due(&mut at, now) {
+            if summary.frames == 0
+                && summary.bad_frames == 0
+                && Watch::due(started, &mut watch.no_frame_warned, now)
+            {
                 warn(
                     &mut summary,
                     format!(
-                        "no camera frame on {} after {:.0} s: is the camera (touchdown camera, or sim --sitl) running with daemon.bus_prefix = \"{}\"?",
+                        "no camera frame on {} after {waited_s:.0} s: is the camera (touchdown camera, or sim --sitl) running with daemon.bus_prefix = \"{}\"?",
                         frames.service_name(),
-                        now.duration_since(started).as_secs_f64(),
                         config.daemon.bus_prefix
                     ),
                 );
             }
-            watch.no_frame_warned = at;
-        }
-        // Two daemons on one bus command one vehicle: each fights the other.
-        if !watch.second_commander_warned
-            && watch
-                .last_bus_check
-                .is_none_or(|t| now.duration_since(t) >= Duration::from_secs(1))
-        {
-            watch.last_bus_check = Some(now);
+            // Two daemons on one bus command one vehicle: each fights the other.
             let writers = commands.publishers();
-            if writers > 1 {
+            if !watch.second_commander_warned && writers > 1 {
                 watch.second_commander_warned = true;
                 warn(
                     &mut summary,
