@@ -518,9 +518,8 @@ fn ardupilot_landings_refusal_and_guided_timeout() {
 
     // Through ArduPilot's PrecLand, fed LANDING_TARGET (PLND_* take a reboot).
     {
-        // The pilot landed the killed case's vehicle at its timeout; ArduPilot disarms by
-        // itself DISARM_DELAY (10 s) after landing, and a new run refuses an armed vehicle.
-        std::thread::sleep(Duration::from_secs(20));
+        // Straight after the killed case: its vehicle may still be settling (ArduPilot
+        // disarms DISARM_DELAY, 10 s, after landing), and the new run waits for the disarm.
         let s = landing(
             "ardupilot",
             3,

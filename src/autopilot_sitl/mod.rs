@@ -132,6 +132,8 @@ const AUTOPILOT_SILENT_S: f64 = 3.0;
 const TRUTH_LOST_S: f64 = 10.0;
 /// How long the pilot waits for its own landing at the end of a failed run, s.
 const LAND_WAIT_S: f64 = 90.0;
+/// How long a new run waits for an autopilot found armed (a previous landing settling), s.
+const ARMED_AT_START_WAIT_S: f64 = 30.0;
 
 fn lock<T>(m: &Mutex<T>) -> std::sync::MutexGuard<'_, T> {
     m.lock().unwrap_or_else(|poisoned| poisoned.into_inner())
@@ -259,10 +261,21 @@ pub fn run(loaded: &LoadedConfig, options: &Options) -> Result<Summary> {
             }
         );
     }
+    // A previous run's landing may still be settling: ArduPilot disarms DISARM_DELAY (10 s)
+    // after it lands, PX4 after COM_DISARM_LAND (2 s).
     if fcu.inbox().heartbeat.is_some_and(|(_, h)| h.armed()) {
-        bail!(
-            "{autopilot} is armed: land and disarm it first (the pilot takes off from the ground)"
+        tracing::info!(
+            "{autopilot} is armed: waiting up to {ARMED_AT_START_WAIT_S:.0} s for it to disarm"
         );
+        let deadline = Instant::now() + Duration::from_secs_f64(ARMED_AT_START_WAIT_S);
+        while fcu.inbox().heartbeat.is_some_and(|(_, h)| h.armed()) {
+            if Instant::now() > deadline || stop.load(Ordering::Relaxed) {
+                bail!(
+                    "{autopilot} is still armed after {ARMED_AT_START_WAIT_S:.0} s: land and disarm it first (the pilot takes off from the ground)"
+                );
+            }
+            std::thread::sleep(Duration::from_millis(200));
+        }
     }
     // The take-off point: the vehicle at rest on the ground.
     let origin = {
@@ -721,15 +734,25 @@ pub fn run(loaded: &LoadedConfig, options: &Options) -> Result<Summary> {
     let height_at_end = end_pose.map(|p| p.height_m());
     // Airborne by the ground truth, whatever the last heartbeat said.
     if !landed && start.is_some() && !height_at_end.is_some_and(|h| h > 0.2) {
-        note(
-            &mut log,
-            bus::monotonic_ns(),
-            format!(
-                "the run ended with the vehicle {} at {}: nothing for the pilot to land",
-                if armed_at_end { "armed" } else { "disarmed" },
-                height_at_end.map_or("an unknown height".into(), |h| format!("{h:.2} m up"))
-            ),
-        );
+        let at = height_at_end.map_or("an unknown height".into(), |h| format!("{h:.2} m up"));
+        let what = if !armed_at_end {
+            format!("the run ended with the vehicle disarmed at {at}: nothing for the pilot to land")
+        } else {
+            // Armed on the ground: the pilot disarms it, so that the next run finds it ready.
+            match pilot.disarm_on_ground() {
+                Ok(0) => format!(
+                    "the run ended with the vehicle armed at {at}: nothing for the pilot to land; the pilot disarmed it"
+                ),
+                Ok(r) => format!(
+                    "the run ended with the vehicle armed at {at}: nothing for the pilot to land; the pilot's disarm was refused: {}",
+                    mavlink_link::result_name(r)
+                ),
+                Err(e) => format!(
+                    "the run ended with the vehicle armed at {at}: nothing for the pilot to land; the disarm failed: {e:#}"
+                ),
+            }
+        };
+        note(&mut log, bus::monotonic_ns(), what);
     } else if !landed && start.is_some() {
         let what = match pilot.land_now() {
             Ok(0) => {
@@ -738,9 +761,20 @@ pub fn run(loaded: &LoadedConfig, options: &Options) -> Result<Summary> {
                 let deadline = Instant::now() + Duration::from_secs_f64(LAND_WAIT_S);
                 let mut disarmed = false;
                 let mut height_m = height_at_end;
+                let mut at_rest_since: Option<Instant> = None;
+                let mut forced_disarm = false;
                 while Instant::now() < deadline && !stop.load(Ordering::Relaxed) {
                     if let Some(s) = truth_source.take_truth().last() {
-                        height_m = Some(s.pose(&plane).height_m());
+                        let pose = s.pose(&plane);
+                        height_m = Some(pose.height_m());
+                        let speed_mps =
+                            pose.velocity_ned_mps.iter().map(|v| v * v).sum::<f64>().sqrt();
+                        let at_rest = pose.height_m() < AIRBORNE_HEIGHT_M && speed_mps < 0.1;
+                        at_rest_since = if at_rest {
+                            at_rest_since.or(Some(Instant::now()))
+                        } else {
+                            None
+                        };
                     }
                     // Disarmed, and down by the ground truth (not a stale heartbeat's word).
                     if fcu.inbox().heartbeat.is_some_and(|(_, h)| !h.armed())
@@ -748,6 +782,15 @@ pub fn run(loaded: &LoadedConfig, options: &Options) -> Result<Summary> {
                     {
                         disarmed = true;
                         break;
+                    }
+                    // At rest on the ground and still armed: the pilot disarms it, once.
+                    if !forced_disarm
+                        && at_rest_since.is_some_and(|t| {
+                            t.elapsed() > Duration::from_secs_f64(ARMED_ON_GROUND_S)
+                        })
+                    {
+                        forced_disarm = true;
+                        let _ = pilot.disarm_on_ground();
                     }
                     std::thread::sleep(Duration::from_millis(100));
                 }
