@@ -736,7 +736,9 @@ pub fn run(loaded: &LoadedConfig, options: &Options) -> Result<Summary> {
     if !landed && start.is_some() && !height_at_end.is_some_and(|h| h > 0.2) {
         let at = height_at_end.map_or("an unknown height".into(), |h| format!("{h:.2} m up"));
         let what = if !armed_at_end {
-            format!("the run ended with the vehicle disarmed at {at}: nothing for the pilot to land")
+            format!(
+                "the run ended with the vehicle disarmed at {at}: nothing for the pilot to land"
+            )
         } else {
             // Armed on the ground: the pilot disarms it, so that the next run finds it ready.
             match pilot.disarm_on_ground() {
@@ -767,8 +769,12 @@ pub fn run(loaded: &LoadedConfig, options: &Options) -> Result<Summary> {
                     if let Some(s) = truth_source.take_truth().last() {
                         let pose = s.pose(&plane);
                         height_m = Some(pose.height_m());
-                        let speed_mps =
-                            pose.velocity_ned_mps.iter().map(|v| v * v).sum::<f64>().sqrt();
+                        let speed_mps = pose
+                            .velocity_ned_mps
+                            .iter()
+                            .map(|v| v * v)
+                            .sum::<f64>()
+                            .sqrt();
                         let at_rest = pose.height_m() < AIRBORNE_HEIGHT_M && speed_mps < 0.1;
                         at_rest_since = if at_rest {
                             at_rest_since.or(Some(Instant::now()))
