@@ -1,15 +1,12 @@
-//! `touchdown camera`: captures a camera with OpenCV (V4L2 on Linux) and publishes its frames on
-//! iceoryx2 for the daemon. A video file works too (for bench tests without a camera).
+//! `touchdown camera`: captures a camera and publishes its frames on iceoryx2 for the daemon.
+//! A `/dev/videoN` device is read through V4L2 directly (`camera_v4l2`); a video file (for
+//! bench tests without a camera) through OpenCV's videoio, in builds with the `video-file`
+//! feature.
 
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
-use std::time::{Duration, Instant};
 
-use anyhow::{Context, Result, bail};
-use msgs::PixelFormat;
-use opencv::core::{Mat, Size};
-use opencv::prelude::*;
-use opencv::{imgproc, videoio};
+use anyhow::{Context, Result};
 use serde::Serialize;
 
 /// What to capture and how.
@@ -17,7 +14,8 @@ use serde::Serialize;
 pub struct CameraOptions {
     /// `/dev/videoN` (V4L2), or a video file.
     pub device: String,
-    /// Requested capture size (the driver may give another; frames are resized to this).
+    /// Requested capture size. A device must deliver it (its intrinsics are calibrated at
+    /// one size); a file's frames are resized to it.
     pub width_px: u32,
     pub height_px: u32,
     /// Requested rate; a file is played at this rate.
@@ -37,16 +35,15 @@ pub struct CameraSummary {
     pub failed_reads: u64,
     /// The size the device delivered (before resizing).
     pub native_size_px: [u32; 2],
+    /// The device's pixel format (a V4L2 fourcc), or "file".
+    pub format: String,
+    /// Frames stamped with the driver's capture time (the rest: when they were dequeued).
+    pub driver_stamped: u64,
     pub reason: String,
 }
 
 /// A device fails this many reads in a row: it is gone.
-const MAX_FAILED_READS_IN_A_ROW: u32 = 50;
-
-/// Nanoseconds of CLOCK_MONOTONIC: the capture stamp, the same clock in every process.
-fn monotonic_ns() -> u64 {
-    bus::monotonic_ns()
-}
+pub(crate) const MAX_FAILED_READS_IN_A_ROW: u32 = 50;
 
 pub fn run(options: &CameraOptions) -> Result<CameraSummary> {
     let stop = Arc::new(AtomicBool::new(false));
@@ -54,32 +51,39 @@ pub fn run(options: &CameraOptions) -> Result<CameraSummary> {
         signal_hook::flag::register(signal, Arc::clone(&stop))
             .context("installing the signal handler")?;
     }
-    let is_device = options.device.starts_with("/dev/");
-    let api = if is_device {
-        videoio::CAP_V4L2
+    if options.device.starts_with("/dev/") {
+        crate::camera_v4l2::run(options, &stop)
     } else {
-        videoio::CAP_ANY
-    };
-    let mut capture = videoio::VideoCapture::from_file(&options.device, api)
-        .with_context(|| format!("opening the camera {}", options.device))?;
+        video_file(options, &stop)
+    }
+}
+
+#[cfg(not(feature = "video-file"))]
+fn video_file(options: &CameraOptions, _stop: &AtomicBool) -> Result<CameraSummary> {
+    anyhow::bail!(
+        "{}: this build reads cameras (/dev/videoN) only; video files need the `video-file` feature (cargo build --release --features video-file)",
+        options.device
+    )
+}
+
+/// Plays a video file through OpenCV at the requested rate.
+#[cfg(feature = "video-file")]
+fn video_file(options: &CameraOptions, stop: &AtomicBool) -> Result<CameraSummary> {
+    use std::time::{Duration, Instant};
+
+    use anyhow::bail;
+    use msgs::PixelFormat;
+    use opencv::core::{Mat, Size};
+    use opencv::prelude::*;
+    use opencv::{imgproc, videoio};
+
+    let mut capture = videoio::VideoCapture::from_file(&options.device, videoio::CAP_ANY)
+        .with_context(|| format!("opening the video {}", options.device))?;
     if !capture.is_opened().unwrap_or(false) {
         bail!(
-            "cannot open the camera {}: {}",
-            options.device,
-            if is_device {
-                "is it plugged in, and may this user read it (group video)?"
-            } else {
-                "not a video file OpenCV can read"
-            }
+            "cannot open the video {}: not a video file OpenCV can read",
+            options.device
         );
-    }
-    if is_device {
-        // Requests; the driver picks the nearest mode it has.
-        let _ = capture.set(videoio::CAP_PROP_FRAME_WIDTH, f64::from(options.width_px));
-        let _ = capture.set(videoio::CAP_PROP_FRAME_HEIGHT, f64::from(options.height_px));
-        let _ = capture.set(videoio::CAP_PROP_FPS, options.rate_hz);
-        // One buffered frame: the daemon wants the newest frame, not a queue of old ones.
-        let _ = capture.set(videoio::CAP_PROP_BUFFERSIZE, 1.0);
     }
     let format = if options.gray {
         PixelFormat::Gray8
@@ -94,13 +98,15 @@ pub fn run(options: &CameraOptions) -> Result<CameraSummary> {
         options.height_px,
         format.bytes_per_pixel(),
     )?;
-    let mut summary = CameraSummary::default();
+    let mut summary = CameraSummary {
+        format: "file".into(),
+        ..CameraSummary::default()
+    };
     let mut raw = Mat::default();
     let mut sized = Mat::default();
     let mut converted = Mat::default();
     let period = Duration::from_secs_f64(1.0 / options.rate_hz);
     let mut next = Instant::now();
-    let mut failed_in_a_row = 0u32;
     summary.reason = loop {
         if stop.load(Ordering::Relaxed) {
             break "stopped by a signal".into();
@@ -108,32 +114,17 @@ pub fn run(options: &CameraOptions) -> Result<CameraSummary> {
         if options.max_frames.is_some_and(|n| summary.frames >= n) {
             break "frame count reached".into();
         }
-        if !is_device {
-            // A file has no clock of its own: play it at the requested rate.
-            let now = Instant::now();
-            if next > now {
-                std::thread::sleep(next - now);
-            }
-            next += period;
+        // A file has no clock of its own: play it at the requested rate.
+        let now = Instant::now();
+        if next > now {
+            std::thread::sleep(next - now);
         }
+        next += period;
         let ok = capture.read(&mut raw).unwrap_or(false);
-        let t_ns = monotonic_ns();
+        let t_ns = bus::monotonic_ns();
         if !ok || raw.empty() {
-            if !is_device {
-                break "end of the video file".into();
-            }
-            summary.failed_reads += 1;
-            failed_in_a_row += 1;
-            if failed_in_a_row >= MAX_FAILED_READS_IN_A_ROW {
-                bail!(
-                    "the camera {} gave no frame {MAX_FAILED_READS_IN_A_ROW} times in a row",
-                    options.device
-                );
-            }
-            std::thread::sleep(Duration::from_millis(5));
-            continue;
+            break "end of the video file".into();
         }
-        failed_in_a_row = 0;
         summary.native_size_px = [raw.cols() as u32, raw.rows() as u32];
         let target = Size::new(options.width_px as i32, options.height_px as i32);
         let frame = if raw.size().ok() == Some(target) {

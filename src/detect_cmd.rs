@@ -8,7 +8,6 @@ use detect::scene::{PadPose, Scene, SceneSpec, render};
 use detect::{Detection, Detector, Frame};
 use msgs::{PixelFormat, PointPx};
 use opencv::core::{self, Mat, Point, Scalar};
-use opencv::imgcodecs;
 use opencv::imgproc;
 use opencv::prelude::*;
 use serde::Serialize;
@@ -89,24 +88,15 @@ impl LoadedImage {
         if !path.is_file() {
             bail!("image {}: no such file", path.display());
         }
-        let name = path
-            .to_str()
-            .with_context(|| format!("image {}: path is not UTF-8", path.display()))?;
-        let raw = imgcodecs::imread(name, imgcodecs::IMREAD_UNCHANGED)
-            .with_context(|| format!("image {}: OpenCV could not read it", path.display()))?;
-        if raw.empty() {
-            bail!("image {}: not an image OpenCV can decode", path.display());
-        }
         // Larger frames only exhaust memory inside OpenCV's feature detectors (SIFT doubles
-        // the image first): refuse them here, by name.
-        if raw.cols() > MAX_SIDE_PX || raw.rows() > MAX_SIDE_PX {
-            bail!(
-                "image {}: {} × {} px is larger than the detector takes ({MAX_SIDE_PX} px a side); scale it down",
-                path.display(),
-                raw.cols(),
-                raw.rows()
-            );
-        }
+        // the image first): refused from the file's header, by name.
+        let raw = detect::image_file::read(path, MAX_SIDE_PX as u32).map_err(|e| match e {
+            detect::image_file::ImageFileError::TooLarge { width, height, .. } => anyhow::anyhow!(
+                "image {}: {width} × {height} px is larger than the detector takes ({MAX_SIDE_PX} px a side); scale it down",
+                path.display()
+            ),
+            other => anyhow::anyhow!("image {}: {other}", path.display()),
+        })?;
         Self::from_mat(raw).with_context(|| format!("image {}", path.display()))
     }
 
@@ -266,17 +256,19 @@ pub fn annotate(image: &Mat, line: &DetectLine) -> Result<Mat> {
     Ok(out)
 }
 
-/// Writes `mat` as an image, naming the file in any error.
+/// Writes `mat` as a PNG, naming the file in any error.
 pub fn write_image(path: &Path, mat: &Mat) -> Result<()> {
-    let name = path
-        .to_str()
-        .with_context(|| format!("{}: path is not UTF-8", path.display()))?;
-    let ok = imgcodecs::imwrite_def(name, mat)
-        .with_context(|| format!("cannot write {}", path.display()))?;
-    if !ok {
-        bail!("cannot write {} (unknown extension?)", path.display());
+    let is_png = path
+        .extension()
+        .is_some_and(|e| e.eq_ignore_ascii_case("png"));
+    if !is_png {
+        bail!(
+            "cannot write {}: touchdown writes PNG images (name it .png)",
+            path.display()
+        );
     }
-    Ok(())
+    detect::image_file::write_png(path, mat)
+        .with_context(|| format!("cannot write {}", path.display()))
 }
 
 /// Where an annotated copy of `image` goes in `dir`.

@@ -7,6 +7,7 @@ pub mod bench;
 #[cfg(feature = "sim")]
 pub mod bench_log;
 pub mod camera_cmd;
+pub mod camera_v4l2;
 pub mod config;
 pub mod daemon;
 pub mod detect_cmd;

@@ -1125,19 +1125,9 @@ fn write_png(loaded: &LoadedConfig, path: &Path, tally: &Tally) -> Result<()> {
     )?;
     text(&mut canvas, "0", x0, y0 + 18)?;
     text(&mut canvas, &format!("{max_e:.3} m"), x0 + w - 50, y0 + 18)?;
-    // Encoded here and written by std, so that a failure names the OS's reason (ENOSPC).
-    let mut png = core::Vector::<u8>::new();
-    let encoded = opencv::imgcodecs::imencode_def(".png", &canvas, &mut png)
-        .with_context(|| format!("cannot encode {}", path.display()))?;
-    if !encoded {
-        anyhow::bail!("cannot encode {}", path.display());
-    }
-    if let Err(e) = std::fs::write(path, png.as_slice()) {
-        // No half picture left behind to be taken for a whole one.
-        let _ = std::fs::remove_file(path);
-        return Err(e).with_context(|| format!("cannot write {}", path.display()));
-    }
-    Ok(())
+    // A failure names the OS's reason (ENOSPC) and leaves no half picture behind.
+    detect::image_file::write_png(path, &canvas)
+        .with_context(|| format!("cannot write {}", path.display()))
 }
 
 /// Where campaign outputs go by default.

@@ -105,3 +105,22 @@ fn a_missing_camera_is_a_clear_error() {
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(err.contains("/nonexistent/video.avi"), "{err}");
 }
+
+#[test]
+fn a_device_that_is_missing_or_not_a_camera_is_a_clear_error() {
+    for (device, expected) in [
+        ("/dev/video-touchdown-missing", "cannot open the camera"),
+        ("/dev/null", "is not a V4L2 device"),
+    ] {
+        let out = Command::new(env!("CARGO_BIN_EXE_touchdown"))
+            .args(["camera", "--device", device, "--frames", "1"])
+            .output()
+            .unwrap();
+        assert!(!out.status.success(), "{device}");
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(
+            err.contains(device) && err.contains(expected),
+            "{device}: {err}"
+        );
+    }
+}

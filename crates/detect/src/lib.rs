@@ -11,6 +11,7 @@ mod detector;
 mod error;
 mod frame;
 pub mod geometry;
+pub mod image_file;
 pub mod pad;
 pub mod scene;
 mod template;

@@ -2,12 +2,14 @@ use std::ffi::c_void;
 use std::path::{Path, PathBuf};
 
 use opencv::core::{self, Mat, Size};
-use opencv::imgcodecs;
 use opencv::imgproc;
 use opencv::prelude::*;
 
 use crate::error::{CvContext, DetectError};
 use crate::pad::render_default_pad;
+
+/// Largest template side read from a file, px (the detector resizes templates down anyway).
+const MAX_TEMPLATE_SIDE_PX: u32 = 16384;
 
 /// The landing pad the detector looks for: a grayscale image of the pad exactly (its borders are
 /// the pad's edges) and the pad's physical side length.
@@ -36,7 +38,7 @@ impl PadTemplate {
         })
     }
 
-    /// A pad from an image file (PNG, JPEG, anything OpenCV reads). Colour and alpha are
+    /// A pad from an image file (PNG or JPEG). Colour and alpha are
     /// flattened to gray over white, as the printed pad would look.
     pub fn from_file(path: impl AsRef<Path>, side_m: f64) -> Result<Self, DetectError> {
         let path = path.as_ref();
@@ -48,14 +50,8 @@ impl PadTemplate {
         if !path.is_file() {
             return Err(err("no such file".into()));
         }
-        let path_str = path
-            .to_str()
-            .ok_or_else(|| err("path is not valid UTF-8".into()))?;
-        let raw = imgcodecs::imread(path_str, imgcodecs::IMREAD_UNCHANGED)
-            .map_err(|e| err(format!("OpenCV could not read it: {e}")))?;
-        if raw.empty() {
-            return Err(err("not an image OpenCV can decode".into()));
-        }
+        let raw =
+            crate::image_file::read(path, MAX_TEMPLATE_SIDE_PX).map_err(|e| err(e.to_string()))?;
         let gray = to_gray_over_white(&raw).map_err(|e| err(e.to_string()))?;
         let (w, h) = (gray.cols(), gray.rows());
         if w < 16 || h < 16 {

@@ -79,3 +79,25 @@ fn the_other_detectors_do_not_report_a_wrong_pad() {
         }
     }
 }
+
+/// The pure-Rust PNG reader the flight build uses gives exactly the pixels OpenCV's imread
+/// gives, for both fixtures (RGBA PNGs).
+#[test]
+fn png_reader_matches_opencv_imread_bit_for_bit() {
+    let Some(dir) = fixtures() else { return };
+    for name in ["pad_conejo.png", "gazebo_frame_640x478.png"] {
+        let path = dir.join(name);
+        let ours = detect::image_file::read(&path, 8192).unwrap();
+        let theirs =
+            imgcodecs::imread(path.to_str().unwrap(), imgcodecs::IMREAD_UNCHANGED).unwrap();
+        assert_eq!(
+            (ours.cols(), ours.rows(), ours.typ()),
+            (theirs.cols(), theirs.rows(), theirs.typ()),
+            "{name}"
+        );
+        assert!(
+            ours.data_bytes().unwrap() == theirs.data_bytes().unwrap(),
+            "{name}: pixels differ"
+        );
+    }
+}
