@@ -14,7 +14,10 @@ use opencv::core::{self, DMatch, KeyPoint, Mat, Point2f, Ptr, Vector};
 use opencv::features2d::{BFMatcher, Feature2D};
 use opencv::prelude::*;
 use serde::Serialize;
-use track::{KalmanFilter, PAPER_P0_DIAG, PAPER_Q_DIAG, PAPER_R_DIAG, ReferenceKalman};
+use track::{
+    ConstantVelocityKalman, KalmanFilter, PAPER_P0_DIAG, PAPER_Q_DIAG, PAPER_R_DIAG,
+    ReferenceKalman,
+};
 
 /// One benchmark's result.
 #[derive(Debug, Clone, Serialize)]
@@ -32,8 +35,9 @@ pub struct BenchResult {
 }
 
 /// The benchmarks, in the order they run.
-pub const NAMES: [&str; 10] = [
+pub const NAMES: [&str; 11] = [
     "kf_step",
+    "kf_step_structured",
     "control_step",
     "render_640",
     "sim_step",
@@ -119,7 +123,7 @@ pub fn run(names: &[String], options: &BenchOptions) -> Result<Vec<BenchResult>>
     let total: usize = selected
         .iter()
         .map(|n| {
-            if *n == "kf_step" {
+            if matches!(*n, "kf_step" | "kf_step_structured") {
                 options.kf_batches
             } else {
                 options.frames
@@ -140,7 +144,8 @@ pub fn run(names: &[String], options: &BenchOptions) -> Result<Vec<BenchResult>>
     for name in selected {
         bar.set_message(name);
         let result = match name {
-            "kf_step" => bench_kf(options.kf_batches, &bar)?,
+            "kf_step" => bench_kf(options.kf_batches, &bar, KfSubject::Generic)?,
+            "kf_step_structured" => bench_kf(options.kf_batches, &bar, KfSubject::Structured)?,
             "control_step" => bench_control(options.kf_batches, &bar)?,
             #[cfg(feature = "sim")]
             "render_640" => bench_render(options.frames, &bar)?,
@@ -175,7 +180,20 @@ pub fn run(names: &[String], options: &BenchOptions) -> Result<Vec<BenchResult>>
 
 const KF_STEPS_PER_BATCH: usize = 1000;
 
-fn bench_kf(batches: usize, bar: &ProgressBar) -> Result<BenchResult> {
+/// Which filter a `kf_step*` result is about; all three filters run in every such benchmark.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum KfSubject {
+    /// `KalmanFilter<10, 5>` with the model's A and H as dense matrices (`kf_step`).
+    Generic,
+    /// `ConstantVelocityKalman<10, 5>`, the same model by blocks (`kf_step_structured`).
+    Structured,
+}
+
+/// Largest state difference between the two filters, relative to the largest state entry,
+/// above which the benchmark refuses to report (they implement the same filter).
+const KF_AGREEMENT_REL: f64 = 1e-9;
+
+fn bench_kf(batches: usize, bar: &ProgressBar, subject: KfSubject) -> Result<BenchResult> {
     const DT_S: f64 = 0.1;
     let mut a = SMatrix::<f64, 10, 10>::identity();
     for i in 0..5 {
@@ -191,7 +209,9 @@ fn bench_kf(batches: usize, bar: &ProgressBar) -> Result<BenchResult> {
     let q = SMatrix::from_diagonal(&SVector::from(PAPER_Q_DIAG));
     let r = SMatrix::from_diagonal(&SVector::from(PAPER_R_DIAG));
     let fresh = || KalmanFilter::<10, 5>::new(x0, p0, a, h, q, r);
-    let mut ours = fresh()?;
+    let fresh_structured = || ConstantVelocityKalman::<10, 5>::new(x0, p0, DT_S, q, r);
+    let mut generic = fresh()?;
+    let mut structured = fresh_structured()?;
     let mut reference = ReferenceKalman::paper(DT_S);
     reference.initialise(&z0);
     // A target drifting at constant speed, with a deterministic wiggle as noise.
@@ -206,46 +226,104 @@ fn bench_kf(batches: usize, bar: &ProgressBar) -> Result<BenchResult> {
             10.0 + 0.1 * wiggle,
         ]
     };
-    let mut k_ours = 0usize;
-    let mut k_ref = 0usize;
-    let (ns_ours, ns_ref) = interleaved(
-        batches,
-        bar,
-        || {
-            // Restart each batch so values stay in a realistic range.
-            ours = fresh()?;
-            for _ in 0..KF_STEPS_PER_BATCH {
-                k_ours += 1;
-                ours.predict()?;
-                black_box(ours.update(&SVector::from(measurement(k_ours % 1000)))?);
-            }
-            Ok(())
-        },
-        || {
-            reference = ReferenceKalman::paper(DT_S);
-            reference.initialise(&z0);
-            for _ in 0..KF_STEPS_PER_BATCH {
-                k_ref += 1;
-                reference.predict();
-                reference.update(&measurement(k_ref % 1000))?;
-                black_box(reference.state());
-            }
-            Ok(())
-        },
-    )?;
+    let (mut k_generic, mut k_structured, mut k_ref) = (0usize, 0usize, 0usize);
+    // Restart each batch so values stay in a realistic range.
+    let mut run_generic = || -> Result<()> {
+        generic = fresh()?;
+        for _ in 0..KF_STEPS_PER_BATCH {
+            k_generic += 1;
+            generic.predict()?;
+            black_box(generic.update(&SVector::from(measurement(k_generic % 1000)))?);
+        }
+        Ok(())
+    };
+    let mut run_structured = || -> Result<()> {
+        structured = fresh_structured()?;
+        for _ in 0..KF_STEPS_PER_BATCH {
+            k_structured += 1;
+            structured.predict()?;
+            black_box(structured.update(&SVector::from(measurement(k_structured % 1000)))?);
+        }
+        Ok(())
+    };
+    let mut run_reference = || -> Result<()> {
+        reference = ReferenceKalman::paper(DT_S);
+        reference.initialise(&z0);
+        for _ in 0..KF_STEPS_PER_BATCH {
+            k_ref += 1;
+            reference.predict();
+            reference.update(&measurement(k_ref % 1000))?;
+            black_box(reference.state());
+        }
+        Ok(())
+    };
+    // Like `interleaved`, with three contestants: one untimed round each, then each timed
+    // once per sample, in turn, so all three see the same machine state.
+    run_generic()?;
+    run_structured()?;
+    run_reference()?;
+    let (mut t_generic, mut t_structured, mut t_ref) = (
+        Vec::with_capacity(batches),
+        Vec::with_capacity(batches),
+        Vec::with_capacity(batches),
+    );
+    for _ in 0..batches {
+        let t = Instant::now();
+        run_generic()?;
+        t_generic.push(t.elapsed().as_nanos() as f64);
+        let t = Instant::now();
+        run_structured()?;
+        t_structured.push(t.elapsed().as_nanos() as f64);
+        let t = Instant::now();
+        run_reference()?;
+        t_ref.push(t.elapsed().as_nanos() as f64);
+        bar.inc(1);
+    }
+    // Same measurements, same number of steps: the two filters must end in the same state.
+    let scale = generic.state().abs().max();
+    let disagreement = (structured.state() - generic.state()).abs().max() / scale;
+    // Also refuses NaN.
+    if disagreement.is_nan() || disagreement > KF_AGREEMENT_REL {
+        bail!(
+            "structured and generic filters disagree: state differs by {disagreement:e} (relative)"
+        );
+    }
     let per = KF_STEPS_PER_BATCH as f64;
-    let (m, b) = (ns_ours / per, ns_ref / per);
-    Ok(BenchResult {
-        name: "kf_step",
-        median_ns: m,
-        baseline: "dynamic-matrix filter (heap DMatrix, explicit inverse: the original's Eigen MatrixXd form)",
-        baseline_median_ns: b,
-        ratio: m / b,
-        samples: batches,
-        note: Some(format!(
-            "predict + update of the 10-state filter; {:.1}x faster than the baseline",
-            b / m
-        )),
+    let ns_generic = median(t_generic) / per;
+    let ns_structured = median(t_structured) / per;
+    let ns_ref = median(t_ref) / per;
+    let baseline = "dynamic-matrix filter (heap DMatrix, explicit inverse: the original's Eigen MatrixXd form)";
+    Ok(match subject {
+        KfSubject::Generic => BenchResult {
+            name: "kf_step",
+            median_ns: ns_generic,
+            baseline,
+            baseline_median_ns: ns_ref,
+            ratio: ns_generic / ns_ref,
+            samples: batches,
+            note: Some(format!(
+                "predict + update of the 10-state filter; {:.1}x faster than the baseline; \
+                 the block-structured filter (kf_step_structured) in the same run: {ns_structured:.0} ns, \
+                 {:.1}x faster than the baseline",
+                ns_ref / ns_generic,
+                ns_ref / ns_structured,
+            )),
+        },
+        KfSubject::Structured => BenchResult {
+            name: "kf_step_structured",
+            median_ns: ns_structured,
+            baseline,
+            baseline_median_ns: ns_ref,
+            ratio: ns_structured / ns_ref,
+            samples: batches,
+            note: Some(format!(
+                "predict + update of the 10-state constant-velocity filter by blocks; {:.1}x faster \
+                 than the baseline; the generic filter (kf_step) in the same run: {ns_generic:.0} ns, \
+                 {:.1}x slower than this; states agree to {disagreement:.0e} (relative)",
+                ns_ref / ns_structured,
+                ns_generic / ns_structured,
+            )),
+        },
     })
 }
 

@@ -4,7 +4,7 @@
 //! feature.
 
 use std::sync::Arc;
-use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::atomic::AtomicBool;
 
 use anyhow::{Context, Result};
 use serde::Serialize;
@@ -70,6 +70,8 @@ fn video_file(options: &CameraOptions, _stop: &AtomicBool) -> Result<CameraSumma
 #[cfg(feature = "video-file")]
 fn video_file(options: &CameraOptions, stop: &AtomicBool) -> Result<CameraSummary> {
     use std::time::{Duration, Instant};
+
+    use std::sync::atomic::Ordering;
 
     use anyhow::bail;
     use msgs::PixelFormat;

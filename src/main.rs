@@ -48,7 +48,8 @@ enum Command {
     /// Measure whether this machine keeps up: each benchmark beside a baseline run in the
     /// same process.
     ///
-    /// kf_step: the 10-state Kalman filter vs a heap-allocated dynamic-matrix filter.
+    /// kf_step: the 10-state Kalman filter vs a heap-allocated dynamic-matrix filter;
+    /// kf_step_structured: the same model's block-structured filter vs the same baseline.
     /// detect_sift_640, detect_sift_320, detect_orb_640: our detector vs bare OpenCV calls
     /// on the same frame (our overhead). detect_roi_640: searching a window around the
     /// tracked pad vs the full frame.

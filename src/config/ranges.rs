@@ -136,6 +136,7 @@ fn table() -> Vec<(String, Range)> {
     add("detector.sift.contrast_threshold", R::above(0.0, 1.0));
     add("detector.sift.edge_threshold", R::above(0.0, 1000.0));
     add("detector.sift.sigma", R::above(0.0, 10.0));
+    add("detector.sift.tile_px", R::closed(0.0, 16384.0));
     add("detector.orb.max_features", R::closed(1.0, 1e6));
     add("detector.orb.scale_factor", R::above(1.0, 4.0));
     add("detector.orb.levels", R::closed(1.0, 32.0));

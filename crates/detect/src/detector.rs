@@ -81,6 +81,13 @@ pub struct SiftParams {
     pub contrast_threshold: f64,
     pub edge_threshold: f64,
     pub sigma: f64,
+    /// Searches wider or taller than this are taken a tile at a time (tiles of at most this
+    /// side, each with a margin of context), px; 0 never tiles. OpenCV's SIFT first doubles
+    /// the image: a whole 640×480 frame builds a 1280×960 float scale space, about 48 MB at
+    /// once; in 2×2 tiles the peak is about a third. Keypoints come only from each tile's own
+    /// part, so each is found once and with its context; with `max_features` > 0 (keep the
+    /// best N of the whole frame) searches are never tiled.
+    pub tile_px: u32,
 }
 impl Default for SiftParams {
     fn default() -> Self {
@@ -90,9 +97,14 @@ impl Default for SiftParams {
             contrast_threshold: 0.04,
             edge_threshold: 10.0,
             sigma: 1.6,
+            tile_px: 320,
         }
     }
 }
+
+/// Context around each tile's own part, px: SIFT's blur and descriptor windows at the scales
+/// that carry a pad's corners reach this far.
+const TILE_MARGIN_PX: i32 = 48;
 
 /// ORB parameters.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -457,6 +469,9 @@ pub struct Detector {
     reduced: Mat,
     keypoints: Vector<KeyPoint>,
     descriptors: Mat,
+    /// One tile's features, before those of its own part are kept.
+    tile_keypoints: Vector<KeyPoint>,
+    tile_descriptors: Mat,
     knn: Vector<Vector<DMatch>>,
     src: Vector<Point2f>,
     dst: Vector<Point2f>,
@@ -520,6 +535,8 @@ impl Detector {
             reduced: Mat::default(),
             keypoints: Vector::new(),
             descriptors: Mat::default(),
+            tile_keypoints: Vector::new(),
+            tile_descriptors: Mat::default(),
             knn: Vector::new(),
             src: Vector::new(),
             dst: Vector::new(),
@@ -677,16 +694,26 @@ impl Detector {
             .cv("reducing the search window")?;
         }
         self.keypoints.clear();
-        let (kp, desc) = (&mut self.keypoints, &mut self.descriptors);
-        let none = core::no_array();
-        if scale > 1 {
-            self.features
-                .detect_and_compute(&self.reduced, &none, kp, desc, false)
+        let tile_px = match self.config.kind {
+            DetectorKind::Sift if self.config.sift.max_features == 0 => self.config.sift.tile_px,
+            _ => 0,
+        };
+        let (input, area) = if scale > 1 {
+            let r = &self.reduced;
+            (r, Rect::new(0, 0, r.cols(), r.rows()))
         } else {
-            self.features
-                .detect_and_compute(&view, &none, kp, desc, false)
-        }
-        .cv("taking features from the frame")?;
+            (gray, rect)
+        };
+        extract_features(
+            &mut self.features,
+            input,
+            area,
+            tile_px,
+            &mut self.keypoints,
+            &mut self.descriptors,
+            &mut self.tile_keypoints,
+            &mut self.tile_descriptors,
+        )?;
         let keypoints = self.keypoints.len() as u32;
         result.keypoints = keypoints;
         if keypoints < 4 || self.descriptors.empty() {
@@ -857,6 +884,69 @@ const THUMBNAIL_PX: i32 = 40;
 /// The thumbnail skips this fraction of the template on each side: the border is the same in
 /// a mirror image and would dilute the test.
 const THUMBNAIL_INSET: f64 = 0.12;
+
+/// Features of `area` of `image`, whole or (when it is wider or taller than `tile_px` > 0) a
+/// tile at a time: each tile is searched with `TILE_MARGIN_PX` of context around its own
+/// part, and only the keypoints in its own part are kept, in `area` coordinates.
+#[allow(clippy::too_many_arguments)]
+fn extract_features(
+    features: &mut Ptr<Feature2D>,
+    image: &Mat,
+    area: Rect,
+    tile_px: u32,
+    keypoints: &mut Vector<KeyPoint>,
+    descriptors: &mut Mat,
+    tile_keypoints: &mut Vector<KeyPoint>,
+    tile_descriptors: &mut Mat,
+) -> Result<(), DetectError> {
+    let none = core::no_array();
+    let (w, h) = (area.width, area.height);
+    let tile = tile_px as i32;
+    if tile == 0 || (w <= tile && h <= tile) {
+        let view = Mat::roi(image, area).cv("taking the search window")?;
+        return features
+            .detect_and_compute(&view, &none, keypoints, descriptors, false)
+            .cv("taking features from the frame");
+    }
+    // Equal parts, none larger than `tile`.
+    let (nx, ny) = ((w + tile - 1) / tile, (h + tile - 1) / tile);
+    let edges = |n: i32, len: i32| -> Vec<i32> { (0..=n).map(|i| i * len / n).collect() };
+    let (xs, ys) = (edges(nx, w), edges(ny, h));
+    *descriptors = Mat::default();
+    for ty in 0..ny as usize {
+        for tx in 0..nx as usize {
+            let (own_x0, own_x1, own_y0, own_y1) = (xs[tx], xs[tx + 1], ys[ty], ys[ty + 1]);
+            let x0 = (own_x0 - TILE_MARGIN_PX).max(0);
+            let y0 = (own_y0 - TILE_MARGIN_PX).max(0);
+            let x1 = (own_x1 + TILE_MARGIN_PX).min(w);
+            let y1 = (own_y1 + TILE_MARGIN_PX).min(h);
+            let view = Mat::roi(image, Rect::new(area.x + x0, area.y + y0, x1 - x0, y1 - y0))
+                .cv("taking a search tile")?;
+            tile_keypoints.clear();
+            features
+                .detect_and_compute(&view, &none, tile_keypoints, tile_descriptors, false)
+                .cv("taking features from the frame")?;
+            for (i, mut kp) in tile_keypoints.iter().enumerate() {
+                let p = kp.pt();
+                let (x, y) = (p.x + x0 as f32, p.y + y0 as f32);
+                // A keypoint belongs to the part its pixel is in.
+                let (px, py) = (x.floor() as i32, y.floor() as i32);
+                if px < own_x0 || px >= own_x1 || py < own_y0 || py >= own_y1 {
+                    continue;
+                }
+                kp.set_pt(Point2f::new(x, y));
+                keypoints.push(kp);
+                let row = tile_descriptors
+                    .row(i as i32)
+                    .cv("reading a tile descriptor")?;
+                descriptors
+                    .push_back(&row)
+                    .cv("collecting tile descriptors")?;
+            }
+        }
+    }
+    Ok(())
+}
 
 fn thumbnail(template_gray: &Mat) -> Result<(Mat, Homography), DetectError> {
     let (w, h) = (template_gray.cols() as f64, template_gray.rows() as f64);

@@ -296,6 +296,7 @@ pub fn write_png(path: &Path, mat: &Mat) -> Result<(), ImageFileError> {
 }
 
 #[cfg(test)]
+#[allow(clippy::unwrap_used)]
 mod tests {
     use super::*;
 

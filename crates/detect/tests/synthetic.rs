@@ -302,3 +302,65 @@ fn absurd_strides_are_errors_not_overflows() {
     let data = [0u8; 16];
     assert!(detect::Frame::new(&data, 4, 4, usize::MAX / 2, msgs::PixelFormat::Gray8).is_err());
 }
+
+/// A search taken in tiles (a third of SIFT's peak memory on a 640×480 frame) finds the pads
+/// the whole-frame search finds, as accurately: pads on the tiles' seams, small and large.
+#[test]
+fn tiled_search_finds_what_the_whole_frame_finds() {
+    let template = PadTemplate::generated(512, 0.9).unwrap();
+    let mut whole_config = DetectorConfig::default();
+    whole_config.sift.tile_px = 0;
+    let mut whole = Detector::new(&template, whole_config).unwrap();
+    let mut tiled = sift();
+    assert_eq!(
+        tiled.config().sift.tile_px,
+        320,
+        "the default tiles a 640×480 frame 2×2"
+    );
+    let cases = [
+        ([320.0, 240.0], 32.0, 10.0),  // small, on the crossing of both seams
+        ([320.0, 120.0], 60.0, 55.0),  // on the vertical seam
+        ([150.0, 240.0], 90.0, 20.0),  // on the horizontal seam
+        ([200.0, 150.0], 45.0, 0.0),   // inside one tile
+        ([330.0, 250.0], 260.0, 33.0), // larger than a tile
+    ];
+    for (i, (centre_px, size_px, yaw_deg)) in cases.into_iter().enumerate() {
+        let pose = PadPose {
+            centre_px,
+            size_px,
+            yaw_deg,
+            tilt_deg: 15.0,
+            tilt_axis_deg: 30.0,
+        };
+        let mut spec = SceneSpec::new(640, 480, Some(pose));
+        spec.seed = 40 + i as u64;
+        let scene = render(&spec, None).unwrap();
+        let truth = scene.centre_px.unwrap();
+        let w = whole.detect(&scene.frame().unwrap(), 0).unwrap();
+        let t = tiled.detect(&scene.frame().unwrap(), 0).unwrap();
+        let case = format!("{size_px} px at {centre_px:?}");
+        let (wo, to) = (w.outcome.unwrap(), t.outcome.expect(&case));
+        let (we, te) = (dist(wo.centre_px, truth), dist(to.centre_px, truth));
+        assert!(
+            te < 0.6 && te < we + 0.1,
+            "{case}: tiled {te:.3} px, whole {we:.3} px"
+        );
+        // Nearly the same keypoints: only the coarsest scales and the seams differ.
+        let ratio = t.keypoints as f64 / w.keypoints as f64;
+        assert!(
+            (0.9..1.1).contains(&ratio),
+            "{case}: {} vs {} keypoints",
+            t.keypoints,
+            w.keypoints
+        );
+    }
+    // A pad-less frame stays pad-less.
+    let empty = render(&SceneSpec::new(640, 480, None), None).unwrap();
+    assert!(
+        tiled
+            .detect(&empty.frame().unwrap(), 0)
+            .unwrap()
+            .outcome
+            .is_err()
+    );
+}

@@ -61,7 +61,7 @@ fn check_finite<const R: usize, const C: usize>(
     }
 }
 
-fn symmetrised<const N: usize>(m: &SMatrix<f64, N, N>) -> SMatrix<f64, N, N> {
+pub(crate) fn symmetrised<const N: usize>(m: &SMatrix<f64, N, N>) -> SMatrix<f64, N, N> {
     let mut out = *m;
     for i in 0..N {
         for j in 0..i {
