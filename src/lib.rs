@@ -4,6 +4,7 @@
 #[cfg(feature = "sim")]
 pub mod autopilot_sitl;
 pub mod bench;
+pub mod bench_board;
 #[cfg(feature = "sim")]
 pub mod bench_log;
 pub mod camera_cmd;

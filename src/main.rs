@@ -447,6 +447,14 @@ struct BenchArgs {
     /// OpenCV worker threads (default: OpenCV's choice, usually one per core).
     #[arg(long)]
     threads: Option<i32>,
+    /// Will this board keep up? The daemon's frame path over a rendered descent at 320×240
+    /// and 640×480 on one core (one OpenCV thread): frames per second, the headroom over
+    /// camera.rate_hz, and memory. Run it on the flight build, with the flight config.
+    #[arg(long, conflicts_with_all = ["names", "threads"])]
+    board: bool,
+    /// Config whose camera rate, pad template and detector the board check uses.
+    #[arg(long, requires = "board")]
+    config: Option<PathBuf>,
     /// Benchmarks to run (default: all).
     names: Vec<String>,
 }
@@ -908,6 +916,25 @@ impl DemoSummary {
 }
 
 fn run_bench(args: BenchArgs) -> Result<std::process::ExitCode> {
+    if args.board {
+        let loaded = Config::load(args.config.as_deref())?;
+        let template = loaded.config.pad.load_template(&loaded.base_dir())?;
+        // Four times the detection benchmarks' frames: a descent with its misses.
+        let frames = args.frames.max(1) * 4;
+        let report = touchdown::bench_board::run(&loaded.config, &template, frames)?;
+        let stdout = std::io::stdout();
+        let mut out = stdout.lock();
+        if args.json {
+            writeln!(out, "{}", serde_json::to_string(&report)?)?;
+        } else {
+            touchdown::bench_board::print(&mut out, &report)?;
+        }
+        return Ok(if report.results.iter().all(|r| r.keeps_up) {
+            std::process::ExitCode::SUCCESS
+        } else {
+            std::process::ExitCode::FAILURE
+        });
+    }
     if let Some(n) = args.threads {
         opencv::core::set_num_threads(n).context("setting OpenCV threads")?;
     }

@@ -187,6 +187,49 @@ fn bench_json_has_the_documented_fields() {
 }
 
 #[test]
+fn bench_board_checks_both_sizes_on_one_core() {
+    let out = touchdown(&["bench", "--board", "--frames", "3", "--json"]);
+    let lines = json_lines(&out);
+    assert_eq!(lines.len(), 1, "{}", stderr(&out));
+    let report = &lines[0];
+    assert_eq!(report["opencv_threads"], 1, "{report}");
+    let results = report["results"].as_array().unwrap();
+    let sizes: Vec<(u64, u64)> = results
+        .iter()
+        .map(|r| {
+            (
+                r["width_px"].as_u64().unwrap(),
+                r["height_px"].as_u64().unwrap(),
+            )
+        })
+        .collect();
+    assert_eq!(sizes, [(320, 240), (640, 480)]);
+    for r in results {
+        assert_eq!(r["frames"], 12, "{r}");
+        // The near half of the descent is found at either size.
+        assert!(r["found"].as_u64().unwrap() >= 6, "{r}");
+        for key in [
+            "median_ms",
+            "p95_ms",
+            "frames_per_s",
+            "headroom",
+            "peak_rss_mb",
+            "baseline_median_ms",
+        ] {
+            assert!(r[key].as_f64().is_some_and(|v| v > 0.0), "{key} in {r}");
+        }
+        // The exit status is the verdict.
+        assert_eq!(
+            out.status.success(),
+            results.iter().all(|r| r["keeps_up"] == true)
+        );
+    }
+    let out = touchdown(&["bench", "--board", "kf_step"]);
+    assert!(!out.status.success());
+    assert!(stderr(&out).contains("--board"), "{}", stderr(&out));
+}
+
+#[test]
 fn the_papers_gazebo_frame_through_the_cli() {
     let fixtures = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../shared/fixtures");
     let (pad, frame) = (
