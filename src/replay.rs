@@ -619,11 +619,15 @@ pub struct ChannelLine {
 }
 
 pub fn info(path: &Path) -> Result<LogInfo> {
-    let log = record::read(path).context("reading the log")?;
+    // Streamed: every chunk is opened and checked (damage is what `log info` is for), none is
+    // kept in memory.
+    let (mut first, mut last) = (u64::MAX, 0u64);
+    let log = record::scan(path, |_, log_time_ns, _| {
+        first = first.min(log_time_ns);
+        last = last.max(log_time_ns);
+    })
+    .context("reading the log")?;
     warn_skipped(path, &log.recovery);
-    let (first, last) = log.messages.iter().fold((u64::MAX, 0u64), |(lo, hi), m| {
-        (lo.min(m.log_time_ns), hi.max(m.log_time_ns))
-    });
     Ok(LogInfo {
         log: path.to_path_buf(),
         complete: log.recovery.complete,

@@ -265,3 +265,137 @@ pub fn decode_into(
     }
     Ok(())
 }
+
+#[cfg(test)]
+mod tests {
+    use std::collections::BTreeMap;
+    use std::path::Path;
+
+    use msgs::{LandedState, PixelFormat, Telemetry};
+    use record::{ChunkDecoder, ImageEncoding, RecordConfig, Recorder};
+
+    /// Writes a log like a run's: frames (of `format`) and a JSON topic, in small chunks.
+    fn write_log(path: &Path, frames: u64, format: PixelFormat, encoding: ImageEncoding) {
+        let config = RecordConfig {
+            chunk_size_bytes: 16 << 10,
+            queue_capacity: 1000,
+            image_encoding: encoding,
+            ..RecordConfig::default()
+        };
+        let rec = Recorder::create(path, &config, &BTreeMap::new()).unwrap();
+        let (w, h) = (64u32, 48u32);
+        let bpp = format.bytes_per_pixel();
+        for k in 0..frames {
+            let t_ns = k * 100_000_000;
+            let pixels: Vec<u8> = (0..(w * h) as usize * bpp)
+                .map(|i| ((i as u64 * 31 + k * 7) % 251) as u8)
+                .collect();
+            assert!(rec.image(
+                "/camera/image",
+                t_ns,
+                "camera",
+                w,
+                h,
+                w * bpp as u32,
+                format,
+                &pixels
+            ));
+            let telemetry = Telemetry {
+                t_ns,
+                link_ok: true,
+                armed: k % 2 == 0,
+                offboard: false,
+                landed: LandedState::InAir,
+                height_m: Some(k as f64 * 0.5),
+                roll_rad: 0.01 * k as f64,
+                pitch_rad: 0.0,
+                yaw_rad: -0.5,
+                velocity_body_mps: Some([1.0, 2.0, k as f64]),
+                position_ned_m: None,
+                fcu_landing: false,
+            };
+            rec.json("/telemetry", t_ns, &telemetry).unwrap();
+        }
+        rec.finish().unwrap();
+    }
+
+    /// Frames located by `record::read_selected` decode to what was written, raw (gray, RGB,
+    /// BGR → RGB) and PNG alike, and the in-place RawImage path agrees with the record crate's
+    /// decoder.
+    #[test]
+    fn frames_decode_to_the_pixels_written() {
+        let dir = tempfile::tempdir().unwrap();
+        for (format, encoding) in [
+            (PixelFormat::Gray8, ImageEncoding::Raw),
+            (PixelFormat::Rgb8, ImageEncoding::Raw),
+            (PixelFormat::Bgr8, ImageEncoding::Raw),
+            (PixelFormat::Gray8, ImageEncoding::Png),
+            (PixelFormat::Bgr8, ImageEncoding::Png),
+        ] {
+            let path = dir.path().join(format!("{format:?}-{encoding:?}.mcap"));
+            write_log(&path, 6, format, encoding);
+            let log = record::read_selected(&path, 2, |c| c.message_encoding == "json").unwrap();
+            let ch = log.channel_index("/camera/image").unwrap();
+            let schema = &log.channels[ch].schema_name;
+            let expected = record::read(&path).unwrap();
+            let decoded: Vec<record::DecodedImage> = expected
+                .images("/camera/image")
+                .map(|r| r.unwrap())
+                .collect();
+            assert_eq!(log.located[ch].len(), decoded.len());
+            let mut decoder = ChunkDecoder::default();
+            let mut chunk = Vec::new();
+            for (k, (r, want)) in log.located[ch].iter().zip(&decoded).enumerate() {
+                let c = r.chunk.unwrap();
+                log.load_chunk(c, &mut decoder, &mut chunk).unwrap();
+                let bytes = log.message_data(r, Some(&chunk)).unwrap();
+                let (shape, pixels) =
+                    super::decode(schema, "/camera/image", r.log_time_ns, &bytes).unwrap();
+                assert_eq!((shape.width_px, shape.height_px), (64, 48));
+                let mut rgb = want.data.clone();
+                if want.format == PixelFormat::Bgr8 {
+                    for px in rgb.chunks_exact_mut(3) {
+                        px.swap(0, 2);
+                    }
+                }
+                assert_eq!(pixels, rgb, "{format:?} {encoding:?} frame {k}");
+                // What was written, RGB for colour.
+                let bpp = format.bytes_per_pixel();
+                let mut written: Vec<u8> = (0..64 * 48 * bpp)
+                    .map(|i| ((i as u64 * 31 + k as u64 * 7) % 251) as u8)
+                    .collect();
+                if format == PixelFormat::Bgr8 {
+                    for px in written.chunks_exact_mut(3) {
+                        px.swap(0, 2);
+                    }
+                }
+                assert_eq!(pixels, written);
+                let mut out = vec![0u8; shape.bytes()];
+                super::decode_into(schema, "/camera/image", 0, &bytes, shape, &mut out).unwrap();
+                assert_eq!(out, pixels);
+                let other = super::Shape {
+                    width_px: 32,
+                    ..shape
+                };
+                let mut small = vec![0u8; other.bytes()];
+                assert!(
+                    super::decode_into(schema, "/camera/image", 0, &bytes, other, &mut small)
+                        .is_err()
+                );
+            }
+        }
+    }
+
+    #[test]
+    fn garbage_image_messages_are_errors_not_panics() {
+        for bytes in [
+            &b""[..],
+            &b"\xff\xff\xff"[..],
+            &b"\x32\xff\x01"[..],
+            &[0x15, 1, 2][..],
+        ] {
+            assert!(super::decode("foxglove.RawImage", "/x", 0, bytes).is_err());
+            assert!(super::decode("foxglove.CompressedImage", "/x", 0, bytes).is_err());
+        }
+    }
+}

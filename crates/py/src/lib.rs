@@ -1,8 +1,9 @@
 //! The `touchdown` Python package's native module (`touchdown._native`), built by maturin.
 //!
 //! - [`pylog`]: `read_log` → `Log` with one `Table` of numpy columns per JSON channel, frames
-//!   decoded on demand; backed by [`logread`] (a parallel MCAP reader with `record::read`'s
-//!   recovery rules) and [`columns`] (JSON → columns).
+//!   decoded on demand; backed by `record::read_selected` (the record crate's parallel
+//!   reader, which leaves the frames' chunks closed until they are asked for) and [`columns`]
+//!   (JSON → columns).
 //! - [`pysim`]: `simulate`, `campaign`, `campaign_stats`: lockstep landings with config
 //!   overrides, the GIL released, Ctrl-C honoured.
 //! - [`pydetect`]: `Detector` and `PadTracker`.
@@ -15,7 +16,6 @@
 pub mod columns;
 mod convert;
 pub mod images;
-pub mod logread;
 mod pydetect;
 mod pylog;
 mod pysim;

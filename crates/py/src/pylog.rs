@@ -13,9 +13,9 @@ use pyo3::types::{IntoPyDict, PyDict, PyList};
 use crate::columns::{self, Column, Columns};
 use crate::convert::{guard, json_to_py};
 use crate::images::{self, Shape};
-use crate::logread::{self, Decoder, FastLog, MessageRef, Source};
+use record::{ChunkDecoder, MessageRef, SelectedLog};
 
-/// Threads that decompress a log.
+/// Threads that decompress a log and decode its frames.
 fn workers() -> usize {
     std::thread::available_parallelism()
         .map(|n| n.get())
@@ -24,14 +24,16 @@ fn workers() -> usize {
 
 /// A log's JSON channels as columns, and the reader's result.
 struct Loaded {
-    log: FastLog,
+    log: SelectedLog,
     tables: Vec<(usize, Result<Columns, String>)>,
 }
 
-fn load(path: PathBuf) -> Result<Loaded, logread::ReadError> {
-    let log = logread::read(&path, workers(), |c| c.message_encoding == "json")?;
+fn load(path: PathBuf) -> Result<Loaded, record::RecordError> {
+    // The JSON channels in memory; frames only located (their chunks are not even
+    // decompressed), to be decoded when asked for.
+    let log = record::read_selected(&path, workers(), |c| c.message_encoding == "json")?;
     let kept: Vec<usize> = (0..log.channels.len())
-        .filter(|&i| log.kept[i].is_some())
+        .filter(|&i| log.loaded[i].is_some())
         .collect();
     // Tables are independent: flatten them on all cores.
     let next = std::sync::atomic::AtomicUsize::new(0);
@@ -42,7 +44,7 @@ fn load(path: PathBuf) -> Result<Loaded, logread::ReadError> {
                 loop {
                     let k = next.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
                     let Some(&i) = kept.get(k) else { break };
-                    let Some(messages) = log.kept[i].as_ref() else {
+                    let Some(messages) = log.loaded[i].as_ref() else {
                         continue;
                     };
                     let table = columns::flatten(messages.messages()).map_err(|e| {
@@ -69,10 +71,12 @@ fn load(path: PathBuf) -> Result<Loaded, logread::ReadError> {
 /// Reads an MCAP log written by touchdown (or any MCAP file with JSON channels).
 ///
 /// Every JSON channel becomes a :class:`Table` of numpy columns, built in Rust. Camera frames
-/// are located but decoded only when asked for (:meth:`Log.image`, :meth:`Log.images`). A
-/// truncated log (a killed run) reads up to its last whole chunk: see :attr:`Log.complete` and
+/// are located but decoded only when asked for (:meth:`Log.image`, :meth:`Log.images`): the
+/// chunks that hold only frames are not even decompressed until then. A truncated log (a
+/// killed run) reads up to its last whole chunk: see :attr:`Log.complete` and
 /// :attr:`Log.error`. A damaged chunk is skipped and the rest still read, with a
-/// RuntimeWarning naming it (and :attr:`Log.skipped_chunks`).
+/// RuntimeWarning naming it (and :attr:`Log.skipped_chunks`); a damaged chunk of frames shows
+/// only when its frames are decoded (a ValueError naming it).
 ///
 /// Raises FileNotFoundError when there is no such file, ValueError when it is not MCAP.
 #[pyfunction]
@@ -86,10 +90,13 @@ pub fn read_log(py: Python<'_>, path: PathBuf) -> PyResult<PyLog> {
             )));
         }
         let loaded = py.detach(|| load(path.clone())).map_err(|e| match e {
-            logread::ReadError::Io { ref source, .. }
+            record::RecordError::Io { ref source, .. }
                 if source.kind() == std::io::ErrorKind::NotFound =>
             {
-                PyFileNotFoundError::new_err(e.to_string())
+                PyFileNotFoundError::new_err(format!("{e}: {source}"))
+            }
+            record::RecordError::Io { ref source, .. } => {
+                PyValueError::new_err(format!("{e}: {source}"))
             }
             other => PyValueError::new_err(other.to_string()),
         })?;
@@ -275,7 +282,7 @@ impl PyTable {
 #[pyclass(module = "touchdown._native", name = "Log", frozen)]
 #[derive(Debug)]
 pub struct PyLog {
-    log: FastLog,
+    log: SelectedLog,
     tables: Py<PyDict>,
     metadata: Py<PyDict>,
     summary: Py<PyAny>,
@@ -291,7 +298,7 @@ impl PyLog {
         for (i, t) in tables {
             let columns = t.map_err(PyValueError::new_err)?;
             let channel = &log.channels[i];
-            let times = log.kept[i]
+            let times = log.loaded[i]
                 .as_ref()
                 .map(|k| k.log_time_ns.as_slice())
                 .unwrap_or(&[]);
@@ -351,7 +358,7 @@ impl PyLog {
                 "{topic} is not an image channel (schema {schema:?})"
             )));
         }
-        Ok((i, &self.log.refs[i]))
+        Ok((i, &self.log.located[i]))
     }
 
     /// The decompressed chunk `index`, from the cache or the file.
@@ -362,13 +369,10 @@ impl PyLog {
         {
             return Ok(buf.clone());
         }
-        let info = self
-            .log
-            .chunks
-            .get(index as usize)
-            .ok_or_else(|| format!("no chunk {index}"))?;
         let mut buf = Vec::new();
-        Decoder::default().load(&self.log.file, info, &mut buf)?;
+        self.log
+            .load_chunk(index, &mut ChunkDecoder::default(), &mut buf)
+            .map_err(|e| e.to_string())?;
         let buf = Arc::new(buf);
         if let Ok(mut cache) = self.cache.lock() {
             *cache = Some((index, buf.clone()));
@@ -378,27 +382,26 @@ impl PyLog {
 
     /// One frame: its shape and tight pixels.
     fn decode_one(&self, channel: usize, r: &MessageRef) -> Result<(Shape, Vec<u8>), String> {
-        let chunk = match r.source {
-            Source::Chunk(c) => Some(self.chunk(c)?),
-            Source::File => None,
+        let chunk = match r.chunk {
+            Some(c) => Some(self.chunk(c)?),
+            None => None,
         };
-        let bytes =
-            logread::message_bytes(&self.log.file, r, chunk.as_ref().map(|c| c.as_slice()))?;
+        let bytes = self
+            .log
+            .message_data(r, chunk.as_ref().map(|c| c.as_slice()))
+            .map_err(|e| e.to_string())?;
         let c = &self.log.channels[channel];
         images::decode(&c.schema_name, &c.topic, r.log_time_ns, &bytes)
     }
 
     /// Every frame of `channel` into `out` (frames of `shape`, back to back), on all cores.
     fn decode_all(&self, channel: usize, shape: Shape, out: &mut [u8]) -> Result<(), String> {
-        let refs = &self.log.refs[channel];
+        let refs = &self.log.located[channel];
         let c = &self.log.channels[channel];
         // Work units: the frames of one chunk (or one frame outside chunks).
         let mut units: Vec<Unit<'_>> = Vec::new();
         for (r, slot) in refs.iter().zip(out.chunks_exact_mut(shape.bytes())) {
-            let source = match r.source {
-                Source::Chunk(i) => Some(i),
-                Source::File => None,
-            };
+            let source = r.chunk;
             match units.last_mut() {
                 Some((s, items)) if *s == source && source.is_some() => items.push((*r, slot)),
                 _ => units.push((source, vec![(*r, slot)])),
@@ -410,7 +413,7 @@ impl PyLog {
         std::thread::scope(|scope| {
             for _ in 0..workers() {
                 scope.spawn(|| {
-                    let mut decoder = Decoder::default();
+                    let mut decoder = ChunkDecoder::default();
                     let mut buf = Vec::new();
                     loop {
                         let unit = queue.lock().ok().and_then(|mut q| q.pop());
@@ -418,18 +421,18 @@ impl PyLog {
                         let result = (|| -> Result<(), String> {
                             let chunk = match source {
                                 Some(i) => {
-                                    let info = self
-                                        .log
-                                        .chunks
-                                        .get(i as usize)
-                                        .ok_or_else(|| format!("no chunk {i}"))?;
-                                    decoder.load(&self.log.file, info, &mut buf)?;
+                                    self.log
+                                        .load_chunk(i, &mut decoder, &mut buf)
+                                        .map_err(|e| e.to_string())?;
                                     Some(buf.as_slice())
                                 }
                                 None => None,
                             };
                             for (r, slot) in items {
-                                let bytes = logread::message_bytes(&self.log.file, &r, chunk)?;
+                                let bytes = self
+                                    .log
+                                    .message_data(&r, chunk)
+                                    .map_err(|e| e.to_string())?;
                                 images::decode_into(
                                     &c.schema_name,
                                     &c.topic,
@@ -539,7 +542,8 @@ impl PyLog {
         self.summary.clone_ref(py)
     }
 
-    /// The file was read to its footer and no chunk was skipped: nothing was lost.
+    /// The file was read to its footer and no chunk was skipped: nothing was lost (the chunks
+    /// of frames are checked when their frames are decoded).
     #[getter]
     fn complete(&self) -> bool {
         self.log.recovery.complete
@@ -580,7 +584,7 @@ impl PyLog {
     fn image_count(&self, topic: &str) -> usize {
         self.log
             .channel_index(topic)
-            .map(|i| self.log.refs[i].len())
+            .map(|i| self.log.located[i].len())
             .unwrap_or(0)
     }
 

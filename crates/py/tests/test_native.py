@@ -252,30 +252,51 @@ def test_truncated_log_reads_what_reached_the_disk(sim_log, log, tmp_path):
     assert not empty.complete and empty.recovered_messages == 0 and empty.tables == {}
 
 
-def test_a_damaged_chunk_is_skipped_with_a_warning_and_the_rest_reads(sim_log, log, tmp_path):
+def _chunks_by_topics(path):
+    """Every chunk (by MCAP's chunk index, in file order) with the topics of its messages and
+    their count, by the message index records that follow it (a 16-byte entry per message)."""
     from mcap.reader import make_reader
+    from mcap.records import MessageIndex
+    from mcap.stream_reader import StreamReader
 
-    data = bytearray(sim_log[0].read_bytes())
-    with open(sim_log[0], "rb") as f:
+    with open(path, "rb") as f:
         summary = make_reader(f).get_summary()
-    chunks = sorted(summary.chunk_indexes, key=lambda c: c.chunk_start_offset)
-    middle = chunks[len(chunks) // 2]
-    # Messages in that chunk, by MCAP's own index (a 16-byte entry per message).
-    with open(sim_log[0], "rb") as f:
-        from mcap.stream_reader import StreamReader
-        from mcap.records import MessageIndex
-        f.seek(middle.chunk_start_offset + middle.chunk_length)
-        lost = 0
-        for record in StreamReader(f, skip_magic=True).records:
-            if not isinstance(record, MessageIndex):
-                break
-            lost += len(record.records)
+    out = []
+    with open(path, "rb") as f:
+        for chunk in sorted(summary.chunk_indexes, key=lambda c: c.chunk_start_offset):
+            f.seek(chunk.chunk_start_offset + chunk.chunk_length)
+            topics, n = set(), 0
+            for record in StreamReader(f, skip_magic=True).records:
+                if not isinstance(record, MessageIndex):
+                    break
+                topics.add(summary.channels[record.channel_id].topic)
+                n += len(record.records)
+            out.append((chunk, topics, n))
+    return out
+
+
+def _flip(path, chunk, out):
+    """One flipped byte in the middle of `chunk`'s compressed records, written to `out`."""
+    data = bytearray(path.read_bytes())
+    end = chunk.chunk_start_offset + chunk.chunk_length
+    data[end - chunk.compressed_size // 2] ^= 0x01
+    out.write_bytes(bytes(data))
+    return out
+
+
+def test_frames_have_chunks_of_their_own(sim_log):
+    chunks = _chunks_by_topics(sim_log[0])
+    framed = [t for _, t, _ in chunks if "/camera/image" in t]
+    assert framed and all(t == {"/camera/image"} for t in framed)
+    assert any("/pipeline/track" in t for _, t, _ in chunks)
+
+
+def test_a_damaged_chunk_is_skipped_with_a_warning_and_the_rest_reads(sim_log, log, tmp_path):
+    # A chunk of numbers: read_log opens it (frame chunks it leaves closed: see below).
+    numbers = [(c, n) for c, t, n in _chunks_by_topics(sim_log[0]) if "/pipeline/input" in t]
+    middle, lost = numbers[len(numbers) // 2]
     assert lost > 0
-    # One flipped byte in the middle of its compressed records.
-    end = middle.chunk_start_offset + middle.chunk_length
-    data[end - middle.compressed_size // 2] ^= 0x01
-    bad = tmp_path / "flipped.mcap"
-    bad.write_bytes(bytes(data))
+    bad = _flip(sim_log[0], middle, tmp_path / "flipped.mcap")
     with pytest.warns(RuntimeWarning, match="skipped 1 damaged chunk"):
         damaged = touchdown.read_log(bad)
     assert not damaged.complete and damaged.error is None
@@ -291,6 +312,30 @@ def test_a_damaged_chunk_is_skipped_with_a_warning_and_the_rest_reads(sim_log, l
     assert (damaged.tables["/pipeline/input"]["t_ns"][-1]
             == log.tables["/pipeline/input"]["t_ns"][-1])
     assert log.skipped_chunks == []
+
+
+def test_a_damaged_frame_chunk_shows_when_its_frames_are_decoded(sim_log, log, tmp_path):
+    """read_log does not decompress the frames' chunks: the numbers are all there, and the
+    damage is an error naming the chunk when its frames are asked for."""
+    chunks = _chunks_by_topics(sim_log[0])
+    framed = [(c, n) for c, t, n in chunks if t == {"/camera/image"}]
+    middle, n = framed[len(framed) // 2]
+    bad = _flip(sim_log[0], middle, tmp_path / "frames.mcap")
+    damaged = touchdown.read_log(bad)
+    assert damaged.complete and damaged.skipped_chunks == []
+    assert damaged.recovered_messages == log.recovered_messages
+    for topic, table in log.tables.items():
+        np.testing.assert_array_equal(damaged.tables[topic].log_time_ns, table.log_time_ns)
+    # The frames of that chunk: the first one's index among all frames.
+    times = damaged.image_times()
+    first = int(np.searchsorted(times, middle.message_start_time))
+    with pytest.raises(ValueError, match=f"bytes {middle.chunk_start_offset}.*damaged"):
+        damaged.image(first)
+    with pytest.raises(ValueError, match="damaged"):
+        damaged.images()
+    # The others decode as before.
+    np.testing.assert_array_equal(damaged.image(first + n), log.image(first + n))
+    np.testing.assert_array_equal(damaged.image(0), log.image(0))
 
 
 def test_bad_files_raise(tmp_path):

@@ -70,6 +70,15 @@ pub enum RecordError {
         /// What was found instead.
         reason: String,
     },
+    /// Part of a log that a reader located could not be read back: a chunk it had not opened
+    /// turned out damaged, or a message is not where the chunk's index says.
+    #[error("{}: {reason}", path.display())]
+    Damaged {
+        /// The log file.
+        path: PathBuf,
+        /// What was wrong, and where in the file.
+        reason: String,
+    },
     /// A logged message could not be decoded.
     #[error("topic {topic}, message at {log_time_ns} ns: {reason}")]
     Decode {

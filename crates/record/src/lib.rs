@@ -11,8 +11,12 @@
 //! Writing: [`Recorder`] hands each message to a writer thread over a queue; the thread encodes
 //! images, compresses chunks with zstd and closes a chunk at least every
 //! [`RecordConfig::flush_interval_s`], so a run that is killed loses at most that much.
-//! Reading: [`read`] (or [`scan`] to stream) walks the file front to back without the summary
-//! section, so complete and truncated files read alike; [`Recovery`] says what was found.
+//! Camera frames go in chunks of their own, apart from everything else, so that a reader of
+//! the numbers need not decompress them.
+//! Reading: [`read`] (or [`scan`] to stream, or [`read_selected`] to load some channels and
+//! only locate the others) walks the file front to back without the summary section, so
+//! complete and truncated files read alike, decompressing chunks on all cores; [`Recovery`]
+//! says what was found.
 
 #![cfg_attr(test, allow(clippy::unwrap_used, clippy::expect_used))]
 
@@ -23,6 +27,7 @@ mod image_codec;
 #[cfg(feature = "live")]
 mod live;
 mod reader;
+mod walk;
 mod writer;
 
 pub use config::{ImageEncoding, RecordConfig};
@@ -32,8 +37,10 @@ pub use image_codec::DecodedImage;
 #[cfg(feature = "live")]
 pub use live::LiveServer;
 pub use reader::{
-    ChannelInfo, Log, LogMessage, Recovery, Scan, SkippedChunk, read, scan, summary_channels,
+    ChannelInfo, Log, LogMessage, MessageRef, Messages, Recovery, Scan, SelectedLog, SkippedChunk,
+    read, read_selected, scan, summary_channels,
 };
+pub use walk::ChunkDecoder;
 pub use writer::{RecordStats, Recorder};
 
 /// Name of the metadata record that describes the run (written first, by [`Recorder::create`]).

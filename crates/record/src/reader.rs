@@ -1,31 +1,37 @@
-//! Reading logs front to back, complete or cut short.
+//! Reading logs front to back, complete or cut short: the public face of [`crate::walk`].
 //!
-//! The reader walks the records from the start with mcap's linear reader and takes each chunk
-//! only once it is whole and its CRC checks out. A chunk that is damaged (bad CRC, does not
-//! decompress, records that do not parse) is skipped and reading goes on with the next record,
-//! as MCAP's own readers do; [`Recovery::skipped_chunks`] says where each one was. Reading stops
-//! only where the records themselves can no longer be followed (a cut file, a damaged record
-//! length). A killed run's file therefore yields every chunk that reached the disk, and
-//! [`Recovery`] says where reading stopped and why. The summary section is read only to recover
-//! the channel records a skipped chunk carried.
+//! Each chunk is taken only once it is whole and its CRC checks out. A chunk that is damaged
+//! (bad CRC, does not decompress, records that do not parse) is skipped and reading goes on
+//! with the next record, as MCAP's own readers do; [`Recovery::skipped_chunks`] says where each
+//! one was. Reading stops only where the records themselves can no longer be followed (a cut
+//! file, a damaged record length). A killed run's file therefore yields every chunk that
+//! reached the disk, and [`Recovery`] says where reading stopped and why. The summary section
+//! is read only to recover the channel records a skipped chunk carried.
+//!
+//! - [`read`]: every message in memory, in file order.
+//! - [`scan`]: every message to a callback, nothing kept.
+//! - [`read_selected`]: the messages of the channels asked for in memory, the others only
+//!   located (fetched later with [`SelectedLog::load_chunk`] and [`SelectedLog::message_data`]);
+//!   a chunk that holds only channels not asked for (camera frames, for a reader of the
+//!   numbers) is not even decompressed.
 
+use std::borrow::Cow;
 use std::collections::{BTreeMap, HashMap};
 use std::fs::File;
-use std::io::{BufReader, Read};
-use std::path::Path;
+use std::io::Read;
+use std::os::unix::fs::FileExt;
+use std::path::{Path, PathBuf};
 
 use foxglove::Decode;
 use foxglove::messages::{CompressedImage, RawImage};
 use mcap::records::{Record, op};
-use mcap::sans_io::{LinearReadEvent, LinearReader, LinearReaderOptions};
 use serde::de::DeserializeOwned;
 
 use crate::RecordError;
 use crate::image_codec::{self, DecodedImage};
-
-/// Largest record the reader accepts (compressed or not), bytes: far above any chunk the
-/// recorder writes, low enough that a corrupt length cannot exhaust memory.
-const RECORD_LENGTH_LIMIT: usize = 1 << 30;
+use crate::walk::{
+    self, ChunkDecoder, ChunkInfo, Event, MESSAGE_HEADER, RECORD_LENGTH_LIMIT, RECORD_PREFIX,
+};
 
 /// A channel found in the file.
 #[derive(Debug, Clone, PartialEq, Eq)]
@@ -59,7 +65,8 @@ pub struct LogMessage {
 /// How much of the file could be read.
 #[derive(Debug, Clone, PartialEq, Eq, Default)]
 pub struct Recovery {
-    /// The file was read to its footer and magic and no chunk was skipped: nothing was lost.
+    /// The file was read to its footer and magic and no chunk was skipped: nothing was lost
+    /// (of the chunks that were opened: see [`Recovery::unopened_chunks`]).
     pub complete: bool,
     /// Messages recovered.
     pub messages: u64,
@@ -68,6 +75,11 @@ pub struct Recovery {
     /// Damaged chunks that were stepped over, in file order (their messages are lost; the
     /// rest of the file was still read).
     pub skipped_chunks: Vec<SkippedChunk>,
+    /// Chunks [`read_selected`] did not open, as they hold only channels it was not asked to
+    /// load: their messages were located by the chunk's message index and counted, and their
+    /// CRC is checked only when they are loaded ([`SelectedLog::load_chunk`]), so
+    /// [`Recovery::complete`] does not vouch for them. Always 0 for [`read`] and [`scan`].
+    pub unopened_chunks: u64,
 }
 
 impl Recovery {
@@ -120,31 +132,54 @@ pub struct Scan {
 #[derive(Debug, Clone, PartialEq, Default)]
 pub struct Log {
     pub channels: Vec<ChannelInfo>,
-    /// In file order (log time order for files the recorder wrote).
+    /// In file order (per channel, the order they were logged in; the recorder writes camera
+    /// frames in chunks of their own, so across channels file order is not time order).
     pub messages: Vec<LogMessage>,
     pub metadata: BTreeMap<String, BTreeMap<String, String>>,
     pub recovery: Recovery,
+}
+
+/// Threads that decompress chunks: one per core.
+fn all_cores() -> usize {
+    std::thread::available_parallelism().map_or(1, |n| n.get())
 }
 
 /// Reads a whole log into memory. Complete and truncated files alike: see [`Log::recovery`].
 /// Errors only when the file cannot be opened or read, or is not MCAP at all.
 pub fn read(path: &Path) -> Result<Log, RecordError> {
     let mut messages = Vec::new();
-    let scan = scan_records(path, |_, channel, header, data| {
-        messages.push(LogMessage {
+    let found = walk::read_file(path, all_cores(), None, &mut |_, event| {
+        if let Event::Message {
             channel,
-            log_time_ns: header.log_time,
-            publish_time_ns: header.publish_time,
-            sequence: header.sequence,
-            data: data.to_vec(),
-        });
-    })?;
+            header,
+            data,
+            ..
+        } = event
+        {
+            messages.push(LogMessage {
+                channel,
+                log_time_ns: header.log_time_ns,
+                publish_time_ns: header.publish_time_ns,
+                sequence: header.sequence,
+                data: data.to_vec(),
+            });
+        }
+    })?
+    .ok_or_else(|| internal(path))?;
     Ok(Log {
-        channels: scan.channels,
+        channels: found.channels,
         messages,
-        metadata: scan.metadata,
-        recovery: scan.recovery,
+        metadata: found.metadata,
+        recovery: found.recovery,
     })
+}
+
+/// Every chunk is opened without an `unwanted` filter, so the walk never asks to read again.
+fn internal(path: &Path) -> RecordError {
+    RecordError::Damaged {
+        path: path.to_path_buf(),
+        reason: "internal: the reader asked to read again with every chunk".into(),
+    }
 }
 
 /// Streams a log: `on_message(channel, log_time_ns, data)` for each message in file order,
@@ -154,251 +189,266 @@ pub fn scan(
     path: &Path,
     mut on_message: impl FnMut(&ChannelInfo, u64, &[u8]),
 ) -> Result<Scan, RecordError> {
-    scan_records(path, |info, _, header, data| {
-        on_message(info, header.log_time, data)
+    let found = walk::read_file(path, all_cores(), None, &mut |channels, event| {
+        if let Event::Message {
+            channel,
+            header,
+            data,
+            ..
+        } = event
+        {
+            on_message(&channels[channel], header.log_time_ns, data);
+        }
+    })?
+    .ok_or_else(|| internal(path))?;
+    Ok(Scan {
+        channels: found.channels,
+        metadata: found.metadata,
+        recovery: found.recovery,
     })
 }
 
-/// Walks the records; `on_message(channel, channel index, header, data)` for each message.
-fn scan_records(
+/// Where a message is, to fetch it later ([`SelectedLog::message_data`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct MessageRef {
+    pub log_time_ns: u64,
+    /// The chunk it is in (an index for [`SelectedLog::load_chunk`]); None: in the file itself,
+    /// outside any chunk.
+    pub chunk: Option<u32>,
+    /// Its channel's id in the file, to check that what is found there is this message.
+    pub(crate) channel_id: u16,
+    /// Where its record starts, in the chunk's decompressed records (or the file), bytes.
+    pub(crate) offset: u64,
+}
+
+/// The messages of one loaded channel, back to back.
+#[derive(Debug, Clone, Default, PartialEq, Eq)]
+pub struct Messages {
+    pub log_time_ns: Vec<u64>,
+    /// All messages' bytes, concatenated.
+    data: Vec<u8>,
+    /// End of each message in `data`.
+    ends: Vec<usize>,
+}
+
+impl Messages {
+    /// The messages' bytes, in file order.
+    pub fn messages(&self) -> impl Iterator<Item = &[u8]> + '_ {
+        let mut start = 0;
+        self.ends.iter().map(move |&end| {
+            let m = &self.data[start..end];
+            start = end;
+            m
+        })
+    }
+
+    pub fn len(&self) -> usize {
+        self.ends.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.ends.is_empty()
+    }
+
+    fn push(&mut self, log_time_ns: u64, data: &[u8]) {
+        self.log_time_ns.push(log_time_ns);
+        self.data.extend_from_slice(data);
+        self.ends.push(self.data.len());
+    }
+}
+
+/// A log as [`read_selected`] found it: the messages of the channels it was asked to load, and
+/// where the others' are.
+#[derive(Debug)]
+pub struct SelectedLog {
+    pub path: PathBuf,
+    /// In the order they appear in the file.
+    pub channels: Vec<ChannelInfo>,
+    pub metadata: BTreeMap<String, BTreeMap<String, String>>,
+    pub recovery: Recovery,
+    /// Per channel (as [`SelectedLog::channels`]): its messages, for the channels loaded.
+    pub loaded: Vec<Option<Messages>>,
+    /// Per channel: where its messages are, for the channels not loaded.
+    pub located: Vec<Vec<MessageRef>>,
+    /// Kept open so that messages can be fetched later even if the file is moved.
+    file: File,
+    chunks: Vec<ChunkInfo>,
+}
+
+/// Reads the log at `path`, keeping in memory the messages of the channels `load` picks and
+/// only locating the others'. A chunk whose message index names only channels not loaded is
+/// not decompressed: with the recorder's layout (camera frames in chunks of their own) the
+/// numbers of a run read without touching its frames. Decompresses on `workers` threads (0:
+/// one per core). Same recovery rules as [`read`] for the chunks it opens; see
+/// [`Recovery::unopened_chunks`] for the others.
+pub fn read_selected(
     path: &Path,
-    mut on_message: impl FnMut(&ChannelInfo, usize, &mcap::records::MessageHeader, &[u8]),
-) -> Result<Scan, RecordError> {
-    let io_error = |source| RecordError::Io {
-        path: path.to_path_buf(),
-        source,
-    };
-    let mut file = BufReader::with_capacity(1 << 20, File::open(path).map_err(io_error)?);
-    check_magic(path, &mut file)?;
-
-    let mut reader = LinearReader::new_with_options(
-        LinearReaderOptions::default()
-            // The magic was consumed by check_magic.
-            .with_skip_start_magic(true)
-            // Chunks come whole and are opened here, so that a damaged one can be skipped:
-            // mcap's reader cannot go on after a chunk error.
-            .with_emit_chunks(true)
-            .with_record_length_limit(RECORD_LENGTH_LIMIT),
-    );
-    let mut state = State {
-        path,
-        scan: Scan::default(),
-        schemas: HashMap::new(),
-        channel_index: HashMap::new(),
-        summary: None,
-    };
-    let mut saw_footer = false;
-    // File offset of the next record: the magic, then each record's opcode, length and body.
-    let mut offset = mcap::MAGIC.len() as u64;
-    let mut chunk_records = Vec::new();
-    while let Some(event) = reader.next_event() {
-        let (opcode, data) = match event {
-            Ok(LinearReadEvent::ReadRequest(need)) => {
-                let read = file.read(reader.insert(need)).map_err(io_error)?;
-                reader.notify_read(read);
-                continue;
+    workers: usize,
+    load: impl Fn(&ChannelInfo) -> bool,
+) -> Result<SelectedLog, RecordError> {
+    let workers = if workers == 0 { all_cores() } else { workers };
+    let unwanted = |c: &ChannelInfo| !load(c);
+    let mut unwanted: Option<&dyn Fn(&ChannelInfo) -> bool> = Some(&unwanted);
+    loop {
+        let mut loaded: Vec<Option<Messages>> = Vec::new();
+        let mut located: Vec<Vec<MessageRef>> = Vec::new();
+        let found = walk::read_file(path, workers, unwanted, &mut |channels, event| {
+            // Channels only ever come in at the end.
+            while loaded.len() < channels.len() {
+                let c = &channels[loaded.len()];
+                loaded.push(load(c).then(Messages::default));
+                located.push(Vec::new());
             }
-            Ok(LinearReadEvent::Record { opcode, data }) => (opcode, data),
-            Err(e) => {
-                state.scan.recovery.error = Some(e.to_string());
-                break;
+            match event {
+                Event::Message {
+                    channel,
+                    header,
+                    data,
+                    at,
+                } => match &mut loaded[channel] {
+                    Some(m) => m.push(header.log_time_ns, data),
+                    None => located[channel].push(at),
+                },
+                Event::Located { channel, at } => located[channel].push(at),
             }
-        };
-        let record_offset = offset;
-        let record_length = RECORD_PREFIX + data.len() as u64;
-        offset += record_length;
-        if opcode == op::CHUNK {
-            match open_chunk(data, &mut chunk_records) {
-                Ok(()) => {
-                    for record in chunk_records.drain(..) {
-                        if let Err(e) = state.record(record, &mut on_message) {
-                            state.scan.recovery.error = Some(e);
-                            break;
-                        }
-                    }
-                }
-                Err(reason) => {
-                    chunk_records.clear();
-                    // The header's first fields, read raw: they may survive damage further on.
-                    let time = |at: usize| {
-                        data.get(at..at + 8)
-                            .and_then(|b| b.try_into().ok())
-                            .map_or(0, u64::from_le_bytes)
-                    };
-                    state.scan.recovery.skipped_chunks.push(SkippedChunk {
-                        offset: record_offset,
-                        length: record_length,
-                        message_start_time_ns: time(0),
-                        message_end_time_ns: time(8),
-                        reason,
-                    });
-                }
-            }
-            if state.scan.recovery.error.is_some() {
-                break;
-            }
+        })?;
+        let Some(found) = found else {
+            // A channel record may be in a chunk that was left closed: open them all.
+            unwanted = None;
             continue;
-        }
-        // Indexes, statistics and attachments are not needed: a damaged one must not stop
-        // the walk.
-        if !matches!(
-            opcode,
-            op::SCHEMA | op::CHANNEL | op::MESSAGE | op::METADATA | op::FOOTER
-        ) {
-            continue;
-        }
-        let record = match mcap::parse_record(opcode, data) {
-            Ok(record) => record,
-            Err(e) => {
-                state.scan.recovery.error = Some(format!("record 0x{opcode:02x}: {e}"));
-                break;
-            }
         };
-        if matches!(record, Record::Footer(_)) {
-            saw_footer = true;
+        while loaded.len() < found.channels.len() {
+            loaded.push(load(&found.channels[loaded.len()]).then(Messages::default));
+            located.push(Vec::new());
         }
-        if let Err(e) = state.record(record, &mut on_message) {
-            state.scan.recovery.error = Some(e);
-            break;
-        }
+        return Ok(SelectedLog {
+            path: path.to_path_buf(),
+            channels: found.channels,
+            metadata: found.metadata,
+            recovery: found.recovery,
+            loaded,
+            located,
+            file: found.file,
+            chunks: found.chunks,
+        });
     }
-    let mut scan = state.scan;
-    // The reader ends without error only after the end magic, which follows the footer.
-    if !saw_footer && scan.recovery.error.is_none() {
-        scan.recovery.error = Some("the file ends before its footer".into());
-    }
-    scan.recovery.complete =
-        scan.recovery.error.is_none() && scan.recovery.skipped_chunks.is_empty();
-    Ok(scan)
 }
 
-/// Opcode and length before every record, bytes.
-const RECORD_PREFIX: u64 = 9;
-
-/// Decompresses one chunk record's body and parses its records into `out`, all or nothing:
-/// the CRC is checked before any record is taken. On failure: why.
-fn open_chunk(body: &[u8], out: &mut Vec<Record<'static>>) -> Result<(), String> {
-    // A reader of its own for this one chunk: an error here stays here.
-    let mut reader = LinearReader::new_with_options(
-        LinearReaderOptions::default()
-            .with_skip_start_magic(true)
-            .with_skip_end_magic(true)
-            // A chunk is used only whole and intact: a damaged chunk yields nothing rather
-            // than the records before the damage.
-            .with_prevalidate_chunk_crcs(true)
-            .with_record_length_limit(RECORD_LENGTH_LIMIT),
-    );
-    let prefix = {
-        let mut p = [0u8; RECORD_PREFIX as usize];
-        p[0] = op::CHUNK;
-        p[1..].copy_from_slice(&(body.len() as u64).to_le_bytes());
-        p
-    };
-    let mut input = (&prefix[..]).chain(body);
-    while let Some(event) = reader.next_event() {
-        match event {
-            Ok(LinearReadEvent::ReadRequest(need)) => {
-                // Reading from memory cannot fail.
-                let read = input.read(reader.insert(need)).unwrap_or(0);
-                reader.notify_read(read);
-            }
-            Ok(LinearReadEvent::Record { opcode, data }) => {
-                match mcap::parse_record(opcode, data) {
-                    Ok(record) => out.push(record.into_owned()),
-                    Err(e) => return Err(format!("record 0x{opcode:02x} in the chunk: {e}")),
-                }
-            }
-            Err(e) => return Err(e.to_string()),
-        }
+impl SelectedLog {
+    /// Index of the channel on `topic`.
+    pub fn channel_index(&self, topic: &str) -> Option<usize> {
+        self.channels.iter().position(|c| c.topic == topic)
     }
-    Ok(())
-}
 
-/// What the walk knows so far.
-struct State<'p> {
-    path: &'p Path,
-    scan: Scan,
-    schemas: HashMap<u16, (String, String, Vec<u8>)>,
-    channel_index: HashMap<u16, usize>,
-    /// The summary section's channels, read once a message's channel record was lost with a
-    /// skipped chunk (None: not read yet).
-    summary: Option<HashMap<u16, ChannelInfo>>,
-}
+    /// Chunks in the file (valid [`MessageRef::chunk`] values are below it).
+    pub fn chunk_count(&self) -> usize {
+        self.chunks.len()
+    }
 
-impl State<'_> {
-    /// One record from the file or from inside a chunk; an error stops the walk.
-    fn record(
-        &mut self,
-        record: Record<'_>,
-        on_message: &mut impl FnMut(&ChannelInfo, usize, &mcap::records::MessageHeader, &[u8]),
-    ) -> Result<(), String> {
-        match record {
-            Record::Schema { header, data } => {
-                self.schemas
-                    .entry(header.id)
-                    .or_insert_with(|| (header.name, header.encoding, data.into_owned()));
+    /// Decompresses chunk `chunk` into `out`, checking its size and CRC: a damaged chunk (one
+    /// [`read_selected`] did not open, see [`Recovery::unopened_chunks`]) is an error naming
+    /// its place in the file.
+    pub fn load_chunk(
+        &self,
+        chunk: u32,
+        decoder: &mut ChunkDecoder,
+        out: &mut Vec<u8>,
+    ) -> Result<(), RecordError> {
+        let info = self.chunks.get(chunk as usize).ok_or_else(|| {
+            self.damaged(format!(
+                "no chunk {chunk}: the file has {}",
+                self.chunks.len()
+            ))
+        })?;
+        decoder
+            .load(&self.file, info, out)
+            .map_err(|reason| self.damaged(format!("{} is damaged: {reason}", info.describe())))
+    }
+
+    /// The bytes of the message at `r`; `chunk`: its chunk's records, from
+    /// [`SelectedLog::load_chunk`] (unused for a message outside chunks).
+    pub fn message_data<'a>(
+        &self,
+        r: &MessageRef,
+        chunk: Option<&'a [u8]>,
+    ) -> Result<Cow<'a, [u8]>, RecordError> {
+        let wrong = |what: &str| {
+            let place = match r.chunk.and_then(|c| self.chunks.get(c as usize)) {
+                Some(info) => format!("offset {} of {}", r.offset, info.describe()),
+                None => format!("byte {} of the file", r.offset),
+            };
+            self.damaged(format!(
+                "the message of channel {} at {} ns is not at {place}: {what}",
+                r.channel_id, r.log_time_ns
+            ))
+        };
+        let check = |opcode: u8, body: &[u8]| -> Result<(), RecordError> {
+            if opcode != op::MESSAGE || body.len() < MESSAGE_HEADER {
+                return Err(wrong(&format!(
+                    "a record 0x{opcode:02x} of {} bytes",
+                    body.len()
+                )));
             }
-            Record::Channel(channel) => {
-                // The summary section repeats channels: keep the first.
-                if self.channel_index.contains_key(&channel.id) {
-                    return Ok(());
-                }
-                let (schema_name, schema_encoding, schema) = self
-                    .schemas
-                    .get(&channel.schema_id)
-                    .cloned()
-                    .unwrap_or_default();
-                self.add_channel(ChannelInfo {
-                    id: channel.id,
-                    topic: channel.topic,
-                    schema_name,
-                    schema_encoding,
-                    schema,
-                    message_encoding: channel.message_encoding,
-                    count: 0,
-                });
+            let channel_id = u16::from_le_bytes([body[0], body[1]]);
+            let mut t = [0u8; 8];
+            t.copy_from_slice(&body[6..14]);
+            let log_time_ns = u64::from_le_bytes(t);
+            if (channel_id, log_time_ns) != (r.channel_id, r.log_time_ns) {
+                return Err(wrong(&format!(
+                    "a message of channel {channel_id} at {log_time_ns} ns (the chunk's message \
+                     index does not match it)"
+                )));
             }
-            Record::Message { header, data } => {
-                let index = match self.channel_index.get(&header.channel_id) {
-                    Some(&index) => index,
-                    None => self.lost_channel(header.channel_id).ok_or_else(|| {
-                        format!(
-                            "message at {} ns on channel {} before that channel's record",
-                            header.log_time, header.channel_id
-                        )
-                    })?,
+            Ok(())
+        };
+        match (r.chunk, chunk) {
+            (Some(_), Some(records)) => {
+                let at = usize::try_from(r.offset).map_err(|_| wrong("past the end"))?;
+                let (opcode, body) = walk::record_at(records, at).map_err(|e| wrong(&e))?;
+                check(opcode, body)?;
+                Ok(Cow::Borrowed(&body[MESSAGE_HEADER..]))
+            }
+            (Some(c), None) => Err(self.damaged(format!("internal: chunk {c} is not loaded"))),
+            (None, _) => {
+                let io = |source| RecordError::Io {
+                    path: self.path.clone(),
+                    source,
                 };
-                self.scan.channels[index].count += 1;
-                self.scan.recovery.messages += 1;
-                on_message(&self.scan.channels[index], index, &header, &data);
+                let mut prefix = [0u8; RECORD_PREFIX];
+                self.file.read_exact_at(&mut prefix, r.offset).map_err(io)?;
+                let mut len = [0u8; 8];
+                len.copy_from_slice(&prefix[1..]);
+                let len = u64::from_le_bytes(len);
+                if len > RECORD_LENGTH_LIMIT {
+                    return Err(wrong(&format!("a record of {len} bytes")));
+                }
+                let mut body = vec![0u8; len as usize];
+                self.file
+                    .read_exact_at(&mut body, r.offset + RECORD_PREFIX as u64)
+                    .map_err(io)?;
+                check(prefix[0], &body)?;
+                body.drain(..MESSAGE_HEADER);
+                Ok(Cow::Owned(body))
             }
-            Record::Metadata(metadata) => {
-                self.scan.metadata.insert(metadata.name, metadata.metadata);
-            }
-            _ => {}
         }
-        Ok(())
     }
 
-    fn add_channel(&mut self, info: ChannelInfo) -> usize {
-        let index = self.scan.channels.len();
-        self.channel_index.insert(info.id, index);
-        self.scan.channels.push(info);
-        index
+    /// The bytes of the message at `r`, loading its chunk (for one message; to fetch many, load
+    /// each chunk once with [`SelectedLog::load_chunk`]).
+    pub fn fetch(&self, r: &MessageRef) -> Result<Vec<u8>, RecordError> {
+        let mut records = Vec::new();
+        if let Some(c) = r.chunk {
+            self.load_chunk(c, &mut ChunkDecoder::default(), &mut records)?;
+        }
+        let chunk = r.chunk.map(|_| records.as_slice());
+        Ok(self.message_data(r, chunk)?.into_owned())
     }
 
-    /// A channel whose record was in a skipped chunk, from the summary section (None: no
-    /// chunk was skipped, or the summary does not have it either).
-    fn lost_channel(&mut self, id: u16) -> Option<usize> {
-        if self.scan.recovery.skipped_chunks.is_empty() {
-            return None;
+    fn damaged(&self, reason: String) -> RecordError {
+        RecordError::Damaged {
+            path: self.path.clone(),
+            reason,
         }
-        let path = self.path;
-        let summary = self
-            .summary
-            .get_or_insert_with(|| summary_channels(path).unwrap_or_default());
-        let info = summary.remove(&id)?;
-        Some(self.add_channel(info))
     }
 }
 
@@ -407,7 +457,7 @@ impl State<'_> {
 pub fn summary_channels(path: &Path) -> Option<HashMap<u16, ChannelInfo>> {
     use std::io::{Seek, SeekFrom};
     // Footer record (opcode, length, summary start, summary offset start, CRC), then magic.
-    const FOOTER_LEN: u64 = RECORD_PREFIX + 8 + 8 + 4;
+    const FOOTER_LEN: u64 = RECORD_PREFIX as u64 + 8 + 8 + 4;
     let mut file = File::open(path).ok()?;
     let len = file.metadata().ok()?.len();
     let tail_at = len.checked_sub(FOOTER_LEN + mcap::MAGIC.len() as u64)?;
@@ -423,18 +473,18 @@ pub fn summary_channels(path: &Path) -> Option<HashMap<u16, ChannelInfo>> {
     }
     let size = usize::try_from(tail_at - summary_start)
         .ok()
-        .filter(|&n| n <= RECORD_LENGTH_LIMIT)?;
+        .filter(|&n| n as u64 <= RECORD_LENGTH_LIMIT)?;
     file.seek(SeekFrom::Start(summary_start)).ok()?;
     let mut summary = vec![0u8; size];
     file.read_exact(&mut summary).ok()?;
     let mut schemas: HashMap<u16, (String, String, Vec<u8>)> = HashMap::new();
     let mut channels = HashMap::new();
     let mut at = 0usize;
-    while at + RECORD_PREFIX as usize <= summary.len() {
+    while at + RECORD_PREFIX <= summary.len() {
         let opcode = summary[at];
         let body_len =
             usize::try_from(u64::from_le_bytes(summary[at + 1..at + 9].try_into().ok()?)).ok()?;
-        let start = at + RECORD_PREFIX as usize;
+        let start = at + RECORD_PREFIX;
         let end = start
             .checked_add(body_len)
             .filter(|&e| e <= summary.len())?;
@@ -463,37 +513,6 @@ pub fn summary_channels(path: &Path) -> Option<HashMap<u16, ChannelInfo>> {
         at = end;
     }
     Some(channels)
-}
-
-fn check_magic(path: &Path, file: &mut impl Read) -> Result<(), RecordError> {
-    let mut magic = [0u8; 8];
-    let mut got = 0;
-    while got < magic.len() {
-        match file.read(&mut magic[got..]) {
-            Ok(0) => break,
-            Ok(n) => got += n,
-            Err(e) if e.kind() == std::io::ErrorKind::Interrupted => {}
-            Err(source) => {
-                return Err(RecordError::Io {
-                    path: path.to_path_buf(),
-                    source,
-                });
-            }
-        }
-    }
-    if got < magic.len() {
-        return Err(RecordError::NotMcap {
-            path: path.to_path_buf(),
-            reason: format!("{got} bytes, shorter than the magic"),
-        });
-    }
-    if magic != mcap::MAGIC {
-        return Err(RecordError::NotMcap {
-            path: path.to_path_buf(),
-            reason: format!("starts with {magic:02x?}"),
-        });
-    }
-    Ok(())
 }
 
 impl Log {

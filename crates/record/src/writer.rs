@@ -1,8 +1,15 @@
 //! The recorder: callers on the control loop hand messages to a writer thread, which encodes,
 //! compresses and writes them.
 //!
-//! One unbounded channel carries everything, in call order, so the file's order is the call
-//! order. Camera frames are the only large items: at most `queue_capacity` of them may be in
+//! One unbounded channel carries everything, in call order. Camera frames go in chunks of
+//! their own: the writer thread writes them straight into the open chunk and holds everything
+//! else back (at most `flush_interval_s`, or `chunk_size_bytes` of it), then closes the frame
+//! chunk and writes what it held as a chunk of its own. A reader of the numbers then skips
+//! the frames' chunks, by the message index records after each chunk, without decompressing
+//! them; per channel the file's order is the call order, and a killed writer still loses only
+//! what `flush_interval_s` allows.
+//!
+//! Camera frames are the only large items: at most `queue_capacity` of them may be in
 //! the channel at once (an atomic counter), and a frame that finds it full is dropped and
 //! counted. Control messages (JSON, annotations, poses, scene) are never dropped and never
 //! block; they are small (≈ 1 kB), so a writer that falls behind grows the queue by a few kB
@@ -33,7 +40,8 @@ use crate::{
 /// Counters of a recorder, readable at any time.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub struct RecordStats {
-    /// Messages written to the file (all topics, images included).
+    /// Messages written to the file (all topics, images included; messages other than frames
+    /// count once the writer thread writes their chunk, within `flush_interval_s`).
     pub messages: u64,
     /// Camera frames written.
     pub images_written: u64,
@@ -122,6 +130,8 @@ enum Job {
         topic: String,
         schema: SchemaParts,
         message_encoding: &'static str,
+        /// A camera frame channel (its messages go in the frame chunks).
+        frames: bool,
     },
     Message {
         id: u16,
@@ -277,6 +287,9 @@ impl Recorder {
             channels: Vec::new(),
             camera: None,
             image_encoding: config.image_encoding,
+            pending: Vec::new(),
+            pending_bytes: 0,
+            chunk_size_bytes: config.chunk_size_bytes,
             flush_interval: Duration::from_secs_f64(config.flush_interval_s),
             unflushed_since: None,
             shared: shared.clone(),
@@ -368,6 +381,8 @@ impl Recorder {
             topic: topic.to_string(),
             schema: schema(),
             message_encoding,
+            // Only frames are counted against image_every_n.
+            frames: count_frame,
         })?;
         topics.insert(
             topic.to_string(),
@@ -691,17 +706,41 @@ type LiveContext = std::convert::Infallible;
 /// A channel as the writer thread knows it.
 #[derive(Debug)]
 struct ChannelSlot {
-    mcap_id: u16,
+    /// Its id in the file, once its channel record is written (see [`Pending::Channel`]).
+    mcap_id: Option<u16>,
     topic: String,
     sequence: u32,
     #[cfg(feature = "live")]
     live: Option<Arc<foxglove::RawChannel>>,
 }
 
+/// Something other than a camera frame, held back to be written in a chunk without frames.
+#[derive(Debug)]
+enum Pending {
+    /// A channel's schema and channel records (caller-side id).
+    Channel {
+        id: u16,
+        schema: SchemaParts,
+        message_encoding: &'static str,
+    },
+    Message {
+        id: u16,
+        header: mcap::records::MessageHeader,
+        data: Vec<u8>,
+    },
+}
+
 struct WriterThread {
     path: PathBuf,
-    /// None once finished (or after a failed finish).
+    /// None once finished (or after a failed finish). Its open chunk, if any, holds only
+    /// camera frames: everything else waits in `pending`.
     writer: Option<McapWriter>,
+    /// Non-frame records in call order, for the next chunk without frames.
+    pending: Vec<Pending>,
+    /// Payload bytes in `pending`.
+    pending_bytes: u64,
+    /// `RecordConfig::chunk_size_bytes`: `pending` is written once it holds this much.
+    chunk_size_bytes: u64,
     /// Indexed by the caller side's channel id.
     channels: Vec<Option<ChannelSlot>>,
     /// The camera named by the last scene, for body → camera.
@@ -769,7 +808,15 @@ impl WriterThread {
                 topic,
                 schema,
                 message_encoding,
-            } => self.add_channel(id, topic, schema, message_encoding),
+                frames,
+            } => {
+                self.add_channel(id, topic, schema, message_encoding);
+                // A frame channel's record must precede its frames and stay out of the frame
+                // chunks (a reader that skips those must still see it): write it now.
+                if frames {
+                    self.write_pending();
+                }
+            }
             Job::Message { id, t_ns, body } => {
                 let is_image = matches!(body, Body::Image { .. });
                 self.message(id, t_ns, body);
@@ -778,6 +825,8 @@ impl WriterThread {
                 }
             }
             Job::Metadata { name, entries } => {
+                // What came before the metadata goes before it in the file.
+                self.write_pending();
                 let Some(writer) = self.writer() else { return };
                 if let Err(e) = writer.write_metadata(&mcap::records::Metadata {
                     name,
@@ -790,35 +839,39 @@ impl WriterThread {
         }
     }
 
+    /// Registers a channel; its records are written with the next chunk without frames.
     fn add_channel(
         &mut self,
         id: u16,
         topic: String,
         (name, encoding, data): SchemaParts,
-        message_encoding: &str,
+        message_encoding: &'static str,
     ) {
-        let Some(writer) = self.writer() else { return };
-        let added = writer
-            .add_schema(&name, &encoding, &data)
-            .and_then(|schema_id| {
-                writer.add_channel(schema_id, &topic, message_encoding, &BTreeMap::new())
-            });
-        let mcap_id = match added {
-            Ok(mcap_id) => mcap_id,
-            Err(e) => return self.fail(&format!("adding channel {topic}"), &e),
-        };
+        if self.writer().is_none() {
+            return;
+        }
         #[cfg(feature = "live")]
         let live = self.live.as_ref().and_then(|context| {
             foxglove::ChannelBuilder::new(&topic)
                 .context(context)
                 .message_encoding(message_encoding)
-                .schema(foxglove::Schema::new(name, encoding, data))
+                // The file's copy waits in `pending`: the live channel gets its own.
+                .schema(foxglove::Schema::new(
+                    name.clone(),
+                    encoding.clone(),
+                    data.clone(),
+                ))
                 .build_raw()
                 .inspect_err(|e| tracing::warn!("live channel {topic}: {e}"))
                 .ok()
         });
+        self.pending.push(Pending::Channel {
+            id,
+            schema: (name, encoding, data),
+            message_encoding,
+        });
         let slot = ChannelSlot {
-            mcap_id,
+            mcap_id: None,
             topic,
             sequence: 0,
             #[cfg(feature = "live")]
@@ -925,7 +978,7 @@ impl WriterThread {
                 return;
             }
         };
-        self.write(id, t_ns, &data);
+        self.write(id, t_ns, data, is_image);
         if is_image {
             self.shared.images_written.fetch_add(1, Ordering::Relaxed);
         }
@@ -939,7 +992,7 @@ impl WriterThread {
                     None,
                     self.camera.as_ref(),
                 )) {
-                    Ok(data) => self.write(tf_id, t_ns, &data),
+                    Ok(data) => self.write(tf_id, t_ns, data, false),
                     Err(reason) => {
                         tracing::warn!("{} at {t_ns} ns not written: {reason}", topics::TF)
                     }
@@ -962,7 +1015,9 @@ impl WriterThread {
             .and_then(|i| u16::try_from(i).ok())
     }
 
-    fn write(&mut self, id: u16, t_ns: u64, data: &[u8]) {
+    /// Writes a message: a camera frame (`frame`) into the open frame chunk, anything else
+    /// into `pending`, for the next chunk without frames.
+    fn write(&mut self, id: u16, t_ns: u64, data: Vec<u8>, frame: bool) {
         let Some(slot) = self
             .channels
             .get_mut(usize::from(id))
@@ -972,31 +1027,119 @@ impl WriterThread {
             return;
         };
         let header = mcap::records::MessageHeader {
-            channel_id: slot.mcap_id,
+            channel_id: slot.mcap_id.unwrap_or_default(),
             sequence: slot.sequence,
             log_time: t_ns,
             publish_time: t_ns,
         };
         slot.sequence = slot.sequence.wrapping_add(1);
+        // The live view gets it now, even if the file gets it with the next chunk.
         #[cfg(feature = "live")]
         if let Some(live) = &slot.live {
             live.log_with_meta(
-                data,
+                &data,
                 foxglove::PartialMetadata {
                     log_time: Some(t_ns),
                 },
             );
         }
-        let topic = slot.topic.clone();
+        let (topic, known) = (slot.topic.clone(), slot.mcap_id.is_some());
+        self.mark_unflushed();
+        if !frame {
+            self.pending_bytes += data.len() as u64;
+            self.pending.push(Pending::Message { id, header, data });
+            if self.pending_bytes >= self.chunk_size_bytes {
+                self.write_pending();
+            }
+            return;
+        }
+        if !known {
+            // A frame channel's record is written as soon as its AddChannel arrives: only a
+            // failure there (which stopped the writer) leaves it unknown.
+            return;
+        }
         let Some(writer) = self.writer() else { return };
-        if let Err(e) = writer.write_to_known_channel(&header, data) {
+        if let Err(e) = writer.write_to_known_channel(&header, &data) {
             return self.fail(&format!("writing a message on {topic}"), &e);
         }
+        self.count_written(data.len());
+    }
+
+    fn count_written(&self, bytes: usize) {
         self.shared.messages.fetch_add(1, Ordering::Relaxed);
         self.shared
             .message_bytes
-            .fetch_add(data.len() as u64, Ordering::Relaxed);
-        self.mark_unflushed();
+            .fetch_add(bytes as u64, Ordering::Relaxed);
+    }
+
+    /// Ends the open frame chunk and writes what `pending` holds as chunks of their own (the
+    /// MCAP writer splits them at `chunk_size_bytes`), then ends those too. The file is
+    /// flushed.
+    fn write_pending(&mut self) {
+        if self.pending.is_empty() {
+            return;
+        }
+        let pending = std::mem::take(&mut self.pending);
+        self.pending_bytes = 0;
+        if self.writer().is_none() {
+            return;
+        }
+        // mcap's flush() ends the open chunk: the frames stay on their own.
+        if let Some(Err(e)) = self.writer.as_mut().map(McapWriter::flush) {
+            return self.fail("flushing", &e);
+        }
+        for item in pending {
+            match item {
+                Pending::Channel {
+                    id,
+                    schema: (name, encoding, data),
+                    message_encoding,
+                } => {
+                    let topic = self.topic_name(id);
+                    let Some(writer) = self.writer() else { return };
+                    let added = writer
+                        .add_schema(&name, &encoding, &data)
+                        .and_then(|schema_id| {
+                            writer.add_channel(
+                                schema_id,
+                                &topic,
+                                message_encoding,
+                                &BTreeMap::new(),
+                            )
+                        });
+                    match added {
+                        Ok(mcap_id) => {
+                            if let Some(Some(slot)) = self.channels.get_mut(usize::from(id)) {
+                                slot.mcap_id = Some(mcap_id);
+                            }
+                        }
+                        Err(e) => return self.fail(&format!("adding channel {topic}"), &e),
+                    }
+                }
+                Pending::Message {
+                    id,
+                    mut header,
+                    data,
+                } => {
+                    let Some(Some(slot)) = self.channels.get(usize::from(id)) else {
+                        continue;
+                    };
+                    let Some(mcap_id) = slot.mcap_id else {
+                        continue;
+                    };
+                    let topic = slot.topic.clone();
+                    header.channel_id = mcap_id;
+                    let Some(writer) = self.writer() else { return };
+                    if let Err(e) = writer.write_to_known_channel(&header, &data) {
+                        return self.fail(&format!("writing a message on {topic}"), &e);
+                    }
+                    self.count_written(data.len());
+                }
+            }
+        }
+        if let Some(Err(e)) = self.writer.as_mut().map(McapWriter::flush) {
+            self.fail("flushing", &e);
+        }
     }
 
     fn mark_unflushed(&mut self) {
@@ -1005,6 +1148,10 @@ impl WriterThread {
 
     fn flush(&mut self) {
         self.unflushed_since = None;
+        if !self.pending.is_empty() {
+            // Ends the frame chunk too, and flushes.
+            return self.write_pending();
+        }
         let Some(writer) = self.writer() else { return };
         if let Err(e) = writer.flush() {
             self.fail("flushing", &e);
@@ -1012,6 +1159,7 @@ impl WriterThread {
     }
 
     fn finish(&mut self) {
+        self.write_pending();
         let failed = self.shared.failed.load(Ordering::Acquire);
         let Some(mut writer) = self.writer.take() else {
             return;

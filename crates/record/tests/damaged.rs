@@ -57,7 +57,6 @@ fn damage_chunk(
             (m.log_time, m.data.into_owned())
         })
         .collect();
-    assert!(!lost.is_empty());
     // The compressed records are the last compressed_size bytes of the chunk record.
     let end = (index.chunk_start_offset + index.chunk_length) as usize;
     let at = end - index.compressed_size as usize / 2;
@@ -78,6 +77,7 @@ fn a_flipped_byte_loses_only_its_chunk_and_the_skip_is_reported() {
 
     let k = summary.chunk_indexes.len() / 2;
     let (bad, lost) = damage_chunk(dir.path(), &bytes, &summary, k);
+    assert!(!lost.is_empty());
     let log = record::read(&bad).unwrap();
 
     // Read to the end: every message but the damaged chunk's, in order.
@@ -135,6 +135,7 @@ fn a_damaged_first_chunk_keeps_the_channels_it_defined() {
     let (path, bytes, summary) = small_chunk_log(dir.path());
     let full = record::read(&path).unwrap();
     let (bad, lost) = damage_chunk(dir.path(), &bytes, &summary, 0);
+    assert!(!lost.is_empty());
     let log = record::read(&bad).unwrap();
     assert_eq!(log.recovery.error, None, "{:?}", log.recovery);
     assert_eq!(log.recovery.skipped_chunks.len(), 1);
@@ -174,6 +175,8 @@ fn every_chunk_damaged_in_turn_loses_only_itself() {
     let (path, bytes, summary) = small_chunk_log(dir.path());
     let full = record::read(&path).unwrap();
     for k in 0..summary.chunk_indexes.len() {
+        // `lost` may be empty: a frame channel's records get a chunk of their own when its
+        // first frame comes after the other channels' records were written.
         let (bad, lost) = damage_chunk(dir.path(), &bytes, &summary, k);
         let log = record::read(&bad).unwrap();
         assert_eq!(log.recovery.error, None, "chunk {k}: {:?}", log.recovery);

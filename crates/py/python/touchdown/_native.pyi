@@ -74,7 +74,8 @@ class Log:
         if the run did not finish writing it."""
     @property
     def complete(self) -> bool:
-        """The file was read to its footer and no chunk was skipped: nothing was lost."""
+        """The file was read to its footer and no chunk was skipped: nothing was lost (the
+        chunks of frames are checked when their frames are decoded)."""
     @property
     def skipped_chunks(self) -> List[Dict[str, Any]]:
         """Damaged chunks that were skipped (the rest was still read): ``offset``, ``length``
@@ -97,8 +98,9 @@ class Log:
 def read_log(path: StrPath) -> Log:
     """Reads an MCAP log: JSON channels to numpy tables, frames on demand, metadata, summary.
     Truncated logs read up to their last whole chunk (:attr:`Log.complete`); a damaged chunk
-    is skipped with a RuntimeWarning (:attr:`Log.skipped_chunks`). Raises FileNotFoundError,
-    or ValueError for a file that is not MCAP."""
+    is skipped with a RuntimeWarning (:attr:`Log.skipped_chunks`). Chunks of frames are
+    decompressed only when frames are decoded; a damaged one is a ValueError then. Raises
+    FileNotFoundError, or ValueError for a file that is not MCAP."""
 
 class SimResult:
     """The result of :func:`simulate`."""

@@ -3,7 +3,8 @@
 CRC (or do not decompress), the way touchdown's reader does, independently of it.
 
 Prints a JSON report on stdout: messages read (top level and in good chunks), per topic, and
-the skipped chunks' message start and end times.
+the skipped chunks' message start and end times. A channel whose record was in a skipped chunk
+is taken from the summary section, as touchdown's reader does.
 
 Usage: skip_damaged.py FILE
 """
@@ -11,8 +12,19 @@ Usage: skip_damaged.py FILE
 import json
 import sys
 
+from mcap.reader import make_reader
 from mcap.records import Channel, Chunk, Message
 from mcap.stream_reader import StreamReader, breakup_chunk
+
+
+def summary_topics(path):
+    """Channel id -> topic from the summary section ({} when there is none)."""
+    try:
+        with open(path, "rb") as f:
+            summary = make_reader(f).get_summary()
+    except Exception:  # a cut or damaged end
+        return {}
+    return {} if summary is None else {i: c.topic for i, c in summary.channels.items()}
 
 
 def main():
@@ -26,6 +38,9 @@ def main():
         if isinstance(record, Channel):
             channels.setdefault(record.id, record.topic)
         elif isinstance(record, Message):
+            if record.channel_id not in channels and skipped:
+                channels.setdefault(record.channel_id, summary_topics(sys.argv[1]).get(
+                    record.channel_id))
             topic = channels[record.channel_id]
             topics[topic] = topics.get(topic, 0) + 1
             messages += 1
