@@ -414,11 +414,23 @@ pub fn start_vehicle(config: &Config, episode: &Episode) -> Result<Simulator> {
     vehicle.context("starting the simulator")
 }
 
+/// Threads each lockstep frame is rendered on (see [`set_render_threads`]).
+static RENDER_THREADS: std::sync::atomic::AtomicUsize = std::sync::atomic::AtomicUsize::new(1);
+
+/// Renders the frames of the lockstep runs that start after this on `threads` threads: for
+/// one simulation on an otherwise idle machine. Campaigns keep 1 (their episodes already run
+/// one per core). The frames, and so the results, are the same bit for bit whatever the count.
+pub fn set_render_threads(threads: usize) {
+    RENDER_THREADS.store(threads.max(1), std::sync::atomic::Ordering::Relaxed);
+}
+
 /// The renderer for a config: the pad template as its texture.
 pub fn renderer_for(config: &Config, template: &detect::PadTemplate) -> Result<Renderer> {
     let pad_image = pad_image(template)?;
-    Renderer::new(config.camera, &pad_image, config.pad.side_m, config.render)
-        .context("setting up the camera renderer")
+    let mut renderer = Renderer::new(config.camera, &pad_image, config.pad.side_m, config.render)
+        .context("setting up the camera renderer")?;
+    renderer.set_threads(RENDER_THREADS.load(std::sync::atomic::Ordering::Relaxed));
+    Ok(renderer)
 }
 
 /// Set by SIGINT/SIGTERM (once [`watch_signals`] has run): the running episodes stop at the

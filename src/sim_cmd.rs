@@ -53,6 +53,8 @@ pub fn run_one(
         },
         None => None,
     };
+    // One landing: render its frames on every core (the same frames as on one).
+    episode::set_render_threads(std::thread::available_parallelism().map_or(1, |n| n.get()));
     let mut summary = episode::run(
         &loaded.config,
         &loaded.base_dir(),

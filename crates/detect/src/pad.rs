@@ -85,7 +85,40 @@ fn pad_is_white(u: f64, v: f64) -> bool {
 
 /// Renders the default pad as an 8-bit grayscale image of `side_px` × `side_px`, antialiased
 /// by 4 × 4 supersampling so that small renderings keep their edges where they belong.
+///
+/// Sizes up to [`CACHED_PAD_MAX_PX`] are rendered once per process and copied after: every
+/// simulated episode builds its template and its renderer's pad from it.
 pub fn render_default_pad(side_px: u32) -> Vec<u8> {
+    if side_px > CACHED_PAD_MAX_PX {
+        return supersample_default_pad(side_px);
+    }
+    static CACHE: std::sync::Mutex<Vec<(u32, std::sync::Arc<[u8]>)>> =
+        std::sync::Mutex::new(Vec::new());
+    let cached = {
+        let cache = CACHE.lock().unwrap_or_else(|p| p.into_inner());
+        cache
+            .iter()
+            .find(|(n, _)| *n == side_px)
+            .map(|(_, p)| std::sync::Arc::clone(p))
+    };
+    let pixels = cached.unwrap_or_else(|| {
+        let fresh: std::sync::Arc<[u8]> = supersample_default_pad(side_px).into();
+        let mut cache = CACHE.lock().unwrap_or_else(|p| p.into_inner());
+        if cache.len() >= CACHED_PADS {
+            cache.remove(0);
+        }
+        cache.push((side_px, std::sync::Arc::clone(&fresh)));
+        fresh
+    });
+    pixels.to_vec()
+}
+
+/// Largest pad side kept by [`render_default_pad`]'s cache, px (4 MB).
+pub const CACHED_PAD_MAX_PX: u32 = 2048;
+/// Sizes it keeps.
+const CACHED_PADS: usize = 4;
+
+fn supersample_default_pad(side_px: u32) -> Vec<u8> {
     let n = side_px as usize;
     let mut out = vec![0u8; n * n];
     const SS: usize = 4;

@@ -109,6 +109,41 @@ struct FrameSetup {
     pad_columns: (usize, usize),
 }
 
+/// The ground texture and its mip chain for `config`, built once per process for each
+/// (tile, seed, contrast): a campaign's episodes all fly over the same ground, and building
+/// it is a good part of an episode's setup. Read-only once built.
+fn shared_ground(config: &RenderConfig) -> std::sync::Arc<MipChain> {
+    type Key = (u32, u64, u64);
+    static CACHE: std::sync::Mutex<Vec<(Key, std::sync::Arc<MipChain>)>> =
+        std::sync::Mutex::new(Vec::new());
+    /// Grounds kept (a 1024² chain is about 5.6 MB).
+    const KEPT: usize = 2;
+    let key = (
+        config.ground_tile_px,
+        config.ground_seed,
+        config.ground_contrast.to_bits(),
+    );
+    {
+        let cache = CACHE.lock().unwrap_or_else(|p| p.into_inner());
+        if let Some((_, ground)) = cache.iter().find(|(k, _)| *k == key) {
+            return std::sync::Arc::clone(ground);
+        }
+    }
+    let tile = config.ground_tile_px as usize;
+    let ground = std::sync::Arc::new(MipChain::build(
+        tile,
+        tile,
+        ground_texture(tile, config.ground_seed, config.ground_contrast as f32),
+        Addressing::Wrap,
+    ));
+    let mut cache = CACHE.lock().unwrap_or_else(|p| p.into_inner());
+    if cache.len() >= KEPT {
+        cache.remove(0);
+    }
+    cache.push((key, std::sync::Arc::clone(&ground)));
+    ground
+}
+
 /// The immutable part of a renderer: camera, textures, sensor tables.
 #[derive(Debug, Clone)]
 struct Scene {
@@ -116,7 +151,8 @@ struct Scene {
     config: RenderConfig,
     pad: MipChain,
     pad_side_m: f64,
-    ground: MipChain,
+    /// Shared by every renderer of the process with the same ground (see `shared_ground`).
+    ground: std::sync::Arc<MipChain>,
     gauss: GaussTable,
     /// Per column: illumination · exposure · vignetting's column term (subtracted).
     column_falloff: Vec<f32>,
@@ -134,11 +170,14 @@ struct Scene {
 #[derive(Clone)]
 pub struct Renderer {
     scene: Scene,
-    /// Working arrays of one row.
-    rows: RowBuffers,
+    /// Working arrays of one row, one set per rendering thread.
+    rows: Vec<RowBuffers>,
     /// A whole frame of radiance, for averaging motion-blur sub-exposures (allocated on first
     /// use).
     accumulator: Vec<f32>,
+    /// Threads a frame is rendered on, in bands of rows. Every row's noise is seeded by the
+    /// frame and the row, so the pixels are the same whatever the count.
+    threads: usize,
 }
 
 impl std::fmt::Debug for Renderer {
@@ -222,13 +261,7 @@ impl Renderer {
             pad.pixels.iter().map(|&p| f32::from(p)).collect(),
             Addressing::Clamp,
         );
-        let tile = config.ground_tile_px as usize;
-        let ground = MipChain::build(
-            tile,
-            tile,
-            ground_texture(tile, config.ground_seed, config.ground_contrast as f32),
-            Addressing::Wrap,
-        );
+        let ground = shared_ground(&config);
         let [cx, cy] = camera.principal_point_px();
         let corner2 = cx * cx + cy * cy;
         let vignetting_per_px2 = if corner2 > 0.0 {
@@ -256,9 +289,27 @@ impl Renderer {
                 vignetting_per_px2,
                 columns: (0..width).map(|x| x as f32).collect(),
             },
-            rows: RowBuffers::new(width),
+            rows: vec![RowBuffers::new(width)],
             accumulator: Vec::new(),
+            threads: 1,
         })
+    }
+
+    /// Renders each frame on `threads` threads (1, the default, renders on the caller's).
+    /// The frames are bit for bit the same whatever the count: use more for one simulation
+    /// on an otherwise idle machine, 1 where simulations already run one per core.
+    pub fn set_threads(&mut self, threads: usize) {
+        let height = self.scene.camera.height_px as usize;
+        self.threads = threads.clamp(1, height.max(1));
+        let width = self.scene.camera.width_px as usize;
+        while self.rows.len() < self.threads {
+            self.rows.push(RowBuffers::new(width));
+        }
+    }
+
+    /// Threads each frame is rendered on.
+    pub fn threads(&self) -> usize {
+        self.threads
     }
 
     /// The camera this renderer draws for.
@@ -320,37 +371,85 @@ impl Renderer {
         let samples = config.motion_blur_samples as usize;
         let moving = view.velocity_ned_mps.iter().any(|v| *v != 0.0)
             || view.angular_rate_body_radps.iter().any(|v| *v != 0.0);
-        if config.motion_blur && samples > 1 && moving && config.exposure_time_s > 0.0 {
+        let blurred = config.motion_blur && samples > 1 && moving && config.exposure_time_s > 0.0;
+        // Sub-exposures at the centres of equal slices of the exposure, centred on the view's
+        // instant; or the one instant.
+        let setups: Vec<FrameSetup> = if blurred {
+            (0..samples)
+                .map(|k| {
+                    let t_s = ((k as f64 + 0.5) / samples as f64 - 0.5) * config.exposure_time_s;
+                    scene.setup(&sub_exposure(view, t_s))
+                })
+                .collect()
+        } else {
+            vec![scene.setup(view)]
+        };
+        if blurred {
             self.accumulator.resize(width * height, 0.0);
             self.accumulator.fill(0.0);
-            for k in 0..samples {
-                // Sub-exposures at the centres of equal slices of the exposure, centred on
-                // the view's instant.
-                let t_s = ((k as f64 + 0.5) / samples as f64 - 0.5) * config.exposure_time_s;
-                let setup = scene.setup(&sub_exposure(view, t_s));
-                for (y, acc) in self.accumulator.chunks_exact_mut(width).enumerate() {
-                    scene.radiance_row(&setup, y, &mut self.rows);
-                    for (a, r) in acc.iter_mut().zip(&self.rows.radiance) {
-                        *a += r;
+        }
+        let scale = 1.0 / setups.len() as f32;
+        // One band of rows: radiance (summed over the sub-exposures in their order, so each
+        // pixel adds the same numbers in the same order as a single thread would), then the
+        // sensor. `out` starts at the band's first row; `acc` is the band's accumulator.
+        let band =
+            |y0: usize, y1: usize, out: &mut [u8], acc: &mut [f32], rows: &mut RowBuffers| {
+                if blurred {
+                    for setup in &setups {
+                        for (y, acc_row) in (y0..y1).zip(acc.chunks_exact_mut(width)) {
+                            scene.radiance_row(setup, y, rows);
+                            for (a, r) in acc_row.iter_mut().zip(&rows.radiance) {
+                                *a += r;
+                            }
+                        }
+                    }
+                    for (y, acc_row) in (y0..y1).zip(acc.chunks_exact(width)) {
+                        let start = (y - y0) * stride_bytes;
+                        let out_row = &mut out[start..start + width];
+                        let (values, sigmas) = (&mut rows.values, &mut rows.sigmas);
+                        scene.sensor_row(y, acc_row, scale, frame_index, values, sigmas, out_row);
+                    }
+                } else {
+                    for y in y0..y1 {
+                        scene.radiance_row(&setups[0], y, rows);
+                        let start = (y - y0) * stride_bytes;
+                        let out_row = &mut out[start..start + width];
+                        let (radiance, values, sigmas) =
+                            (&rows.radiance, &mut rows.values, &mut rows.sigmas);
+                        scene.sensor_row(y, radiance, 1.0, frame_index, values, sigmas, out_row);
                     }
                 }
-            }
-            let scale = 1.0 / samples as f32;
-            for (y, acc) in self.accumulator.chunks_exact(width).enumerate() {
-                let out_row = &mut out[y * stride_bytes..y * stride_bytes + width];
-                let (values, sigmas) = (&mut self.rows.values, &mut self.rows.sigmas);
-                scene.sensor_row(y, acc, scale, frame_index, values, sigmas, out_row);
-            }
+            };
+        let threads = self.threads.clamp(1, height);
+        let out = &mut out[..needed];
+        let acc: &mut [f32] = if blurred {
+            &mut self.accumulator[..width * height]
         } else {
-            let setup = scene.setup(view);
-            for y in 0..height {
-                scene.radiance_row(&setup, y, &mut self.rows);
-                let out_row = &mut out[y * stride_bytes..y * stride_bytes + width];
-                let rows = &mut self.rows;
-                let (radiance, values, sigmas) =
-                    (&rows.radiance, &mut rows.values, &mut rows.sigmas);
-                scene.sensor_row(y, radiance, 1.0, frame_index, values, sigmas, out_row);
-            }
+            &mut []
+        };
+        if threads == 1 {
+            band(0, height, out, acc, &mut self.rows[0]);
+        } else {
+            // Bands of equal height; each takes its rows of `out` and of the accumulator.
+            let edges: Vec<usize> = (0..=threads).map(|i| i * height / threads).collect();
+            let (mut out_rest, mut acc_rest) = (out, acc);
+            let band = &band;
+            std::thread::scope(|scope| {
+                for (i, rows) in self.rows.iter_mut().take(threads).enumerate() {
+                    let (y0, y1) = (edges[i], edges[i + 1]);
+                    let out_len = if i + 1 == threads {
+                        out_rest.len()
+                    } else {
+                        (y1 - y0) * stride_bytes
+                    };
+                    let (out_band, rest) = std::mem::take(&mut out_rest).split_at_mut(out_len);
+                    out_rest = rest;
+                    let acc_len = if blurred { (y1 - y0) * width } else { 0 };
+                    let (acc_band, rest) = std::mem::take(&mut acc_rest).split_at_mut(acc_len);
+                    acc_rest = rest;
+                    scope.spawn(move || band(y0, y1, out_band, acc_band, rows));
+                }
+            });
         }
         Ok(self.ground_truth(view))
     }
