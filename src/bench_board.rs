@@ -307,9 +307,10 @@ mod tests {
     #[test]
     fn the_descent_starts_far_ends_close_and_misses_on_schedule() {
         let first = descent_frame(640, 480, 0, 100).pad.unwrap();
-        let last = descent_frame(640, 480, 99, 100).pad.unwrap();
-        assert!(first.size_px < 40.0 && last.size_px > 280.0);
-        assert!((last.centre_px[0] - 320.0).abs() < 1.0);
+        // Frame 99 is out of view (the 4th miss); 98 is the closest with the pad.
+        let last = descent_frame(640, 480, 98, 100).pad.unwrap();
+        assert!(first.size_px < 40.0 && last.size_px > 270.0);
+        assert!((last.centre_px[0] - 320.0).abs() < 3.0);
         assert!(descent_frame(640, 480, MISS_EVERY - 1, 100).pad.is_none());
         assert_eq!(
             (0..100)
