@@ -555,8 +555,16 @@ fn run_inner(
     }
     let camera = config.camera;
     let template = config.pad.load_template(base_dir)?;
-    let mut pipeline = Pipeline::new(config, &template)?;
-    let mut renderer = renderer_for(config, &template)?;
+    // The template's features and the renderer's textures do not depend on each other: built
+    // side by side (a good part of a single run's setup).
+    let (pipeline, renderer) = std::thread::scope(|scope| {
+        let renderer = scope.spawn(|| renderer_for(config, &template));
+        let pipeline = Pipeline::new(config, &template);
+        (pipeline, renderer.join())
+    });
+    let mut pipeline = pipeline?;
+    let mut renderer =
+        renderer.map_err(|_| anyhow::anyhow!("setting up the camera renderer panicked"))??;
     let mut vehicle = start_vehicle(config, episode)?;
 
     let (w, h) = (camera.width_px, camera.height_px);

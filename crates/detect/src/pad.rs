@@ -121,22 +121,41 @@ const CACHED_PADS: usize = 4;
 fn supersample_default_pad(side_px: u32) -> Vec<u8> {
     let n = side_px as usize;
     let mut out = vec![0u8; n * n];
-    const SS: usize = 4;
-    for (row, out_row) in out.chunks_exact_mut(n.max(1)).enumerate() {
-        for (col, px) in out_row.iter_mut().enumerate() {
-            let mut white = 0usize;
-            for sy in 0..SS {
-                for sx in 0..SS {
-                    let u = (col as f64 + (sx as f64 + 0.5) / SS as f64) / n as f64;
-                    let v = (row as f64 + (sy as f64 + 0.5) / SS as f64) / n as f64;
-                    white += usize::from(pad_is_white(u, v));
-                }
-            }
-            // Print black as 10 and white as 245: what ink and paper give, and what a camera sees.
-            *px = (10 + white * 235 / (SS * SS)) as u8;
-        }
+    if n == 0 {
+        return out;
     }
+    // Rows in bands on every core: each pixel depends only on where it is, so the image is
+    // the same whatever the split (16 samples a pixel: the 512 px template is 4 M of them).
+    let threads = std::thread::available_parallelism()
+        .map_or(1, |t| t.get())
+        .clamp(1, n);
+    let rows_per_band = n.div_ceil(threads);
+    std::thread::scope(|scope| {
+        for (band, rows) in out.chunks_mut(rows_per_band * n).enumerate() {
+            scope.spawn(move || {
+                for (i, out_row) in rows.chunks_exact_mut(n).enumerate() {
+                    supersample_row(band * rows_per_band + i, n, out_row);
+                }
+            });
+        }
+    });
     out
+}
+
+fn supersample_row(row: usize, n: usize, out_row: &mut [u8]) {
+    const SS: usize = 4;
+    for (col, px) in out_row.iter_mut().enumerate() {
+        let mut white = 0usize;
+        for sy in 0..SS {
+            for sx in 0..SS {
+                let u = (col as f64 + (sx as f64 + 0.5) / SS as f64) / n as f64;
+                let v = (row as f64 + (sy as f64 + 0.5) / SS as f64) / n as f64;
+                white += usize::from(pad_is_white(u, v));
+            }
+        }
+        // Print black as 10 and white as 245: what ink and paper give, and what a camera sees.
+        *px = (10 + white * 235 / (SS * SS)) as u8;
+    }
 }
 
 #[cfg(test)]
