@@ -42,7 +42,8 @@ pub struct BoardResult {
     pub keeps_up: bool,
     /// The baseline: the same frames, each searched whole (no window around the tracked pad).
     pub baseline_median_ms: f64,
-    /// Peak resident memory of this process so far (VmHWM), MB: the binary's libraries, the
+    /// Peak resident memory of this process (VmHWM), MB, since this size's frame path began
+    /// (since the start where the kernel cannot reset the peak): the binary's libraries, the
     /// template's features and the frame path.
     pub peak_rss_mb: f64,
     /// What the frame path added at its peak over the memory before the first frame, MB
@@ -162,12 +163,18 @@ pub fn run(config: &Config, template: &PadTemplate, frames: usize) -> Result<Boa
         };
         // Our frame path alone first, for its memory; then ours and the baseline
         // interleaved frame by frame, for the times.
+        // The first frame rendered before the peak is reset: the renderer's own buffers are
+        // not the frame path's.
+        let mut first = Some(scene_of(0)?);
         let rss_before_mb = proc_status_mb("VmRSS:");
         let can_reset = reset_peak_rss();
         let mut found = 0usize;
         let mut with_pad = 0usize;
         for i in 0..frames {
-            let scene = scene_of(i)?;
+            let scene = match first.take() {
+                Some(scene) => scene,
+                None => scene_of(i)?,
+            };
             let size = descent_frame(width_px, height_px, i, frames)
                 .pad
                 .map(|p| p.size_px);

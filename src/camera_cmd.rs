@@ -39,6 +39,9 @@ pub struct CameraSummary {
     pub format: String,
     /// Frames stamped with the driver's capture time (the rest: when they were dequeued).
     pub driver_stamped: u64,
+    /// Reads that failed since the last good frame (not in the summary's JSON).
+    #[serde(skip)]
+    pub failed_in_a_row: u32,
     pub reason: String,
 }
 

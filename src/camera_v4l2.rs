@@ -171,6 +171,9 @@ pub fn convert(
     if stride < min_stride {
         bail!("a {layout:?} stride of {stride} B is too short for {width} px");
     }
+    if layout != Layout::Grey && width % 2 == 1 {
+        bail!("a {layout:?} frame {width} px wide: its chroma is shared by pairs of pixels");
+    }
     let bpp = format.bytes_per_pixel();
     if dst.len() != width * height * bpp {
         bail!(
@@ -329,6 +332,12 @@ pub fn run(options: &CameraOptions, stop: &AtomicBool) -> Result<CameraSummary> 
     }
     let (width, height) = (format.width as usize, format.height as usize);
     let stride = format.stride as usize;
+    if layout != Layout::Grey && width % 2 == 1 {
+        bail!(
+            "{path}: {} frames {width} px wide: an odd width has no whole chroma pairs; ask for an even width",
+            fourcc_name(&format.fourcc)
+        );
+    }
     let pixel_format = if options.gray {
         PixelFormat::Gray8
     } else {
@@ -348,26 +357,35 @@ pub fn run(options: &CameraOptions, stop: &AtomicBool) -> Result<CameraSummary> 
         options.height_px,
         pixel_format.bytes_per_pixel(),
     )?;
-    let mut stream = MmapStream::with_buffers(&device, Type::VideoCapture, DRIVER_BUFFERS)
-        .with_context(|| format!("mapping the capture buffers of {path}"))?;
-    stream.set_timeout(Duration::from_millis(1000));
     let mut summary = CameraSummary {
         native_size_px: [format.width, format.height],
         format: fourcc_name(&format.fourcc),
         ..CameraSummary::default()
     };
-    let result = capture_loop(
+    summary.reason = capture_loop(
         options,
         stop,
-        &mut stream,
+        &device,
         &publisher,
         layout,
         stride,
         pixel_format,
         &mut summary,
-    );
-    // The crate's Drop panics when the stream cannot be stopped; stop it here and, should
-    // that fail, leave it to the process's exit rather than panic.
+    )?;
+    Ok(summary)
+}
+
+fn open_stream(device: &Device, path: &str) -> Result<MmapStream<'static>> {
+    let mut stream = MmapStream::with_buffers(device, Type::VideoCapture, DRIVER_BUFFERS)
+        .with_context(|| format!("mapping the capture buffers of {path}"))?;
+    stream.set_timeout(Duration::from_millis(1000));
+    Ok(stream)
+}
+
+/// Stops the stream. The crate's Drop panics when the stream cannot be stopped: should that
+/// fail, the mapping is left to the process's exit rather than panic.
+fn close_stream(stream: MmapStream<'static>, path: &str) {
+    let mut stream = stream;
     match stream.stop() {
         Ok(()) => drop(stream),
         Err(e) => {
@@ -375,56 +393,102 @@ pub fn run(options: &CameraOptions, stop: &AtomicBool) -> Result<CameraSummary> 
             std::mem::forget(stream);
         }
     }
-    summary.reason = result?;
-    Ok(summary)
 }
 
 #[allow(clippy::too_many_arguments)]
 fn capture_loop(
     options: &CameraOptions,
     stop: &AtomicBool,
-    stream: &mut MmapStream<'_>,
+    device: &Device,
     publisher: &bus::FramePublisher,
     layout: Layout,
     stride: usize,
     pixel_format: PixelFormat,
     summary: &mut CameraSummary,
 ) -> Result<String> {
-    let (width, height) = (options.width_px as usize, options.height_px as usize);
-    let len = width * height * pixel_format.bytes_per_pixel();
-    let mut failed_in_a_row = 0u32;
-    loop {
+    let path = options.device.as_str();
+    let mut stream = open_stream(device, path)?;
+    let result = loop {
         if stop.load(Ordering::Relaxed) {
-            return Ok("stopped by a signal".into());
+            break Ok("stopped by a signal".into());
         }
         if options.max_frames.is_some_and(|n| summary.frames >= n) {
-            return Ok("frame count reached".into());
+            break Ok("frame count reached".into());
         }
-        let next = stream.next();
-        let dequeued_ns = bus::monotonic_ns();
-        let (buffer, meta) = match next {
-            Ok((buffer, meta)) if !meta.flags.contains(BufferFlags::ERROR) => (buffer, *meta),
-            failed => {
+        match next_frame(
+            options,
+            &mut stream,
+            publisher,
+            layout,
+            stride,
+            pixel_format,
+            summary,
+        ) {
+            Ok(true) => summary.failed_in_a_row = 0,
+            Ok(false) => {
                 summary.failed_reads += 1;
-                failed_in_a_row += 1;
-                if failed_in_a_row >= MAX_FAILED_READS_IN_A_ROW {
-                    let why = match failed {
-                        Err(e) => e.to_string(),
-                        Ok(_) => "frames marked corrupt by the driver".into(),
-                    };
+                summary.failed_in_a_row += 1;
+            }
+            Err(Restart(why)) => {
+                summary.failed_reads += 1;
+                summary.failed_in_a_row += 1;
+                // The crate re-queues the buffer it handed out last before dequeuing; after a
+                // failed dequeue that buffer is still queued and every later call fails. A
+                // fresh stream starts clean.
+                close_stream(stream, path);
+                if summary.failed_in_a_row >= MAX_FAILED_READS_IN_A_ROW {
                     bail!(
-                        "the camera {} gave no frame {MAX_FAILED_READS_IN_A_ROW} times in a row: {why}",
-                        options.device
+                        "the camera {path} gave no frame {MAX_FAILED_READS_IN_A_ROW} times in a row: {why}"
                     );
                 }
+                tracing::warn!("{path}: {why}; restarting the capture");
+                stream = open_stream(device, path)?;
                 continue;
             }
-        };
-        failed_in_a_row = 0;
-        let used = match meta.bytesused as usize {
-            0 => buffer.len(),
-            n => n.min(buffer.len()),
-        };
+        }
+        if summary.failed_in_a_row >= MAX_FAILED_READS_IN_A_ROW {
+            break Err(anyhow!(
+                "the camera {path} gave no usable frame {MAX_FAILED_READS_IN_A_ROW} times in a row (marked corrupt, or shorter than a frame)"
+            ));
+        }
+    };
+    close_stream(stream, path);
+    result
+}
+
+/// A dequeue that failed: the stream must be restarted.
+struct Restart(String);
+
+/// One frame from the driver into a sample: Ok(true) published, Ok(false) an unusable frame
+/// (marked corrupt, or shorter than a frame) skipped.
+fn next_frame(
+    options: &CameraOptions,
+    stream: &mut MmapStream<'static>,
+    publisher: &bus::FramePublisher,
+    layout: Layout,
+    stride: usize,
+    pixel_format: PixelFormat,
+    summary: &mut CameraSummary,
+) -> Result<bool, Restart> {
+    let (width, height) = (options.width_px as usize, options.height_px as usize);
+    let len = width * height * pixel_format.bytes_per_pixel();
+    let next = stream.next();
+    let dequeued_ns = bus::monotonic_ns();
+    let (buffer, meta) = match next {
+        Ok((buffer, meta)) => (buffer, *meta),
+        Err(e) => return Err(Restart(e.to_string())),
+    };
+    if meta.flags.contains(BufferFlags::ERROR) {
+        return Ok(false);
+    }
+    let used = match meta.bytesused as usize {
+        0 => buffer.len(),
+        n => n.min(buffer.len()),
+    };
+    if used < layout.frame_bytes(stride, height) {
+        return Ok(false);
+    }
+    {
         let driver_ns = (meta.timestamp.sec as u64)
             .saturating_mul(1_000_000_000)
             .saturating_add(meta.timestamp.usec as u64 * 1000);
@@ -451,9 +515,10 @@ fn capture_loop(
                     dst,
                 )
             })
-            .map_err(|e| anyhow!("{}: {e}", options.device))?;
+            .map_err(|e| Restart(format!("publishing a frame: {e}")))?;
         summary.frames += 1;
     }
+    Ok(true)
 }
 
 #[cfg(test)]
@@ -585,6 +650,17 @@ mod tests {
         assert!(convert(Layout::Yuyv, &src, 4, 4, 2, PixelFormat::Gray8, &mut gray).is_err());
         let mut wrong = vec![0u8; 7];
         assert!(convert(Layout::Yuyv, &src, 8, 4, 2, PixelFormat::Gray8, &mut wrong).is_err());
+    }
+
+    #[test]
+    fn an_odd_width_is_refused_for_shared_chroma_but_not_for_grey() {
+        let src = vec![0u8; 64];
+        let mut dst = vec![0u8; 3 * 2];
+        for layout in [Layout::Yuyv, Layout::Nv12, Layout::Yu12] {
+            let err = convert(layout, &src, 8, 3, 2, PixelFormat::Gray8, &mut dst).unwrap_err();
+            assert!(err.to_string().contains("3 px wide"), "{layout:?}: {err}");
+        }
+        convert(Layout::Grey, &src, 3, 3, 2, PixelFormat::Gray8, &mut dst).unwrap();
     }
 
     #[test]

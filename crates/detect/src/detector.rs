@@ -249,6 +249,10 @@ impl DetectorConfig {
         if !(32..=4096).contains(&self.template_px) {
             return bad("template_px must be within 32..=4096");
         }
+        if self.sift.tile_px != 0 && !(64..=16384).contains(&self.sift.tile_px) {
+            // Smaller tiles are mostly margin (and thousands of them a frame).
+            return bad("sift.tile_px must be 0 (never tile) or within 64..=16384");
+        }
         if !(self.ratio > 0.0 && self.ratio <= 1.0) {
             return bad("ratio must be in (0, 1]");
         }

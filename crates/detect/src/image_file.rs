@@ -177,16 +177,19 @@ fn read_jpeg(path: &Path, max_side_px: u32) -> Result<Decoded, ImageFileError> {
         ),
         jpeg_decoder::PixelFormat::L16 => (
             Layout::Gray,
-            // Big-endian samples: the high byte is the 8-bit value.
-            data.chunks_exact(2).map(|s| s[0]).collect(),
+            // jpeg-decoder hands 16-bit samples over in native byte order.
+            data.chunks_exact(2)
+                .map(|s| (u16::from_ne_bytes([s[0], s[1]]) >> 8) as u8)
+                .collect(),
         ),
         jpeg_decoder::PixelFormat::CMYK32 => (
             Layout::Bgr,
-            // Adobe's inverted CMYK, as decoders hand it over: each channel times K.
+            // jpeg-decoder has already undone Adobe's inversion: plain CMYK, so each channel
+            // is (255 − C) · (255 − K) / 255.
             data.chunks_exact(4)
                 .flat_map(|c| {
-                    let k = u16::from(c[3]);
-                    let ch = |v: u8| ((u16::from(v) * k + 127) / 255) as u8;
+                    let k = 255 - u16::from(c[3]);
+                    let ch = |v: u8| (((255 - u16::from(v)) * k + 127) / 255) as u8;
                     [ch(c[2]), ch(c[1]), ch(c[0])]
                 })
                 .collect(),
@@ -351,6 +354,46 @@ mod tests {
         assert!(matches!(read(&cut, 4096), Err(ImageFileError::Decode(_))));
         let missing = dir.path().join("missing.png");
         assert!(matches!(read(&missing, 4096), Err(ImageFileError::Io(_))));
+    }
+
+    #[test]
+    fn cmyk_jpeg_reads_in_its_colours_not_their_negative() {
+        // Left half paper white (no ink), right half full cyan: in BGR, 255,255,255 and
+        // 255,255,0.
+        let dir = tempfile::tempdir().unwrap();
+        let (w, h) = (32usize, 16usize);
+        let cmyk: Vec<u8> = (0..h)
+            .flat_map(|_| {
+                (0..w).flat_map(|x| {
+                    if x < w / 2 {
+                        [0, 0, 0, 0]
+                    } else {
+                        [255, 0, 0, 0]
+                    }
+                })
+            })
+            .collect();
+        let mut jpeg = Vec::new();
+        jpeg_encoder::Encoder::new(&mut jpeg, 95)
+            .encode(&cmyk, w as u16, h as u16, jpeg_encoder::ColorType::Cmyk)
+            .unwrap();
+        let path = dir.path().join("cmyk.jpg");
+        std::fs::write(&path, &jpeg).unwrap();
+        let m = read(&path, 4096).unwrap();
+        assert_eq!((m.cols(), m.rows(), m.typ()), (32, 16, core::CV_8UC3));
+        let bytes = m.data_bytes().unwrap();
+        let pixel = |x: usize, y: usize| &bytes[(y * w + x) * 3..(y * w + x) * 3 + 3];
+        let close = |a: &[u8], b: [u8; 3]| a.iter().zip(b).all(|(p, q)| p.abs_diff(q) <= 12);
+        assert!(
+            close(pixel(4, 8), [255, 255, 255]),
+            "white: {:?}",
+            pixel(4, 8)
+        );
+        assert!(
+            close(pixel(28, 8), [255, 255, 0]),
+            "cyan: {:?}",
+            pixel(28, 8)
+        );
     }
 
     #[test]

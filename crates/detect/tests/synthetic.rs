@@ -364,3 +364,22 @@ fn tiled_search_finds_what_the_whole_frame_finds() {
             .is_err()
     );
 }
+
+#[test]
+fn tile_sizes_that_are_mostly_margin_are_refused() {
+    for (tile_px, ok) in [
+        (0, true),
+        (64, true),
+        (320, true),
+        (10, false),
+        (u32::MAX, false),
+    ] {
+        let mut config = DetectorConfig::default();
+        config.sift.tile_px = tile_px;
+        let result = config.validate();
+        assert_eq!(result.is_ok(), ok, "tile_px {tile_px}: {result:?}");
+        if let Err(e) = result {
+            assert!(e.to_string().contains("tile_px"), "{e}");
+        }
+    }
+}
