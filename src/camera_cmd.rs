@@ -27,6 +27,30 @@ pub struct CameraOptions {
     pub bus_prefix: String,
 }
 
+impl CameraOptions {
+    /// What the frames are published as.
+    pub fn pixel_format(&self) -> msgs::PixelFormat {
+        if self.gray {
+            msgs::PixelFormat::Gray8
+        } else {
+            msgs::PixelFormat::Bgr8
+        }
+    }
+
+    /// The bus and the camera's frame publisher on it (the bus must outlive the publisher).
+    pub(crate) fn publisher(&self) -> Result<(bus::Bus, bus::FramePublisher)> {
+        let bus = bus::Bus::open_namespaced("touchdown-camera", &self.bus_prefix)
+            .context("opening the iceoryx2 bus")?;
+        let publisher = bus.frame_publisher(
+            bus::CAMERA,
+            self.width_px,
+            self.height_px,
+            self.pixel_format().bytes_per_pixel(),
+        )?;
+        Ok((bus, publisher))
+    }
+}
+
 /// How a capture run went.
 #[derive(Debug, Clone, Default, Serialize)]
 pub struct CameraSummary {
@@ -77,7 +101,6 @@ fn video_file(options: &CameraOptions, stop: &AtomicBool) -> Result<CameraSummar
     use std::sync::atomic::Ordering;
 
     use anyhow::bail;
-    use msgs::PixelFormat;
     use opencv::core::{Mat, Size};
     use opencv::prelude::*;
     use opencv::{imgproc, videoio};
@@ -90,19 +113,8 @@ fn video_file(options: &CameraOptions, stop: &AtomicBool) -> Result<CameraSummar
             options.device
         );
     }
-    let format = if options.gray {
-        PixelFormat::Gray8
-    } else {
-        PixelFormat::Bgr8
-    };
-    let bus = bus::Bus::open_namespaced("touchdown-camera", &options.bus_prefix)
-        .context("opening the iceoryx2 bus")?;
-    let publisher = bus.frame_publisher(
-        bus::CAMERA,
-        options.width_px,
-        options.height_px,
-        format.bytes_per_pixel(),
-    )?;
+    let format = options.pixel_format();
+    let (_bus, publisher) = options.publisher()?;
     let mut summary = CameraSummary {
         format: "file".into(),
         ..CameraSummary::default()

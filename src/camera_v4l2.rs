@@ -338,25 +338,14 @@ pub fn run(options: &CameraOptions, stop: &AtomicBool) -> Result<CameraSummary> 
             fourcc_name(&format.fourcc)
         );
     }
-    let pixel_format = if options.gray {
-        PixelFormat::Gray8
-    } else {
-        PixelFormat::Bgr8
-    };
+    let pixel_format = options.pixel_format();
     tracing::info!(
         "{path}: {} ({}), {width}×{height} {} (stride {stride} B), publishing {pixel_format:?}",
         caps.card,
         caps.driver,
         fourcc_name(&format.fourcc)
     );
-    let bus = bus::Bus::open_namespaced("touchdown-camera", &options.bus_prefix)
-        .context("opening the iceoryx2 bus")?;
-    let publisher = bus.frame_publisher(
-        bus::CAMERA,
-        options.width_px,
-        options.height_px,
-        pixel_format.bytes_per_pixel(),
-    )?;
+    let (_bus, publisher) = options.publisher()?;
     let mut summary = CameraSummary {
         native_size_px: [format.width, format.height],
         format: fourcc_name(&format.fourcc),
