@@ -271,6 +271,35 @@ pub struct Px4Params {
     pub lndmc_xy_vel_max_mps: f64,
     /// LNDMC_ROT_MAX: body rate below which the vehicle counts as not rotating, deg/s.
     pub lndmc_rot_max_degps: f64,
+    /// MPC_TKO_RAMP_T: the takeoff ramp: the climb-rate limit rises from −g / MPC_Z_VEL_P_ACC
+    /// (no thrust) to the requested climb rate over this time, s. 0 takes off at once.
+    pub mpc_tko_ramp_t_s: f64,
+    /// MPC_TKO_SPEED: climb rate of AUTO.TAKEOFF, m/s.
+    pub mpc_tko_speed_mps: f64,
+    /// MPC_TILTMAX_LND: tilt limit while taking off (until the ramp ends), degrees.
+    pub mpc_tiltmax_lnd_deg: f64,
+    /// COM_SPOOLUP_TIME: after arming, no takeoff before this time (motors spin up), s.
+    pub com_spoolup_time_s: f64,
+    /// MIS_TAKEOFF_ALT: AUTO.TAKEOFF's altitude above home when the command gives none, m.
+    pub mis_takeoff_alt_m: f64,
+    /// NAV_MC_ALT_RAD: AUTO.TAKEOFF is done (and AUTO.LOITER begins) this close to its
+    /// altitude, m.
+    pub nav_mc_alt_rad_m: f64,
+    /// MPC_XY_CRUISE: horizontal speed of AUTO modes (DO_REPOSITION, RTL), m/s.
+    pub mpc_xy_cruise_mps: f64,
+    /// MPC_ACC_HOR: horizontal acceleration of AUTO modes (braking before a target), m/s².
+    pub mpc_acc_hor_mps2: f64,
+    /// MPC_Z_V_AUTO_UP: climb rate of AUTO modes (RTL), m/s.
+    pub mpc_z_v_auto_up_mps: f64,
+    /// RTL_RETURN_ALT: AUTO.RTL climbs to this height above home before returning, m (lower
+    /// close to home, see RTL_CONE_ANG; never below 20 m, PX4's 2 · NAV_ACC_RAD).
+    pub rtl_return_alt_m: f64,
+    /// RTL_CONE_ANG: half-angle of the cone above home inside which the return height is
+    /// lowered to distance / tan(angle), degrees; 0 switches the cone off.
+    pub rtl_cone_ang_deg: f64,
+    /// EKF2 alignment after boot: arming is refused ("Resolve system health failures first")
+    /// for this long, s. Not a PX4 parameter: PX4 SITL's measured 5 s. 0 is ready at once.
+    pub preflight_align_s: f64,
 }
 
 impl Default for Px4Params {
@@ -322,6 +351,18 @@ impl Default for Px4Params {
             lndmc_z_vel_max_mps: 0.5,
             lndmc_xy_vel_max_mps: 1.5,
             lndmc_rot_max_degps: 20.0,
+            mpc_tko_ramp_t_s: 3.0,
+            mpc_tko_speed_mps: 1.5,
+            mpc_tiltmax_lnd_deg: 12.0,
+            com_spoolup_time_s: 1.0,
+            mis_takeoff_alt_m: 2.5,
+            nav_mc_alt_rad_m: 0.8,
+            mpc_xy_cruise_mps: 5.0,
+            mpc_acc_hor_mps2: 3.0,
+            mpc_z_v_auto_up_mps: 3.0,
+            rtl_return_alt_m: 60.0,
+            rtl_cone_ang_deg: 45.0,
+            preflight_align_s: 5.0,
         }
     }
 }
@@ -385,6 +426,38 @@ impl Px4Params {
             positive(name, value)?;
         }
         positive("px4.lndmc_rot_max_degps", self.lndmc_rot_max_degps)?;
+        for (name, value) in [
+            ("px4.mpc_tko_speed_mps", self.mpc_tko_speed_mps),
+            ("px4.mpc_tiltmax_lnd_deg", self.mpc_tiltmax_lnd_deg),
+            ("px4.mis_takeoff_alt_m", self.mis_takeoff_alt_m),
+            ("px4.nav_mc_alt_rad_m", self.nav_mc_alt_rad_m),
+            ("px4.mpc_xy_cruise_mps", self.mpc_xy_cruise_mps),
+            ("px4.mpc_acc_hor_mps2", self.mpc_acc_hor_mps2),
+            ("px4.mpc_z_v_auto_up_mps", self.mpc_z_v_auto_up_mps),
+        ] {
+            positive(name, value)?;
+        }
+        for (name, value) in [
+            ("px4.mpc_tko_ramp_t_s", self.mpc_tko_ramp_t_s),
+            ("px4.com_spoolup_time_s", self.com_spoolup_time_s),
+            ("px4.rtl_return_alt_m", self.rtl_return_alt_m),
+            ("px4.rtl_cone_ang_deg", self.rtl_cone_ang_deg),
+            ("px4.preflight_align_s", self.preflight_align_s),
+        ] {
+            non_negative(name, value)?;
+        }
+        if self.mpc_tiltmax_lnd_deg >= 90.0 || self.rtl_cone_ang_deg >= 90.0 {
+            let (field, value) = if self.mpc_tiltmax_lnd_deg >= 90.0 {
+                ("px4.mpc_tiltmax_lnd_deg", self.mpc_tiltmax_lnd_deg)
+            } else {
+                ("px4.rtl_cone_ang_deg", self.rtl_cone_ang_deg)
+            };
+            return Err(SimError::InvalidConfig {
+                field,
+                value,
+                reason: "must be below 90",
+            });
+        }
         non_negative("px4.com_disarm_land_s", self.com_disarm_land_s)?;
         non_negative("px4.com_disarm_prflt_s", self.com_disarm_prflt_s)?;
         if self.mpc_tiltmax_air_deg >= 90.0 {

@@ -43,6 +43,12 @@ pub enum SimError {
         /// The mode that was asked for.
         requested: FlightMode,
     },
+    /// An offboard setpoint or an AUTO-mode target that PX4 would not fly.
+    #[error("setpoint refused: {reason}")]
+    InvalidSetpoint {
+        /// What is wrong with it.
+        reason: String,
+    },
     /// Arming refused.
     #[error("arming refused: {reason}")]
     ArmRefused {

@@ -61,6 +61,7 @@ mod error;
 mod math;
 pub mod mavlink_vehicle;
 mod mixer;
+pub mod offboard;
 mod px4;
 mod rng;
 mod wind;
@@ -71,6 +72,7 @@ pub use mavlink_vehicle::{
     CommandResult, Px4CustomMode, VehicleLink, VehicleLinkConfig, VehicleLinkError,
     VehicleLinkEvent, VehicleLinkEventKind, VehicleLinkStats, VehiclePeer,
 };
+pub use offboard::{AttitudeTarget, OffboardTarget, TrajectoryTarget};
 pub use rng::SplitMix64;
 pub use wind::{DrydenGust, MIN_TURBULENCE_AIRSPEED_MPS, WindModel};
 
@@ -84,8 +86,8 @@ use serde::{Deserialize, Serialize};
 use crate::math::{Quat, V3, add, cross, norm, scale, sub};
 use crate::mixer::{Mixer, MotorLag, ROTOR_LAYOUT};
 use crate::px4::{
-    Estimate, LandDetector, LandInputs, PositionControl, RateControl, TrajectorySetpoint,
-    attitude_control,
+    ControlLimits, Estimate, LandDetector, LandInputs, PositionControl, RateControl,
+    TakeoffHandling, TakeoffState, TrajectorySetpoint, attitude_control,
 };
 
 /// PX4's flight modes as far as a companion computer uses them.
@@ -94,11 +96,29 @@ use crate::px4::{
 pub enum FlightMode {
     /// Motors off.
     Disarmed,
-    /// OFFBOARD: follows the companion's velocity setpoints.
+    /// OFFBOARD: follows the companion's setpoints ([`OffboardTarget`]).
     Offboard,
-    /// AUTO.LOITER: holds the position and heading it had when the mode was entered.
+    /// AUTO.LOITER: holds the position and heading it had when the mode was entered, or flies
+    /// to a DO_REPOSITION target and holds there.
     Hold,
     /// AUTO.LAND: holds x/y, descends at MPC_LAND_SPEED, disarms after landing.
+    Land,
+    /// AUTO.TAKEOFF: climbs at MPC_TKO_SPEED above the point of takeoff, then AUTO.LOITER.
+    Takeoff,
+    /// AUTO.RTL: climbs to the return height, flies home, descends and lands there.
+    ReturnToLaunch,
+}
+
+/// Where AUTO.RTL is.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum RtlPhase {
+    /// Climbing to the return height above where RTL began.
+    Climb,
+    /// Flying home at the return height.
+    Return,
+    /// Landing at home (as AUTO.LAND; with RTL_LAND_DELAY = 0 a multicopter lands straight
+    /// from the return height).
     Land,
 }
 
@@ -166,6 +186,11 @@ pub enum SimEventKind {
     },
     /// The land detector reported landed.
     LandDetected,
+    /// AUTO.RTL moved on to `phase`.
+    RtlPhase {
+        /// The new phase.
+        phase: RtlPhase,
+    },
     /// The vehicle left the ground (the land detector's landed state cleared).
     Takeoff,
     /// The motors were armed.
@@ -189,12 +214,19 @@ pub struct SimEvent {
     pub kind: SimEventKind,
 }
 
-/// The offboard setpoint as PX4 stores it: rotated into NED on reception.
+/// The offboard setpoint as PX4 stores it: in NED, with its time of reception.
 #[derive(Debug, Clone, Copy, PartialEq)]
 struct OffboardSetpoint {
     received_ns: u64,
-    vel_ned: V3,
-    yawspeed: f64,
+    target: OffboardTarget,
+}
+
+/// A target of the AUTO modes: where to go and at what speeds.
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct AutoTarget {
+    pos: V3,
+    yaw: f64,
+    speed_xy_mps: f64,
 }
 
 /// The simulated vehicle with its PX4. See the crate docs.
@@ -223,7 +255,17 @@ pub struct Simulator {
     rejected_setpoints: u64,
     hold_pos: V3,
     hold_yaw: f64,
+    /// A DO_REPOSITION target Hold flies to (at MPC_XY_CRUISE) before holding.
+    hold_goto: Option<AutoTarget>,
     land_xy: [f64; 2],
+    /// Where the vehicle was armed (PX4's home), NED m.
+    home: V3,
+    takeoff_z: f64,
+    /// AUTO.TAKEOFF's climb rate now (accelerating from 0), m/s.
+    takeoff_climb_mps: f64,
+    rtl: RtlPhase,
+    rtl_z: f64,
+    tko: TakeoffHandling,
     pos_ctrl: PositionControl,
     rate_ctrl: RateControl,
     land: LandDetector,
@@ -368,6 +410,7 @@ impl Simulator {
             Some(body),
         );
 
+        let gear_depth_m = v.gear_depth_m();
         let wind = WindModel::new(&config.wind, seed);
         let hover_thrust = v.hover_thrust_fraction();
         let mixer = Mixer::new(v);
@@ -400,7 +443,18 @@ impl Simulator {
             rejected_setpoints: 0,
             hold_pos: start.position,
             hold_yaw: start.yaw,
+            hold_goto: None,
             land_xy: [start.position[0], start.position[1]],
+            home: if start.landed || !start.armed {
+                start.position
+            } else {
+                [start.position[0], start.position[1], -gear_depth_m]
+            },
+            takeoff_z: start.position[2],
+            takeoff_climb_mps: 0.0,
+            rtl: RtlPhase::Climb,
+            rtl_z: start.position[2],
+            tko: TakeoffHandling::new(start.armed && !start.landed),
             pos_ctrl: PositionControl::new(),
             rate_ctrl: RateControl::new(),
             land: LandDetector::new(start.landed),
@@ -443,15 +497,122 @@ impl Simulator {
         }
         let yaw = self.estimate().q.to_euler().2;
         let (s, c) = yaw.sin_cos();
+        let vel_ned = [
+            c * sp.vx_mps - s * sp.vy_mps,
+            s * sp.vx_mps + c * sp.vy_mps,
+            sp.vz_mps,
+        ];
         self.setpoint = Some(OffboardSetpoint {
             received_ns: self.t_ns,
-            vel_ned: [
-                c * sp.vx_mps - s * sp.vy_mps,
-                s * sp.vx_mps + c * sp.vy_mps,
-                sp.vz_mps,
-            ],
-            yawspeed: sp.yaw_rate_radps,
+            target: OffboardTarget::Trajectory(TrajectoryTarget::velocity(
+                vel_ned,
+                sp.yaw_rate_radps,
+            )),
         });
+    }
+
+    /// Receives an offboard setpoint of any kind, already in NED (the MAVLink receiver does
+    /// the frames): this is the offboard stream. One that fails [`OffboardTarget::check`]
+    /// is refused with the reason, counted, and does not feed the stream.
+    pub fn set_offboard_target(&mut self, target: &OffboardTarget) -> Result<(), SimError> {
+        if let Err(reason) = target.check() {
+            self.rejected_setpoints += 1;
+            return Err(SimError::InvalidSetpoint { reason });
+        }
+        self.setpoint = Some(OffboardSetpoint {
+            received_ns: self.t_ns,
+            target: *target,
+        });
+        Ok(())
+    }
+
+    /// The last offboard setpoint and its age, s.
+    pub fn offboard_target(&self) -> Option<(OffboardTarget, f64)> {
+        self.setpoint
+            .map(|sp| (sp.target, (self.t_ns - sp.received_ns) as f64 * 1e-9))
+    }
+
+    /// Where the vehicle was last armed (PX4's home; before any arming, where it started on
+    /// the ground, or the ground below its start), NED m.
+    pub fn home_ned_m(&self) -> [f64; 3] {
+        self.home
+    }
+
+    /// Arming is possible now: false until `px4.preflight_align_s` after boot (PX4's
+    /// estimator aligning), with the time left, s.
+    pub fn preflight_wait_s(&self) -> Option<f64> {
+        let ready_ns = (self.config.px4.preflight_align_s * 1e9) as u64;
+        (self.t_ns < ready_ns).then(|| (ready_ns - self.t_ns) as f64 * 1e-9)
+    }
+
+    /// MAV_CMD_NAV_TAKEOFF: AUTO.TAKEOFF to `height_above_home_m` (MIS_TAKEOFF_ALT when
+    /// `None`) above home, then AUTO.LOITER there. Needs the vehicle armed (the MAVLink
+    /// endpoint remembers a takeoff asked for while disarmed, as PX4 does). In the air it
+    /// climbs (or descends) to that height from where it is.
+    pub fn takeoff(&mut self, height_above_home_m: Option<f64>) -> Result<(), SimError> {
+        if !self.armed {
+            return Err(SimError::NotArmed {
+                requested: FlightMode::Takeoff,
+            });
+        }
+        let h = height_above_home_m.unwrap_or(self.config.px4.mis_takeoff_alt_m);
+        if !h.is_finite() || h <= 0.0 {
+            return Err(SimError::InvalidSetpoint {
+                reason: format!("takeoff height {h} m above home must be positive"),
+            });
+        }
+        // Already higher: PX4 holds the current height ("Already higher than takeoff
+        // altitude").
+        self.takeoff_z = (self.home[2] - h).max(self.estimate().pos[2].min(self.home[2]));
+        // Re-entering refreshes the target.
+        if self.mode == FlightMode::Takeoff {
+            return Ok(());
+        }
+        self.enter_mode(FlightMode::Takeoff, "takeoff command");
+        Ok(())
+    }
+
+    /// MAV_CMD_DO_REPOSITION: AUTO.LOITER at `position_ned_m` (an absent axis keeps the
+    /// current one), flying there at `ground_speed_mps` (MPC_XY_CRUISE when `None`), with
+    /// heading `yaw_rad` (the current one when `None`). Armed and in the air only.
+    pub fn reposition(
+        &mut self,
+        position_ned_m: [Option<f64>; 3],
+        yaw_rad: Option<f64>,
+        ground_speed_mps: Option<f64>,
+    ) -> Result<(), SimError> {
+        if !self.armed {
+            return Err(SimError::NotArmed {
+                requested: FlightMode::Hold,
+            });
+        }
+        let est = self.estimate();
+        let pos: V3 = std::array::from_fn(|i| position_ned_m[i].unwrap_or(est.pos[i]));
+        if pos.iter().any(|v| !v.is_finite()) || yaw_rad.is_some_and(|y| !y.is_finite()) {
+            return Err(SimError::InvalidSetpoint {
+                reason: format!("reposition target {pos:?}, yaw {yaw_rad:?} is not finite"),
+            });
+        }
+        let speed = ground_speed_mps
+            .filter(|v| v.is_finite() && *v > 0.0)
+            .unwrap_or(self.config.px4.mpc_xy_cruise_mps)
+            .min(self.config.px4.mpc_xy_vel_max_mps);
+        self.enter_mode(FlightMode::Hold, "reposition");
+        self.hold_goto = Some(AutoTarget {
+            pos,
+            yaw: yaw_rad.unwrap_or_else(|| est.q.to_euler().2),
+            speed_xy_mps: speed,
+        });
+        self.hold_pos = pos;
+        if let Some(y) = yaw_rad {
+            self.hold_yaw = y;
+        }
+        Ok(())
+    }
+
+    /// AUTO.RTL's phase (meaningful while in [`FlightMode::ReturnToLaunch`]).
+    pub fn rtl_phase(&self) -> RtlPhase {
+        self.rtl
     }
 
     /// How many setpoints were ignored for non-finite values.
@@ -486,16 +647,27 @@ impl Simulator {
                 }
             }
         }
+        if mode == FlightMode::Takeoff {
+            return self.takeoff(None);
+        }
         self.enter_mode(mode, "requested");
         Ok(())
     }
 
-    /// Arms. Only on the ground and at rest (PX4 refuses to arm in the air); a vehicle that is
-    /// already armed stays armed. Arming enters Hold, which stays on the ground until a
-    /// setpoint asks to climb.
+    /// Arms. Only on the ground and at rest (PX4 refuses to arm in the air), and not before
+    /// the estimator has aligned ([`Simulator::preflight_wait_s`]); a vehicle that is
+    /// already armed stays armed. Arming sets home and enters Hold, which stays on the ground
+    /// until a setpoint asks to climb.
     pub fn arm(&mut self) -> Result<(), SimError> {
         if self.armed {
             return Ok(());
+        }
+        if let Some(wait_s) = self.preflight_wait_s() {
+            return Err(SimError::ArmRefused {
+                reason: format!(
+                    "Resolve system health failures first (estimator aligning, ready in {wait_s:.1} s)"
+                ),
+            });
         }
         let est = self.estimate();
         if !self.ground_contact(&est) {
@@ -514,6 +686,8 @@ impl Simulator {
         }
         self.armed = true;
         self.armed_at_ns = self.t_ns;
+        self.home = est.pos;
+        self.takeoff_z = est.pos[2];
         self.taken_off = false;
         self.landed_at_ns = None;
         self.land.set(true, self.t_ns);
@@ -698,6 +872,7 @@ impl Simulator {
         }
         let est = self.estimate();
         let yaw = est.q.to_euler().2;
+        self.hold_goto = None;
         match mode {
             FlightMode::Hold => {
                 self.hold_pos = est.pos;
@@ -707,8 +882,19 @@ impl Simulator {
                 self.land_xy = [est.pos[0], est.pos[1]];
                 self.hold_yaw = yaw;
             }
-            FlightMode::Offboard => {}
-            FlightMode::Disarmed => {}
+            FlightMode::Takeoff => {
+                self.takeoff_climb_mps = 0.0;
+                // PX4 takes off straight up from where it is, keeping the heading.
+                self.hold_pos = [est.pos[0], est.pos[1], self.takeoff_z];
+                self.hold_yaw = yaw;
+            }
+            FlightMode::ReturnToLaunch => {
+                self.rtl = RtlPhase::Climb;
+                self.rtl_z = self.rtl_return_z(&est);
+                self.hold_pos = [est.pos[0], est.pos[1], self.rtl_z];
+                self.hold_yaw = yaw;
+            }
+            FlightMode::Offboard | FlightMode::Disarmed => {}
         }
         let from = self.mode;
         self.mode = mode;
@@ -716,6 +902,30 @@ impl Simulator {
             SimEventKind::ModeChanged { from, to: mode },
             format!("mode {from:?} → {mode:?} ({why})"),
         );
+    }
+
+    /// PX4's RTL return height (`computeReturnAltitude`, multicopter, cone on), as NED z:
+    /// within NAV_ACC_RAD (10 m) of home 2 · distance, within RTL_MIN_DIST (10 m) the cone's
+    /// distance / tan(RTL_CONE_ANG) capped at RTL_RETURN_ALT, else RTL_RETURN_ALT; then at
+    /// least 2 · NAV_ACC_RAD above home, never below the current height, never above
+    /// RTL_RETURN_ALT.
+    fn rtl_return_z(&self, est: &Estimate) -> f64 {
+        const NAV_ACC_RAD_M: f64 = 10.0;
+        const RTL_MIN_DIST_M: f64 = 10.0;
+        let p = &self.config.px4;
+        let dist = (est.pos[0] - self.home[0]).hypot(est.pos[1] - self.home[1]);
+        let height_now = self.home[2] - est.pos[2];
+        let mut h = if dist <= NAV_ACC_RAD_M {
+            2.0 * dist
+        } else if dist <= RTL_MIN_DIST_M && p.rtl_cone_ang_deg > 0.0 {
+            let cone = dist / p.rtl_cone_ang_deg.clamp(1.0, 89.0).to_radians().tan();
+            cone.min(p.rtl_return_alt_m)
+        } else {
+            p.rtl_return_alt_m
+        };
+        h = h.max(2.0 * NAV_ACC_RAD_M);
+        h = h.max(height_now).min(p.rtl_return_alt_m.max(height_now));
+        self.home[2] - h
     }
 
     fn disarm_with(&mut self, reason: DisarmReason) {
@@ -751,7 +961,8 @@ impl Simulator {
         }
     }
 
-    /// PX4's commander: the offboard loss failsafe and auto-disarm.
+    /// PX4's commander and navigator: the offboard loss failsafe, the AUTO modes' progress
+    /// (takeoff done, RTL phases) and auto-disarm.
     fn commander(&mut self) {
         if !self.armed {
             return;
@@ -781,6 +992,22 @@ impl Simulator {
                 self.enter_mode(mode, "offboard loss failsafe");
             }
         }
+        let est = self.estimate();
+        match self.mode {
+            FlightMode::Takeoff if !self.land.landed => {
+                // The navigator's takeoff item is reached within NAV_MC_ALT_RAD of its height;
+                // then AUTO.LOITER holds at the takeoff point.
+                if (est.pos[2] - self.takeoff_z).abs() <= p.nav_mc_alt_rad_m {
+                    let target = [self.hold_pos[0], self.hold_pos[1], self.takeoff_z];
+                    let yaw = self.hold_yaw;
+                    self.enter_mode(FlightMode::Hold, "takeoff done");
+                    self.hold_pos = target;
+                    self.hold_yaw = yaw;
+                }
+            }
+            FlightMode::ReturnToLaunch => self.rtl_progress(&est),
+            _ => {}
+        }
         if self.taken_off {
             if let Some(at) = self.landed_at_ns
                 && p.com_disarm_land_s > 0.0
@@ -795,55 +1022,176 @@ impl Simulator {
         }
     }
 
-    /// The trajectory setpoint of the current mode.
-    fn mode_setpoint(&mut self, est: &Estimate) -> TrajectorySetpoint {
+    /// AUTO.RTL (PX4's RtlDirect with RTL_LAND_DELAY = 0): climb → return → land, each leg
+    /// done within 0.5 m (vertical) or 1 m and stopped (horizontal).
+    fn rtl_progress(&mut self, est: &Estimate) {
+        let next = match self.rtl {
+            RtlPhase::Climb => (est.pos[2] - self.rtl_z).abs() <= 0.5,
+            RtlPhase::Return => {
+                (est.pos[0] - self.home[0]).hypot(est.pos[1] - self.home[1]) <= 1.0
+                    && norm(est.vel) < 0.5
+            }
+            RtlPhase::Land => false,
+        };
+        if !next {
+            return;
+        }
+        let (phase, what) = match self.rtl {
+            RtlPhase::Climb => (RtlPhase::Return, "RTL: return at the return height"),
+            RtlPhase::Return | RtlPhase::Land => (RtlPhase::Land, "RTL: land at destination"),
+        };
+        self.rtl = phase;
+        if phase == RtlPhase::Land {
+            self.land_xy = [self.home[0], self.home[1]];
+        }
+        self.push_event(
+            SimEventKind::RtlPhase { phase },
+            format!("{what} ({phase:?})"),
+        );
+    }
+
+    /// A setpoint that flies to `target` as PX4's AUTO flight tasks do, without their jerk
+    /// limit: horizontal speed `speed_xy` reduced to √(2 · MPC_ACC_HOR · d) near the target,
+    /// then a position hold; vertical by the position controller within `speed_up` /
+    /// `speed_dn`.
+    fn goto_setpoint(
+        &self,
+        est: &Estimate,
+        target: V3,
+        speed_xy: f64,
+        yaw: f64,
+    ) -> TrajectorySetpoint {
         let p = &self.config.px4;
-        match self.mode {
-            FlightMode::Offboard => {
-                let (vel, yawspeed) = self
-                    .setpoint
-                    .map_or(([0.0; 3], 0.0), |sp| (sp.vel_ned, sp.yawspeed));
-                // A velocity + yaw-rate setpoint leaves PX4's yaw setpoint NaN, which
-                // PositionControl replaces by the current yaw ("better way to disable yaw
-                // control"): the heading follows the rate feed-forward alone, through the
-                // rate loop, and nothing holds the heading itself.
-                let yaw = est.q.to_euler().2;
-                TrajectorySetpoint {
-                    pos: [None; 3],
-                    vel_ff: vel,
-                    yaw,
-                    yawspeed,
-                }
-            }
-            FlightMode::Land => {
-                let height = -est.pos[2];
-                let speed = if height >= p.mpc_land_alt1_m {
-                    p.mpc_z_vel_max_dn_mps
-                } else if height <= p.mpc_land_alt2_m {
-                    p.mpc_land_speed_mps
-                } else {
-                    let f = (height - p.mpc_land_alt2_m)
-                        / (p.mpc_land_alt1_m - p.mpc_land_alt2_m).max(1e-9);
-                    p.mpc_land_speed_mps + f * (p.mpc_z_vel_max_dn_mps - p.mpc_land_speed_mps)
-                };
-                TrajectorySetpoint {
-                    pos: [Some(self.land_xy[0]), Some(self.land_xy[1]), None],
-                    vel_ff: [0.0, 0.0, speed],
-                    yaw: self.hold_yaw,
-                    yawspeed: 0.0,
-                }
-            }
-            FlightMode::Hold | FlightMode::Disarmed => TrajectorySetpoint {
-                pos: [
-                    Some(self.hold_pos[0]),
-                    Some(self.hold_pos[1]),
-                    Some(self.hold_pos[2]),
-                ],
-                vel_ff: [0.0; 3],
+        let d = [target[0] - est.pos[0], target[1] - est.pos[1]];
+        let dist = d[0].hypot(d[1]);
+        let (pos_xy, vel_xy) = if dist > 1.0 {
+            let speed = speed_xy.min((2.0 * p.mpc_acc_hor_mps2 * (dist - 0.5)).sqrt());
+            (
+                [None, None],
+                [Some(d[0] / dist * speed), Some(d[1] / dist * speed)],
+            )
+        } else {
+            ([Some(target[0]), Some(target[1])], [None, None])
+        };
+        TrajectorySetpoint {
+            pos: [pos_xy[0], pos_xy[1], Some(target[2])],
+            vel: [vel_xy[0], vel_xy[1], None],
+            acc: [None; 3],
+            yaw,
+            yawspeed: 0.0,
+        }
+    }
+
+    /// The descent of AUTO.LAND at `height`: MPC_Z_VEL_MAX_DN above MPC_LAND_ALT1,
+    /// MPC_LAND_SPEED below MPC_LAND_ALT2, interpolated in between.
+    fn land_speed(&self, height: f64) -> f64 {
+        let p = &self.config.px4;
+        if height >= p.mpc_land_alt1_m {
+            p.mpc_z_vel_max_dn_mps
+        } else if height <= p.mpc_land_alt2_m {
+            p.mpc_land_speed_mps
+        } else {
+            let f =
+                (height - p.mpc_land_alt2_m) / (p.mpc_land_alt1_m - p.mpc_land_alt2_m).max(1e-9);
+            p.mpc_land_speed_mps + f * (p.mpc_z_vel_max_dn_mps - p.mpc_land_speed_mps)
+        }
+    }
+
+    /// The trajectory setpoint of the current mode, with the climb rate the mode allows
+    /// (before the takeoff ramp); in OFFBOARD with an attitude setpoint, that (`Err`).
+    fn mode_setpoint(
+        &mut self,
+        est: &Estimate,
+    ) -> Result<(TrajectorySetpoint, f64), AttitudeTarget> {
+        let p = self.config.px4;
+        let yaw_now = est.q.to_euler().2;
+        let hold = |pos: V3, yaw: f64| TrajectorySetpoint {
+            pos: pos.map(Some),
+            vel: [None; 3],
+            acc: [None; 3],
+            yaw,
+            yawspeed: 0.0,
+        };
+        let sp = match self.mode {
+            FlightMode::Offboard => match self.setpoint.map(|sp| sp.target) {
+                Some(OffboardTarget::Attitude(a)) => return Err(a),
+                Some(OffboardTarget::Trajectory(t)) => TrajectorySetpoint {
+                    pos: t.position_ned_m,
+                    vel: t.velocity_ned_mps,
+                    acc: t.acceleration_ned_mps2,
+                    // A NaN yaw setpoint is replaced by the current yaw in PositionControl
+                    // ("better way to disable yaw control"): with a yaw rate the heading
+                    // follows the rate feed-forward alone, and nothing holds the heading.
+                    yaw: t.yaw_rad.unwrap_or(yaw_now),
+                    yawspeed: t.yaw_rate_radps.unwrap_or(0.0),
+                },
+                None => TrajectorySetpoint::velocity([0.0; 3], yaw_now, 0.0),
+            },
+            FlightMode::Land => TrajectorySetpoint {
+                pos: [Some(self.land_xy[0]), Some(self.land_xy[1]), None],
+                vel: [None, None, Some(self.land_speed(self.home[2] - est.pos[2]))],
+                acc: [None; 3],
                 yaw: self.hold_yaw,
                 yawspeed: 0.0,
             },
-        }
+            FlightMode::Takeoff => {
+                // FlightTaskAuto's takeoff: the climb accelerates at MPC_TKO_SPEED /
+                // MPC_TKO_RAMP_T up to MPC_TKO_SPEED and brakes as smoothly before the target.
+                let acc = p.mpc_tko_speed_mps / p.mpc_tko_ramp_t_s.max(0.1);
+                let remaining = (est.pos[2] - self.takeoff_z).max(0.0);
+                if self.tko.state >= TakeoffState::Rampup {
+                    self.takeoff_climb_mps = (self.takeoff_climb_mps + acc * self.dt_s)
+                        .min(p.mpc_tko_speed_mps)
+                        .min((2.0 * acc * remaining).sqrt());
+                } else {
+                    self.takeoff_climb_mps = 0.0;
+                }
+                let sp = TrajectorySetpoint {
+                    pos: [Some(self.hold_pos[0]), Some(self.hold_pos[1]), None],
+                    vel: [None, None, Some(-self.takeoff_climb_mps)],
+                    acc: [None; 3],
+                    yaw: self.hold_yaw,
+                    yawspeed: 0.0,
+                };
+                return Ok((sp, p.mpc_tko_speed_mps));
+            }
+            FlightMode::ReturnToLaunch => match self.rtl {
+                RtlPhase::Climb => {
+                    let target = [self.hold_pos[0], self.hold_pos[1], self.rtl_z];
+                    return Ok((hold(target, self.hold_yaw), p.mpc_z_v_auto_up_mps));
+                }
+                RtlPhase::Return => {
+                    let target = [self.home[0], self.home[1], self.rtl_z];
+                    self.goto_setpoint(est, target, p.mpc_xy_cruise_mps, self.hold_yaw)
+                }
+                RtlPhase::Land => TrajectorySetpoint {
+                    pos: [Some(self.land_xy[0]), Some(self.land_xy[1]), None],
+                    vel: [None, None, Some(self.land_speed(self.home[2] - est.pos[2]))],
+                    acc: [None; 3],
+                    yaw: self.hold_yaw,
+                    yawspeed: 0.0,
+                },
+            },
+            FlightMode::Hold | FlightMode::Disarmed => match self.hold_goto {
+                Some(g) => {
+                    let d = (g.pos[0] - est.pos[0]).hypot(g.pos[1] - est.pos[1]);
+                    if d <= 1.0 {
+                        // Arrived: an ordinary hold at the target.
+                        self.hold_goto = None;
+                        hold(g.pos, g.yaw)
+                    } else {
+                        self.goto_setpoint(est, g.pos, g.speed_xy_mps, g.yaw)
+                    }
+                }
+                None => hold(self.hold_pos, self.hold_yaw),
+            },
+        };
+        let speed_up = if self.mode == FlightMode::Offboard {
+            p.mpc_z_vel_max_up_mps
+        } else {
+            p.mpc_z_v_auto_up_mps
+        };
+        Ok((sp, speed_up))
     }
 
     /// PX4's cascade for one step; returns the rotor speed commands.
@@ -851,45 +1199,89 @@ impl Simulator {
         let p = self.config.px4;
         let g = self.config.vehicle.gravity_mps2;
         let dt = self.dt_s;
-        let sp = self.mode_setpoint(est);
         let yaw = est.q.to_euler().2;
+        let traj = self.mode_setpoint(est);
 
-        if self.land.landed {
-            // PX4's takeoff handling: a landed vehicle stays on the ground with zero thrust
-            // until the setpoint asks to climb.
-            let wants_climb = match sp.pos[2] {
-                Some(z) => z < est.pos[2] - 0.2,
-                None => sp.vel_ff[2] < -0.3,
-            };
-            if wants_climb {
-                self.land.set(false, self.t_ns);
-                self.landed_at_ns = None;
-                self.taken_off = true;
-                self.pos_ctrl.reset_integral();
-                self.rate_ctrl.reset_integral();
-                self.push_event(SimEventKind::Takeoff, "takeoff".to_string());
+        // PX4's takeoff: a landed vehicle wants to take off when its setpoint is above it or
+        // climbs (MulticopterPositionControl); attitude offboard flies without the ramp.
+        let want_takeoff = self.land.landed
+            && (self.mode == FlightMode::Takeoff && self.takeoff_z < est.pos[2] - 0.2
+                || match &traj {
+                    Ok((sp, _)) => match sp.pos[2] {
+                        Some(z) => z < est.pos[2] - 0.2,
+                        None => {
+                            sp.vel[2].is_some_and(|v| v < -0.3)
+                                || sp.acc[2].is_some_and(|a| a < 0.0)
+                        }
+                    },
+                    Err(_) => false,
+                });
+        let spooled_up = self.t_ns - self.armed_at_ns >= (p.com_spoolup_time_s * 1e9) as u64;
+        let attitude_offboard = traj.is_err();
+        self.tko.update(
+            self.armed,
+            spooled_up,
+            self.land.landed,
+            want_takeoff || attitude_offboard,
+        );
+
+        let (q_sp, thrust, vz_sp, rate_sp_direct, yawspeed) = match traj {
+            Err(a) => {
+                // OFFBOARD attitude / rates: PX4's position controller is off.
+                let thrust = a.thrust.clamp(0.0, p.mpc_thr_max);
+                match a.attitude {
+                    Some(q) => {
+                        let q = Quat {
+                            w: q[0],
+                            x: q[1],
+                            y: q[2],
+                            z: q[3],
+                        }
+                        .normalized();
+                        (q, thrust, None, None, a.body_rates_radps[2].unwrap_or(0.0))
+                    }
+                    None => {
+                        let rates = a.body_rates_radps.map(|r| r.unwrap_or(0.0));
+                        (Quat::from_yaw(yaw), thrust, None, Some(rates), 0.0)
+                    }
+                }
             }
-        }
-
-        let (q_sp, thrust, vz_sp, yawspeed) = if self.land.landed {
-            self.pos_ctrl.reset_integral();
-            self.rate_ctrl.reset_integral();
-            (Quat::from_yaw(yaw), 0.0, 0.0, 0.0)
-        } else {
-            let out = self
-                .pos_ctrl
-                .update(&p, self.hover_thrust, g, est, &sp, p.mpc_thr_min, dt);
-            if self.land.ground_contact {
-                // PX4's limit_thrust_during_landing: on ground contact, cut thrust, keep the
-                // heading, and let no integrator wind up, so that the land detector can
-                // confirm the landing.
-                self.pos_ctrl.reset_integral();
-                (Quat::from_yaw(yaw), 0.0, out.vel_sp[2], 0.0)
-            } else {
-                (out.q, out.thrust, out.vel_sp[2], sp.yawspeed)
+            Ok((sp, desired_up)) => {
+                let speed_up = self.tko.ramp(&p, g, dt, desired_up);
+                if self.tko.state < TakeoffState::Rampup {
+                    // Not taking off: no thrust, no integrator wind-up (PX4's empty setpoint
+                    // with a large downward acceleration).
+                    self.pos_ctrl.reset_integral();
+                    self.rate_ctrl.reset_integral();
+                    (Quat::from_yaw(yaw), 0.0, Some(0.0), None, 0.0)
+                } else {
+                    let flying = self.tko.state == TakeoffState::Flight;
+                    let lim = ControlLimits {
+                        speed_up_mps: speed_up.min(p.mpc_z_vel_max_up_mps),
+                        speed_xy_mps: p.mpc_xy_vel_max_mps,
+                        tilt_max_rad: if flying {
+                            p.mpc_tiltmax_air_deg.to_radians()
+                        } else {
+                            p.mpc_tiltmax_lnd_deg.to_radians()
+                        },
+                        thr_min: if flying { p.mpc_thr_min } else { 0.0 },
+                    };
+                    let out = self
+                        .pos_ctrl
+                        .update(&p, self.hover_thrust, g, est, &sp, &lim, dt);
+                    if flying && self.land.ground_contact {
+                        // PX4's flying_but_ground_contact: cut thrust, keep the heading, and
+                        // let no integrator wind up, so that the land detector can confirm
+                        // the landing.
+                        self.pos_ctrl.reset_integral();
+                        (Quat::from_yaw(yaw), 0.0, Some(out.vel_sp[2]), None, 0.0)
+                    } else {
+                        (out.q, out.thrust, Some(out.vel_sp[2]), None, sp.yawspeed)
+                    }
+                }
             }
         };
-        let rate_sp = attitude_control(&p, est.q, q_sp, yawspeed);
+        let rate_sp = rate_sp_direct.unwrap_or_else(|| attitude_control(&p, est.q, q_sp, yawspeed));
         let torque = self
             .rate_ctrl
             .update(&p, est.rates, rate_sp, dt, self.land.landed);
@@ -906,7 +1298,7 @@ impl Simulator {
                 vel: est.vel,
                 rates: est.rates,
                 thrust,
-                vz_sp: Some(vz_sp),
+                vz_sp: vz_sp.filter(|v| v.is_finite()),
                 height_m: height,
                 hover: self.hover_thrust,
             },
@@ -915,6 +1307,10 @@ impl Simulator {
         if self.land.landed && !was_landed {
             self.landed_at_ns = Some(self.t_ns);
             self.push_event(SimEventKind::LandDetected, "land detected".to_string());
+        } else if !self.land.landed && was_landed {
+            self.landed_at_ns = None;
+            self.taken_off = true;
+            self.push_event(SimEventKind::Takeoff, "takeoff detected".to_string());
         } else if !self.land.landed {
             self.landed_at_ns = None;
         }

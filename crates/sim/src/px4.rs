@@ -16,14 +16,43 @@ pub(crate) struct Estimate {
     pub rates: V3,
 }
 
-/// A position/velocity setpoint as PX4's `trajectory_setpoint`: a `None` position axis is
-/// PX4's NaN (velocity control only on that axis).
+/// A setpoint as PX4's `trajectory_setpoint`: `None` is PX4's NaN. Each axis needs at least
+/// one of position, velocity and acceleration (the caller checks: [`crate::offboard`]); a
+/// velocity with a position is the feed-forward, an acceleration with either the feed-forward
+/// of the velocity loop.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub(crate) struct TrajectorySetpoint {
     pub pos: [Option<f64>; 3],
-    pub vel_ff: V3,
+    pub vel: [Option<f64>; 3],
+    pub acc: [Option<f64>; 3],
     pub yaw: f64,
     pub yawspeed: f64,
+}
+
+impl TrajectorySetpoint {
+    /// Velocity control on every axis, no position, no acceleration.
+    pub fn velocity(vel: V3, yaw: f64, yawspeed: f64) -> Self {
+        Self {
+            pos: [None; 3],
+            vel: vel.map(Some),
+            acc: [None; 3],
+            yaw,
+            yawspeed,
+        }
+    }
+}
+
+/// The limits `MulticopterPositionControl` sets for one step.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub(crate) struct ControlLimits {
+    /// Climb-rate limit, m/s (the takeoff ramp lowers it, even below zero).
+    pub speed_up_mps: f64,
+    /// Horizontal speed limit, m/s.
+    pub speed_xy_mps: f64,
+    /// Tilt limit, rad.
+    pub tilt_max_rad: f64,
+    /// Least collective thrust (MPC_THR_MIN in flight, 0 while taking off).
+    pub thr_min: f64,
 }
 
 /// Output of the position controller.
@@ -71,7 +100,7 @@ impl PositionControl {
         self.prev_vel = Some(vel);
     }
 
-    /// One controller step. `thr_min` is MPC_THR_MIN in flight, 0 on the ground.
+    /// One controller step.
     #[allow(clippy::too_many_arguments)]
     pub fn update(
         &mut self,
@@ -80,42 +109,59 @@ impl PositionControl {
         g: f64,
         est: &Estimate,
         sp: &TrajectorySetpoint,
-        thr_min: f64,
+        lim: &ControlLimits,
         dt: f64,
     ) -> AttitudeSetpoint {
-        // Position P (axes without a position setpoint contribute nothing).
+        let thr_min = lim.thr_min;
+        // Position P, added to the velocity feed-forward (PX4's addIfNotNan: an axis with
+        // neither has no velocity setpoint).
         let kp = [p.mpc_xy_p, p.mpc_xy_p, p.mpc_z_p];
         let mut vsp_pos = [0.0; 3];
+        let mut vel_sp: [Option<f64>; 3] = sp.vel;
         for i in 0..3 {
             if let Some(ps) = sp.pos[i] {
                 vsp_pos[i] = (ps - est.pos[i]) * kp[i];
+                vel_sp[i] = Some(vel_sp[i].unwrap_or(0.0) + vsp_pos[i]);
             }
         }
-        let xy = constrain_xy(
-            [vsp_pos[0], vsp_pos[1]],
-            [sp.vel_ff[0], sp.vel_ff[1]],
-            p.mpc_xy_vel_max_mps,
-        );
-        let vz = (vsp_pos[2] + sp.vel_ff[2]).clamp(-p.mpc_z_vel_max_up_mps, p.mpc_z_vel_max_dn_mps);
-        let vel_sp = [xy[0], xy[1], vz];
+        if let (Some(vx), Some(vy)) = (vel_sp[0], vel_sp[1]) {
+            // constrainXY keeps the position part first, the feed-forward after.
+            let xy = constrain_xy(
+                [vsp_pos[0], vsp_pos[1]],
+                [vx - vsp_pos[0], vy - vsp_pos[1]],
+                lim.speed_xy_mps,
+            );
+            vel_sp[0] = Some(xy[0]);
+            vel_sp[1] = Some(xy[1]);
+        }
+        if let Some(vz) = vel_sp[2] {
+            vel_sp[2] = Some(vz.clamp(-lim.speed_up_mps, p.mpc_z_vel_max_dn_mps));
+        }
 
-        // Velocity PID, D on the measured acceleration; gains are accelerations (PX4 ≥ 1.12).
+        // Velocity PID, D on the measured acceleration; gains are accelerations (PX4 ≥ 1.12);
+        // the acceleration setpoint is the feed-forward plus the PID where both exist.
         let gp = [p.mpc_xy_vel_p_acc, p.mpc_xy_vel_p_acc, p.mpc_z_vel_p_acc];
         let gi = [p.mpc_xy_vel_i_acc, p.mpc_xy_vel_i_acc, p.mpc_z_vel_i_acc];
         let gd = [p.mpc_xy_vel_d_acc, p.mpc_xy_vel_d_acc, p.mpc_z_vel_d_acc];
-        let mut e = sub(vel_sp, est.vel);
+        let mut e = [0.0; 3];
         let mut acc_sp = [0.0; 3];
         for i in 0..3 {
-            acc_sp[i] = e[i] * gp[i] + self.vel_int[i] - self.vel_dot[i] * gd[i];
+            let pid = vel_sp[i].map(|v| {
+                e[i] = v - est.vel[i];
+                e[i] * gp[i] + self.vel_int[i] - self.vel_dot[i] * gd[i]
+            });
+            acc_sp[i] = match (sp.acc[i], pid) {
+                (Some(a), Some(b)) => a + b,
+                (Some(a), None) => a,
+                (None, Some(b)) => b,
+                (None, None) => 0.0,
+            };
         }
+        let vel_sp = vel_sp.map(|v| v.unwrap_or(f64::NAN));
 
         // Acceleration → thrust (PositionControl::_accelerationControl).
         let mut body_z = normalize_or([-acc_sp[0], -acc_sp[1], g], [0.0, 0.0, 1.0]);
-        limit_tilt(
-            &mut body_z,
-            [0.0, 0.0, 1.0],
-            p.mpc_tiltmax_air_deg.to_radians(),
-        );
+        limit_tilt(&mut body_z, [0.0, 0.0, 1.0], lim.tilt_max_rad);
         let mut collective = acc_sp[2] * (hover / g) - hover;
         collective /= body_z[2];
         collective = collective.min(-thr_min);
@@ -367,6 +413,82 @@ impl RateControl {
             }
         }
         torque
+    }
+}
+
+/// PX4's `TakeoffState`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord)]
+pub(crate) enum TakeoffState {
+    Disarmed,
+    Spoolup,
+    ReadyForTakeoff,
+    Rampup,
+    Flight,
+}
+
+/// PX4's `TakeoffHandling`: after arming, COM_SPOOLUP_TIME of spool-up; then, once the
+/// setpoint asks to climb, the climb-rate limit ramps over MPC_TKO_RAMP_T from −g /
+/// MPC_Z_VEL_P_ACC (a velocity setpoint that cancels the hover thrust: the thrust rises from
+/// zero) to the requested climb rate.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub(crate) struct TakeoffHandling {
+    pub state: TakeoffState,
+    progress: f64,
+}
+
+impl TakeoffHandling {
+    pub fn new(flying: bool) -> Self {
+        Self {
+            state: if flying {
+                TakeoffState::Flight
+            } else {
+                TakeoffState::Disarmed
+            },
+            progress: 0.0,
+        }
+    }
+
+    pub fn update(&mut self, armed: bool, spooled_up: bool, landed: bool, want_takeoff: bool) {
+        use TakeoffState::*;
+        if !armed {
+            self.state = Disarmed;
+            return;
+        }
+        // PX4's switch falls through: several stages may pass in one update.
+        if self.state == Disarmed {
+            self.state = Spoolup;
+        }
+        if self.state == Spoolup && spooled_up {
+            self.state = ReadyForTakeoff;
+        }
+        if self.state == ReadyForTakeoff && want_takeoff {
+            self.state = Rampup;
+            self.progress = 0.0;
+        }
+        if self.state == Rampup && self.progress >= 1.0 {
+            self.state = Flight;
+        }
+        if self.state == Flight && landed {
+            self.state = ReadyForTakeoff;
+        }
+    }
+
+    /// The climb-rate limit for this step, m/s (negative early in the ramp).
+    pub fn ramp(&mut self, p: &Px4Params, g: f64, dt: f64, desired_up_mps: f64) -> f64 {
+        let init = -g / p.mpc_z_vel_p_acc.max(0.01);
+        match self.state {
+            TakeoffState::Disarmed | TakeoffState::Spoolup | TakeoffState::ReadyForTakeoff => init,
+            TakeoffState::Rampup => {
+                let t = p.mpc_tko_ramp_t_s;
+                self.progress = if t > dt {
+                    (self.progress + dt / t).min(1.0)
+                } else {
+                    1.0
+                };
+                init + self.progress * (desired_up_mps - init)
+            }
+            TakeoffState::Flight => desired_up_mps,
+        }
     }
 }
 
