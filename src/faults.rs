@@ -414,12 +414,10 @@ impl Injector {
 
 /// PX4's custom mode for the simulated vehicle's mode.
 fn px4_mode(mode: FlightMode) -> u32 {
-    const AUTO: u32 = 4 << 16;
-    match mode {
-        FlightMode::Offboard => 6 << 16,
-        FlightMode::Land => AUTO | (6 << 24),
-        FlightMode::Hold | FlightMode::Disarmed => AUTO | (3 << 24),
-    }
+    // Disarmed: PX4 keeps reporting the mode it was in (here the hold it starts in).
+    sim::Px4CustomMode::of_flight_mode(mode)
+        .unwrap_or(sim::Px4CustomMode::AUTO_LOITER)
+        .to_custom_mode()
 }
 
 fn heartbeat(custom_mode: u32, armed: bool) -> MavMessage {

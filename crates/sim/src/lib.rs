@@ -69,7 +69,7 @@ mod wind;
 pub use config::{OffboardLossAction, Px4Params, SimConfig, VehicleParams, WindConfig};
 pub use error::SimError;
 pub use mavlink_vehicle::{
-    CommandResult, Px4CustomMode, VehicleLink, VehicleLinkConfig, VehicleLinkError,
+    CommandResult, Px4CustomMode, Severity, VehicleLink, VehicleLinkConfig, VehicleLinkError,
     VehicleLinkEvent, VehicleLinkEventKind, VehicleLinkStats, VehiclePeer,
 };
 pub use offboard::{AttitudeTarget, OffboardTarget, TrajectoryTarget};
@@ -763,10 +763,15 @@ impl Simulator {
     pub fn telemetry(&self) -> Telemetry {
         let est = self.estimate();
         let (roll, pitch, yaw) = est.q.to_euler();
+        // PX4 reports TAKEOFF / LANDING only in AUTO modes flying a takeoff or land item.
+        let landing = self.mode == FlightMode::Land
+            || (self.mode == FlightMode::ReturnToLaunch && self.rtl == RtlPhase::Land);
         let landed = if self.is_landed(&est) {
             LandedState::OnGround
-        } else if self.armed && self.mode == FlightMode::Land {
+        } else if self.armed && landing {
             LandedState::Landing
+        } else if self.armed && self.mode == FlightMode::Takeoff {
+            LandedState::Takeoff
         } else {
             LandedState::InAir
         };
@@ -782,7 +787,7 @@ impl Simulator {
             yaw_rad: yaw,
             velocity_body_mps: Some(est.q.inv_rotate(est.vel)),
             position_ned_m: Some(est.pos),
-            fcu_landing: self.mode == FlightMode::Land,
+            fcu_landing: landing,
         }
     }
 

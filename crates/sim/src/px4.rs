@@ -135,7 +135,9 @@ impl PositionControl {
             vel_sp[1] = Some(xy[1]);
         }
         if let Some(vz) = vel_sp[2] {
-            vel_sp[2] = Some(vz.clamp(-lim.speed_up_mps, p.mpc_z_vel_max_dn_mps));
+            // PX4's math::constrain: the lower bound wins when the bounds cross (early in the
+            // takeoff ramp −speed_up is a descent faster than MPC_Z_VEL_MAX_DN).
+            vel_sp[2] = Some(constrain(vz, -lim.speed_up_mps, p.mpc_z_vel_max_dn_mps));
         }
 
         // Velocity PID, D on the measured acceleration; gains are accelerations (PX4 ≥ 1.12);
@@ -211,6 +213,17 @@ impl PositionControl {
 
         let (q, thrust) = thrust_to_attitude(thr_sp, sp.yaw);
         AttitudeSetpoint { q, thrust, vel_sp }
+    }
+}
+
+/// PX4's `math::constrain`: never panics, `lo` wins over `hi`.
+fn constrain(v: f64, lo: f64, hi: f64) -> f64 {
+    if v < lo {
+        lo
+    } else if v > hi {
+        hi
+    } else {
+        v
     }
 }
 

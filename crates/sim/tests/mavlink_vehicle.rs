@@ -735,15 +735,20 @@ fn commands_are_answered_like_px4() {
     // A known command the vehicle does not implement.
     c.command_long((1, 1), mav::MavCmd::MAV_CMD_DO_SET_SERVO, [1.0; 7]);
     assert_eq!(rig.wait_ack(&mut c, 183).1.result, RESULT_UNSUPPORTED);
-    // No RTL in the simulator: UNSUPPORTED, honestly.
+    // RTL: accepted, AUTO.RTL climbs (to 20 m above home: PX4's least return height).
     c.command_long((1, 1), mav::MavCmd::MAV_CMD_NAV_RETURN_TO_LAUNCH, [0.0; 7]);
-    assert_eq!(rig.wait_ack(&mut c, 20).1.result, RESULT_UNSUPPORTED);
+    assert_eq!(rig.wait_ack(&mut c, 20).1.result, RESULT_ACCEPTED);
+    assert_eq!(rig.sim.state().mode, FlightMode::ReturnToLaunch);
+    let z0 = rig.sim.state().position_ned_m[2];
+    rig.run(2.0, &mut [&mut c], |_, _| {});
+    assert!(
+        rig.sim.state().position_ned_m[2] < z0 - 1.0,
+        "RTL does not climb"
+    );
+    c.set_mode_cmd(1.0, Px4CustomMode::AUTO_LOITER);
+    assert_eq!(rig.wait_ack(&mut c, 176).1.result, RESULT_ACCEPTED);
     // Modes the simulator lacks: DENIED, mode unchanged.
-    for mode in [
-        Px4CustomMode::POSCTL,
-        Px4CustomMode::AUTO_RTL,
-        Px4CustomMode::new(99, 0),
-    ] {
+    for mode in [Px4CustomMode::POSCTL, Px4CustomMode::new(99, 0)] {
         c.set_mode_cmd(1.0, mode);
         assert_eq!(
             rig.wait_ack(&mut c, 176).1.result,
@@ -884,7 +889,7 @@ fn commands_are_answered_like_px4() {
     assert!(results.contains(&CommandResult::Unsupported));
     assert!(results.contains(&CommandResult::Denied));
     let stats = rig.stats();
-    assert!(stats.unsupported_commands >= 3, "{stats:?}");
+    assert!(stats.unsupported_commands >= 2, "{stats:?}");
     assert_stats_add_up(&stats);
 }
 
@@ -909,11 +914,33 @@ fn arming_on_the_ground_into_an_offboard_mode_selected_while_disarmed() {
         Some(mav::MavLandedState::MAV_LANDED_STATE_ON_GROUND)
     );
 
-    // AUTO.LAND while disarmed: refused.
+    // Any mode is accepted while disarmed (PX4's always_allow), AUTO.LAND included.
     c.set_mode_cmd(1.0, Px4CustomMode::AUTO_LAND);
+    assert_eq!(rig.wait_ack(&mut c, 176).1.result, RESULT_ACCEPTED);
+    // OFFBOARD too, without a stream; but arming into it then is refused, as is arming
+    // before the estimator has aligned (PX4_SITL's 5 s).
+    c.set_mode_cmd(1.0, Px4CustomMode::OFFBOARD);
+    assert_eq!(rig.wait_ack(&mut c, 176).1.result, RESULT_ACCEPTED);
+    c.command_long(
+        (1, 1),
+        mav::MavCmd::MAV_CMD_COMPONENT_ARM_DISARM,
+        [1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0],
+    );
     assert_eq!(
-        rig.wait_ack(&mut c, 176).1.result,
+        rig.wait_ack(&mut c, 400).1.result,
         RESULT_TEMPORARILY_REJECTED
+    );
+    rig.run(4.0, &mut [&mut c], |_, _| {});
+    assert!(rig.sim.preflight_wait_s().is_none());
+    c.command_long(
+        (1, 1),
+        mav::MavCmd::MAV_CMD_COMPONENT_ARM_DISARM,
+        [1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0],
+    );
+    assert_eq!(
+        rig.wait_ack(&mut c, 400).1.result,
+        RESULT_TEMPORARILY_REJECTED,
+        "armed into OFFBOARD without an offboard signal"
     );
 
     let mut k = 0usize;
@@ -933,11 +960,13 @@ fn arming_on_the_ground_into_an_offboard_mode_selected_while_disarmed() {
         [1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0],
     );
     assert_eq!(rig.wait_ack(&mut c, 400).1.result, RESULT_ACCEPTED);
-    rig.run(3.0, &mut [&mut c], &mut climb);
+    // COM_SPOOLUP_TIME (1 s), then the 3 s takeoff ramp: real PX4 SITL leaves the ground
+    // about 2.4 s into the ramp and climbs at 0.7–0.9 m/s a second later.
+    rig.run(5.0, &mut [&mut c], &mut climb);
     let st = rig.sim.state();
     assert!(st.armed && st.mode == FlightMode::Offboard, "{st:?}");
     assert!(
-        st.position_ned_m[2] < -1.5,
+        (-2.0..-0.6).contains(&st.position_ned_m[2]),
         "climbed only to {:?}",
         st.position_ned_m
     );
@@ -973,7 +1002,7 @@ fn peers_and_mavlink1_and_unsupported_setpoints() {
     assert_eq!(peers.len(), 1);
     assert_eq!(peers[0].mav_type, Some(mav::MavType::MAV_TYPE_GCS as u8));
 
-    // Position setpoints are not simulated: ignored, counted, reported once.
+    // A frame PX4 does not take (BODY_OFFSET_NED): ignored, counted, reported once.
     for _ in 0..5 {
         v1.send(&MavMessage::SET_POSITION_TARGET_LOCAL_NED(
             mav::SET_POSITION_TARGET_LOCAL_NED_DATA {
@@ -992,7 +1021,7 @@ fn peers_and_mavlink1_and_unsupported_setpoints() {
                 type_mask: mav::PositionTargetTypemask::from_bits_truncate(0x0DF8),
                 target_system: 1,
                 target_component: 1,
-                coordinate_frame: mav::MavFrame::MAV_FRAME_LOCAL_NED,
+                coordinate_frame: mav::MavFrame::MAV_FRAME_BODY_OFFSET_NED,
             },
         ));
     }

@@ -26,18 +26,37 @@ impl Outcome {
 impl VehicleLink {
     /// Keeps track of armed/mode changes the simulator made on its own: a disarm (PX4 keeps
     /// the mode) and leaving OFFBOARD without being asked (the offboard-loss failsafe).
+    /// Also says on STATUSTEXT what PX4 says then: takeoff and landing detected, disarmed by
+    /// landing or by auto preflight disarming, failsafe activated.
     pub(super) fn observe(&mut self, st: &VehicleState) {
+        let now = st.t_ns;
         if let Some((was_armed, was_mode)) = self.observed {
             if was_armed && !st.armed {
                 if let Some(m) = Px4CustomMode::of_flight_mode(was_mode) {
                     self.disarmed_mode = m;
                 }
                 self.failsafe = false;
+                let text = if self.taken_off {
+                    "Disarmed by landing\t"
+                } else {
+                    "Disarmed by auto preflight disarming\t"
+                };
+                self.statustext(Severity::Info, text, now);
             }
             if was_armed && st.armed && was_mode == FlightMode::Offboard && st.mode != was_mode {
                 self.failsafe = true;
+                self.statustext(Severity::Critical, "Failsafe activated\t", now);
             }
         }
+        if st.armed {
+            if self.observed_landed == Some(true) && !st.landed {
+                self.taken_off = true;
+                self.statustext(Severity::Info, "Takeoff detected\t", now);
+            } else if self.observed_landed == Some(false) && st.landed {
+                self.statustext(Severity::Info, "Landing detected\t", now);
+            }
+        }
+        self.observed_landed = Some(st.landed);
         self.observed = Some((st.armed, st.mode));
     }
 
@@ -46,6 +65,24 @@ impl VehicleLink {
         let st = sim.state();
         self.observed = Some((st.armed, st.mode));
         self.failsafe = false;
+    }
+
+    /// PX4's `printRejectMode`: "Switching to <mode> is currently not available".
+    fn reject_mode_text(&mut self, mode: Px4CustomMode, now: u64) {
+        let name = match (mode.main_mode, mode.sub_mode) {
+            (main_mode::OFFBOARD, _) => "Offboard",
+            (main_mode::POSCTL, _) => "Position",
+            (main_mode::AUTO, auto_sub_mode::TAKEOFF) => "Takeoff",
+            (main_mode::AUTO, auto_sub_mode::LOITER) => "Hold",
+            (main_mode::AUTO, auto_sub_mode::RTL) => "Return",
+            (main_mode::AUTO, auto_sub_mode::LAND) => "Land",
+            _ => "this mode",
+        };
+        self.statustext(
+            Severity::Critical,
+            &format!("Switching to {name} is currently not available\t"),
+            now,
+        );
     }
 
     pub(super) fn mode_for(&self, st: &VehicleState) -> Px4CustomMode {
@@ -137,14 +174,36 @@ impl VehicleLink {
             CMD_DO_SET_MODE => {
                 let base_mode = float_to_u8(p[0]);
                 let mode = Px4CustomMode::new(float_to_u8(p[1]), float_to_u8(p[2]));
-                self.request_mode(sim, base_mode, mode)
+                let o = self.request_mode(sim, base_mode, mode);
+                // PX4 explains a refused DO_SET_MODE only to QGroundControl (component 190).
+                if cmd.source_component == MAV_COMP_ID_MISSIONPLANNER {
+                    self.text_if_rejected(&o, mode, sim);
+                }
+                o
             }
-            CMD_NAV_LAND => self.switch_mode(sim, Px4CustomMode::AUTO_LAND),
+            CMD_NAV_LAND => {
+                let o = self.switch_mode(sim, Px4CustomMode::AUTO_LAND);
+                if o.result == CommandResult::Accepted && sim.state().armed {
+                    self.statustext(
+                        Severity::Info,
+                        "Landing at current position\t",
+                        sim.time_ns(),
+                    );
+                }
+                self.text_if_rejected(&o, Px4CustomMode::AUTO_LAND, sim);
+                o
+            }
+            CMD_NAV_TAKEOFF => self.takeoff(sim, p[6]),
+            CMD_DO_REPOSITION => self.reposition(sim, cmd),
             CMD_COMPONENT_ARM_DISARM => self.arm_disarm(sim, p[0], p[1]),
-            CMD_NAV_RETURN_TO_LAUNCH => Outcome::new(
-                CommandResult::Unsupported,
-                "the simulator has no return-to-launch",
-            ),
+            CMD_NAV_RETURN_TO_LAUNCH => {
+                let o = self.switch_mode(sim, Px4CustomMode::AUTO_RTL);
+                if o.result == CommandResult::Accepted && sim.state().armed {
+                    self.statustext(Severity::Info, "Returning to launch\t", sim.time_ns());
+                }
+                self.text_if_rejected(&o, Px4CustomMode::AUTO_RTL, sim);
+                o
+            }
             CMD_REQUEST_MESSAGE => self.request_message(sim, p[0]),
             CMD_REQUEST_AUTOPILOT_CAPABILITIES => {
                 if p[0].round() == 1.0 {
@@ -217,39 +276,19 @@ impl VehicleLink {
         };
         let name = mode.describe();
         if !sim.state().armed {
-            return match flight_mode {
-                FlightMode::Hold => {
-                    self.disarmed_mode = mode;
-                    Outcome::new(
-                        CommandResult::Accepted,
-                        format!("{name} selected (disarmed: entered when armed)"),
-                    )
-                }
-                FlightMode::Offboard => {
-                    let max_age_s = sim.config().px4.offboard_stream_max_age_s;
-                    let fresh = self.last_setpoint_ns.is_some_and(|t| {
-                        sim.time_ns().saturating_sub(t) <= (max_age_s * 1e9) as u64
-                    });
-                    if fresh {
-                        self.disarmed_mode = mode;
-                        Outcome::new(
-                            CommandResult::Accepted,
-                            format!("{name} selected (disarmed: entered when armed)"),
-                        )
-                    } else {
-                        Outcome::new(
-                            CommandResult::TemporarilyRejected,
-                            format!(
-                                "{name} refused: no velocity setpoint within the last {max_age_s} s"
-                            ),
-                        )
-                    }
-                }
-                _ => Outcome::new(
-                    CommandResult::TemporarilyRejected,
-                    format!("{name} refused: the vehicle is disarmed"),
-                ),
-            };
+            // PX4 accepts every mode switch while disarmed (`always_allow`), even OFFBOARD
+            // without a setpoint stream; arming then checks the mode can run.
+            self.disarmed_mode = mode;
+            if flight_mode == FlightMode::Takeoff {
+                self.takeoff_height_m = None;
+            }
+            return Outcome::new(
+                CommandResult::Accepted,
+                format!("{name} selected (disarmed: entered when armed)"),
+            );
+        }
+        if flight_mode == FlightMode::Takeoff {
+            return self.takeoff(sim, f32::NAN);
         }
         match sim.request_mode(flight_mode) {
             Ok(()) => {
@@ -277,23 +316,54 @@ impl VehicleLink {
             if st.armed {
                 return Outcome::new(CommandResult::Accepted, "already armed");
             }
+            let now = sim.time_ns();
+            if let Some(reason) = self.arming_blocker(sim) {
+                self.statustext(
+                    Severity::Critical,
+                    "Arming denied: Resolve system health failures first\t",
+                    now,
+                );
+                return Outcome::new(CommandResult::TemporarilyRejected, reason);
+            }
             return match sim.arm() {
                 Ok(()) => {
+                    self.taken_off = false;
+                    self.statustext(Severity::Info, "Armed by external command\t", now);
+                    let selected = self.disarmed_mode;
                     let mut detail = String::from("armed");
-                    if self.disarmed_mode == Px4CustomMode::OFFBOARD {
-                        match sim.request_mode(FlightMode::Offboard) {
-                            Ok(()) => detail.push_str(" into OFFBOARD"),
-                            Err(e) => detail.push_str(&format!(
-                                " into AUTO.LOITER (OFFBOARD was selected, but {e})"
-                            )),
+                    match selected.flight_mode() {
+                        Some(FlightMode::Offboard) => {
+                            match sim.request_mode(FlightMode::Offboard) {
+                                Ok(()) => detail.push_str(" into OFFBOARD"),
+                                Err(e) => detail.push_str(&format!(
+                                    " into AUTO.LOITER (OFFBOARD was selected, but {e})"
+                                )),
+                            }
                         }
-                    } else {
-                        detail.push_str(" into AUTO.LOITER");
+                        Some(FlightMode::Takeoff) => {
+                            let h = self.takeoff_height_m;
+                            match sim.takeoff(h) {
+                                Ok(()) => detail.push_str(" into AUTO.TAKEOFF"),
+                                Err(e) => detail.push_str(&format!(" into AUTO.LOITER ({e})")),
+                            }
+                        }
+                        Some(FlightMode::Land) => {
+                            let _ = sim.request_mode(FlightMode::Land);
+                            detail.push_str(" into AUTO.LAND");
+                        }
+                        _ => detail.push_str(" into AUTO.LOITER"),
                     }
                     self.observe_requested(sim);
                     Outcome::new(CommandResult::Accepted, detail)
                 }
-                Err(e) => Outcome::new(CommandResult::TemporarilyRejected, e.to_string()),
+                Err(e) => {
+                    self.statustext(
+                        Severity::Critical,
+                        "Arming denied: Resolve system health failures first\t",
+                        now,
+                    );
+                    Outcome::new(CommandResult::TemporarilyRejected, e.to_string())
+                }
             };
         }
         if !st.armed {
@@ -310,6 +380,11 @@ impl VehicleLink {
         }
         sim.disarm();
         self.observe_requested(sim);
+        self.statustext(
+            Severity::Info,
+            "Disarmed by external command\t",
+            sim.time_ns(),
+        );
         Outcome::new(
             CommandResult::Accepted,
             if forced && !st.landed {
@@ -318,6 +393,152 @@ impl VehicleLink {
                 "disarmed"
             },
         )
+    }
+
+    /// Why PX4 would refuse to arm now in the selected mode, if it would: the estimator is
+    /// still aligning, OFFBOARD is selected without a setpoint stream, or RTL is selected
+    /// (it prevents arming).
+    fn arming_blocker(&self, sim: &Simulator) -> Option<String> {
+        if let Some(wait_s) = sim.preflight_wait_s() {
+            return Some(format!("estimator aligning: ready to arm in {wait_s:.1} s"));
+        }
+        match self.disarmed_mode.flight_mode() {
+            Some(FlightMode::Offboard) if !self.offboard_signal(sim) => Some(
+                "OFFBOARD selected without an offboard signal (no setpoint within COM_OF_LOSS_T)"
+                    .to_string(),
+            ),
+            Some(FlightMode::ReturnToLaunch) => Some("AUTO.RTL prevents arming".to_string()),
+            _ => None,
+        }
+    }
+
+    /// A setpoint arrived within COM_OF_LOSS_T (PX4's offboard signal).
+    pub(super) fn offboard_signal(&self, sim: &Simulator) -> bool {
+        let max_ns = (sim.config().px4.com_of_loss_t_s * 1e9) as u64;
+        self.last_setpoint_ns
+            .is_some_and(|t| sim.time_ns().saturating_sub(t) <= max_ns)
+    }
+
+    fn text_if_rejected(&mut self, o: &Outcome, mode: Px4CustomMode, sim: &Simulator) {
+        if o.result == CommandResult::TemporarilyRejected {
+            self.reject_mode_text(mode, sim.time_ns());
+        }
+    }
+
+    /// MAV_CMD_NAV_TAKEOFF as PX4's Commander and Navigator: AUTO.TAKEOFF (accepted while
+    /// disarmed too: entered on arming); param7 the altitude AMSL, NaN for MIS_TAKEOFF_ALT
+    /// above home ("Using default takeoff altitude"), below the vehicle: it stays ("Already
+    /// higher than takeoff altitude").
+    fn takeoff(&mut self, sim: &mut Simulator, alt_amsl_m: f32) -> Outcome {
+        let now = sim.time_ns();
+        let home_amsl = self.config.home_alt_m - sim.home_ned_m()[2];
+        let height = alt_amsl_m
+            .is_finite()
+            .then(|| f64::from(alt_amsl_m) - home_amsl);
+        let st = sim.state();
+        if !st.armed {
+            self.disarmed_mode = Px4CustomMode::AUTO_TAKEOFF;
+            self.takeoff_height_m = height;
+            return Outcome::new(
+                CommandResult::Accepted,
+                "AUTO.TAKEOFF selected (disarmed: entered when armed)",
+            );
+        }
+        let h = height.unwrap_or(sim.config().px4.mis_takeoff_alt_m);
+        if height.is_none() {
+            self.statustext(
+                Severity::Info,
+                &format!("Using default takeoff altitude: {h:.1} m\t"),
+                now,
+            );
+        }
+        let height_now = sim.home_ned_m()[2] - st.position_ned_m[2];
+        if h < height_now {
+            self.statustext(
+                Severity::Critical,
+                "Already higher than takeoff altitude\t",
+                now,
+            );
+        }
+        match sim.takeoff(Some(h.max(0.1))) {
+            Ok(()) => {
+                self.observe_requested(sim);
+                Outcome::new(
+                    CommandResult::Accepted,
+                    format!("AUTO.TAKEOFF to {h:.1} m above home"),
+                )
+            }
+            Err(e) => {
+                self.reject_mode_text(Px4CustomMode::AUTO_TAKEOFF, now);
+                Outcome::new(
+                    CommandResult::TemporarilyRejected,
+                    format!("AUTO.TAKEOFF refused: {e}"),
+                )
+            }
+        }
+    }
+
+    /// MAV_CMD_DO_REPOSITION as PX4: param2 must be exactly MAV_DO_REPOSITION_FLAGS_CHANGE_MODE
+    /// (else UNSUPPORTED); AUTO.LOITER at param5/param6 (latitude/longitude, NaN: here)
+    /// and param7 (altitude AMSL, NaN: this one), heading param4 (rad, NaN: keep), speed
+    /// param1 (≤ 0 or NaN: MPC_XY_CRUISE). Disarmed: the mode changes, no target is kept.
+    fn reposition(&mut self, sim: &mut Simulator, cmd: &Command) -> Outcome {
+        let p = cmd.params;
+        let flags = float_to_u8(p[1]);
+        if flags != 1 || !p[1].is_finite() {
+            return Outcome::new(
+                CommandResult::Unsupported,
+                format!(
+                    "param2 = {}: only MAV_DO_REPOSITION_FLAGS_CHANGE_MODE (1) is supported",
+                    p[1]
+                ),
+            );
+        }
+        if !sim.state().armed {
+            self.disarmed_mode = Px4CustomMode::AUTO_LOITER;
+            return Outcome::new(
+                CommandResult::Accepted,
+                "AUTO.LOITER selected (disarmed: no target kept)",
+            );
+        }
+        let (lat, lon) = if cmd.int_position {
+            (
+                cmd.x_int.map(|v| f64::from(v) * 1e-7),
+                cmd.y_int.map(|v| f64::from(v) * 1e-7),
+            )
+        } else {
+            (
+                p[4].is_finite().then_some(f64::from(p[4])),
+                p[5].is_finite().then_some(f64::from(p[5])),
+            )
+        };
+        let (home_lat, home_lon, home_alt) = self.config.home();
+        let (north, east) = match (lat, lon) {
+            (Some(la), Some(lo)) => {
+                let (n, e) = streams::global_to_local(home_lat, home_lon, la, lo);
+                (Some(n), Some(e))
+            }
+            _ => (None, None),
+        };
+        let down = p[6].is_finite().then(|| home_alt - f64::from(p[6]));
+        let yaw = p[3].is_finite().then_some(f64::from(p[3]));
+        let speed = (p[0].is_finite() && p[0] > 0.0).then_some(f64::from(p[0]));
+        match sim.reposition([north, east, down], yaw, speed) {
+            Ok(()) => {
+                self.observe_requested(sim);
+                Outcome::new(
+                    CommandResult::Accepted,
+                    "AUTO.LOITER at the reposition target",
+                )
+            }
+            Err(e) => {
+                self.reject_mode_text(Px4CustomMode::AUTO_LOITER, sim.time_ns());
+                Outcome::new(
+                    CommandResult::TemporarilyRejected,
+                    format!("reposition refused: {e}"),
+                )
+            }
+        }
     }
 }
 

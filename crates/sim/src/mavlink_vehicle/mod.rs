@@ -80,7 +80,7 @@ use std::net::{SocketAddr, UdpSocket};
 
 use mavlink::MessageData;
 use mavlink::dialects::common as mav;
-use msgs::{LandedState, Telemetry, VelocityCommand};
+use msgs::{LandedState, Telemetry};
 use serde::{Deserialize, Serialize};
 use thiserror::Error;
 
@@ -156,6 +156,11 @@ impl Default for VehicleLinkConfig {
 }
 
 impl VehicleLinkConfig {
+    /// Home as (latitude °, longitude °, altitude AMSL m).
+    pub fn home(&self) -> (f64, f64, f64) {
+        (self.home_lat_deg, self.home_lon_deg, self.home_alt_m)
+    }
+
     /// Checks every field; the error names the first bad one.
     pub fn validate(&self) -> Result<(), VehicleLinkError> {
         let bad = |field: &'static str, value: String, reason: &'static str| {
@@ -304,7 +309,8 @@ pub enum VehicleLinkEventKind {
         /// Why, in words.
         detail: String,
     },
-    /// A SET_POSITION_TARGET_LOCAL_NED was ignored (reported once per distinct reason).
+    /// An offboard setpoint (SET_POSITION_TARGET_LOCAL_NED / _GLOBAL_INT, SET_ATTITUDE_TARGET)
+    /// was ignored (reported once per distinct reason).
     SetpointRejected {
         /// The sender's address.
         addr: SocketAddr,
@@ -314,6 +320,16 @@ pub enum VehicleLinkEventKind {
         type_mask: u16,
         /// Why.
         reason: String,
+    },
+    /// A STATUSTEXT went out (or would have: `ground_stations` = 0 when no peer has sent a
+    /// GCS heartbeat lately).
+    StatusText {
+        /// Its severity.
+        severity: Severity,
+        /// The text (PX4's trailing tab removed).
+        text: String,
+        /// How many peers received it.
+        ground_stations: usize,
     },
 }
 
@@ -383,8 +399,36 @@ pub struct VehiclePeer {
     pub mav_type: Option<u8>,
     /// Sim time of its last message, ns.
     pub last_seen_ns: u64,
+    /// Sim time of its last HEARTBEAT with MAV_TYPE_GCS, ns: STATUSTEXT goes to it while
+    /// that is at most [`GCS_HEARTBEAT_TIMEOUT_NS`] old (PX4's `is_gcs_connected`).
+    pub last_gcs_heartbeat_ns: Option<u64>,
     /// Valid messages received from it.
     pub messages: u64,
+}
+
+/// A peer's GCS heartbeat counts this long (PX4's HEARTBEAT_TIMEOUT_US), ns.
+pub const GCS_HEARTBEAT_TIMEOUT_NS: u64 = 2_500_000_000;
+
+/// MAV_SEVERITY of a STATUSTEXT, as PX4 uses them.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Severity {
+    /// MAV_SEVERITY_CRITICAL (2): `mavlink_log_critical`, refusals and failsafes.
+    Critical,
+    /// MAV_SEVERITY_WARNING (4).
+    Warning,
+    /// MAV_SEVERITY_INFO (6): `mavlink_log_info`.
+    Info,
+}
+
+impl Severity {
+    fn mav_severity(self) -> u8 {
+        match self {
+            Self::Critical => 2,
+            Self::Warning => 4,
+            Self::Info => 6,
+        }
+    }
 }
 /// The simulated vehicle's MAVLink endpoint. See the module docs.
 #[derive(Debug)]
@@ -406,6 +450,15 @@ pub struct VehicleLink {
     last_setpoint_ns: Option<u64>,
     last_setpoint_rejection: Option<String>,
     last_publish_ns: Option<u64>,
+    /// STATUSTEXT id of the last multi-chunk text.
+    statustext_id: u16,
+    /// The land detector's state at the last look (for "Takeoff detected" / "Landing
+    /// detected").
+    observed_landed: Option<bool>,
+    /// The vehicle left the ground since it was armed (auto-disarm says why).
+    taken_off: bool,
+    /// The height above home of a takeoff commanded while disarmed (`None`: MIS_TAKEOFF_ALT).
+    takeoff_height_m: Option<f64>,
     stats: VehicleLinkStats,
     /// Datagrams sent per message name (kept apart from `stats` to avoid an allocation per
     /// send).
@@ -455,6 +508,10 @@ impl VehicleLink {
             last_setpoint_ns: None,
             last_setpoint_rejection: None,
             last_publish_ns: None,
+            statustext_id: 0,
+            observed_landed: None,
+            taken_off: false,
+            takeoff_height_m: None,
             stats: VehicleLinkStats::default(),
             sent: BTreeMap::new(),
             recv_buf: vec![0u8; 65536],
@@ -655,11 +712,22 @@ impl VehicleLink {
             Inbound::Heartbeat { mav_type } => {
                 if let Some(p) = self.peers.iter_mut().find(|p| p.addr == from) {
                     p.mav_type = Some(mav_type);
+                    if mav_type == mav::MavType::MAV_TYPE_GCS as u8 {
+                        p.last_gcs_heartbeat_ns = Some(now);
+                    }
                 }
                 self.stats.handled += 1;
             }
-            Inbound::Command(cmd) => self.on_command(from, sys, comp, &cmd, sim),
-            Inbound::SetPositionTarget(sp) => self.on_setpoint(from, &sp, sim),
+            Inbound::Command(cmd) => {
+                let cmd = Command {
+                    source_component: comp,
+                    ..cmd
+                };
+                self.on_command(from, sys, comp, &cmd, sim)
+            }
+            Inbound::SetPositionTarget(sp) => self.on_setpoint(from, &sp, false, sim),
+            Inbound::SetPositionTargetGlobal(sp) => self.on_setpoint(from, &sp, true, sim),
+            Inbound::SetAttitudeTarget(at) => self.on_attitude_target(from, &at, sim),
             Inbound::SetMode {
                 target_system,
                 base_mode,
@@ -720,6 +788,7 @@ impl VehicleLink {
             component_id: frame.component_id,
             mav_type: None,
             last_seen_ns: now,
+            last_gcs_heartbeat_ns: None,
             messages: 1,
         });
         self.events.push(VehicleLinkEvent {
@@ -806,5 +875,50 @@ impl VehicleLink {
                 tracing::trace!(%dest, error = %e, msg = out.name, "vehicle MAVLink send failed");
             }
         }
+    }
+
+    /// Sends a STATUSTEXT as PX4's mavlink_log does: to every peer with a GCS heartbeat in
+    /// the last 2.5 s, split into 50-byte chunks (numbered by `id` and `chunk_seq`) when
+    /// longer; also logged and kept as an event.
+    pub(super) fn statustext(&mut self, severity: Severity, text: &str, now: u64) {
+        let bytes = text.as_bytes();
+        let chunks: Vec<&[u8]> = if bytes.is_empty() {
+            vec![bytes]
+        } else {
+            bytes.chunks(STATUSTEXT_LEN).collect()
+        };
+        // A single-chunk text has id 0, as PX4 sends it.
+        let id = if chunks.len() > 1 {
+            self.statustext_id = self.statustext_id.wrapping_add(1).max(1);
+            self.statustext_id
+        } else {
+            0
+        };
+        let gcs: Vec<SocketAddr> = self
+            .peers
+            .iter()
+            .filter(|p| {
+                p.last_gcs_heartbeat_ns
+                    .is_some_and(|t| now.saturating_sub(t) <= GCS_HEARTBEAT_TIMEOUT_NS)
+            })
+            .map(|p| p.addr)
+            .collect();
+        for (seq, chunk) in chunks.iter().enumerate() {
+            let out = Outgoing::statustext(severity.mav_severity(), chunk, id, seq as u8);
+            for dest in &gcs {
+                self.send(*dest, &out);
+            }
+        }
+        let clean = text.trim_end_matches('\t').to_string();
+        tracing::info!(?severity, "STATUSTEXT {clean}");
+        self.events.push(VehicleLinkEvent {
+            t_ns: now,
+            what: format!("STATUSTEXT ({severity:?}): {clean}"),
+            kind: VehicleLinkEventKind::StatusText {
+                severity,
+                text: clean,
+                ground_stations: gcs.len(),
+            },
+        });
     }
 }

@@ -105,6 +105,28 @@ pub(super) fn local_to_global(
     (lat.to_degrees(), lon_deg)
 }
 
+/// PX4's map projection the other way (`MapProjection::project`): latitude/longitude,
+/// degrees → local north/east around home, m.
+pub(super) fn global_to_local(
+    home_lat_deg: f64,
+    home_lon_deg: f64,
+    lat_deg: f64,
+    lon_deg: f64,
+) -> (f64, f64) {
+    let (lat0, lon0) = (home_lat_deg.to_radians(), home_lon_deg.to_radians());
+    let (lat, lon) = (lat_deg.to_radians(), lon_deg.to_radians());
+    let (sin_lat0, cos_lat0) = lat0.sin_cos();
+    let (sin_lat, cos_lat) = lat.sin_cos();
+    let cos_d_lon = (lon - lon0).cos();
+    let arg = (sin_lat0 * sin_lat + cos_lat0 * cos_lat * cos_d_lon).clamp(-1.0, 1.0);
+    let c = arg.acos();
+    let k = if c.abs() > 0.0 { c / c.sin() } else { 1.0 };
+    (
+        k * (cos_lat0 * sin_lat - sin_lat0 * cos_lat * cos_d_lon) * EARTH_RADIUS_M,
+        k * cos_lat * (lon - lon0).sin() * EARTH_RADIUS_M,
+    )
+}
+
 /// ZYX Euler angles → quaternion (w, x, y, z), body → NED.
 pub(super) fn euler_to_quat(roll: f64, pitch: f64, yaw: f64) -> [f64; 4] {
     let (sr, cr) = (0.5 * roll).sin_cos();

@@ -16,9 +16,15 @@ pub(super) const V1_HEADER_LEN: usize = 6;
 pub(super) const V2_HEADER_LEN: usize = 10;
 pub(super) const CRC_LEN: usize = 2;
 pub(super) const MAX_PAYLOAD: usize = 255;
+/// Bytes of text per STATUSTEXT chunk.
+pub(super) const STATUSTEXT_LEN: usize = 50;
 
 pub(super) const CMD_NAV_RETURN_TO_LAUNCH: u16 = mav::MavCmd::MAV_CMD_NAV_RETURN_TO_LAUNCH as u16;
 pub(super) const CMD_NAV_LAND: u16 = mav::MavCmd::MAV_CMD_NAV_LAND as u16;
+pub(super) const CMD_NAV_TAKEOFF: u16 = mav::MavCmd::MAV_CMD_NAV_TAKEOFF as u16;
+pub(super) const CMD_DO_REPOSITION: u16 = mav::MavCmd::MAV_CMD_DO_REPOSITION as u16;
+/// QGroundControl's component id: PX4 explains refused mode changes only to it.
+pub(super) const MAV_COMP_ID_MISSIONPLANNER: u8 = 190;
 pub(super) const CMD_DO_SET_MODE: u16 = mav::MavCmd::MAV_CMD_DO_SET_MODE as u16;
 pub(super) const CMD_COMPONENT_ARM_DISARM: u16 = mav::MavCmd::MAV_CMD_COMPONENT_ARM_DISARM as u16;
 // Superseded by MAV_CMD_REQUEST_MESSAGE(MESSAGE_INTERVAL) in the spec, still sent by clients.
@@ -55,6 +61,24 @@ impl Outgoing {
             name: D::NAME,
             payload,
             len: truncated_len(&payload[..len]),
+        }
+    }
+
+    /// STATUSTEXT written by hand (the crate has no id / chunk_seq extension fields):
+    /// severity u8, text [u8; 50], id u16, chunk_seq u8.
+    pub(super) fn statustext(severity: u8, text: &[u8], id: u16, chunk_seq: u8) -> Self {
+        let mut payload = [0u8; MAX_PAYLOAD];
+        payload[0] = severity;
+        let n = text.len().min(STATUSTEXT_LEN);
+        payload[1..1 + n].copy_from_slice(&text[..n]);
+        payload[51..53].copy_from_slice(&id.to_le_bytes());
+        payload[53] = chunk_seq;
+        Self {
+            id: mav::STATUSTEXT_DATA::ID,
+            extra_crc: mav::STATUSTEXT_DATA::EXTRA_CRC,
+            name: mav::STATUSTEXT_DATA::NAME,
+            payload,
+            len: truncated_len(&payload[..54]),
         }
     }
 
@@ -219,6 +243,12 @@ pub(super) struct Command {
     pub(super) target_component: u8,
     /// param1..param7; for COMMAND_INT, 5 and 6 are the integers x and y.
     pub(super) params: [f32; 7],
+    /// COMMAND_INT: x and y as sent (degE7 for global frames); INT32_MAX (unset) is `None`.
+    pub(super) int_position: bool,
+    pub(super) x_int: Option<i32>,
+    pub(super) y_int: Option<i32>,
+    /// The sender's component id (filled in by the endpoint, 0 from `decode`).
+    pub(super) source_component: u8,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -227,11 +257,26 @@ pub(super) struct PositionTarget {
     pub(super) target_component: u8,
     pub(super) frame: u8,
     pub(super) type_mask: u16,
-    pub(super) pos: [f32; 3],
-    pub(super) vel: [f32; 3],
-    pub(super) acc: [f32; 3],
-    pub(super) yaw: f32,
-    pub(super) yaw_rate: f32,
+    /// x, y, z (m) for SET_POSITION_TARGET_LOCAL_NED; latitude, longitude (degrees, from
+    /// degE7) and altitude (m) for SET_POSITION_TARGET_GLOBAL_INT.
+    pub(super) pos: [f64; 3],
+    pub(super) vel: [f64; 3],
+    pub(super) acc: [f64; 3],
+    pub(super) yaw: f64,
+    pub(super) yaw_rate: f64,
+}
+
+/// SET_ATTITUDE_TARGET's fields.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub(super) struct AttitudeTargetMsg {
+    pub(super) target_system: u8,
+    pub(super) target_component: u8,
+    pub(super) type_mask: u8,
+    /// w, x, y, z.
+    pub(super) q: [f32; 4],
+    pub(super) body_rates: [f32; 3],
+    pub(super) thrust: f32,
+    pub(super) thrust_body: [f32; 3],
 }
 
 /// The messages the endpoint acts on, decoded from raw payloads (MAVLink wire order: fields
@@ -243,6 +288,8 @@ pub(super) enum Inbound {
     },
     Command(Command),
     SetPositionTarget(PositionTarget),
+    SetPositionTargetGlobal(PositionTarget),
+    SetAttitudeTarget(AttitudeTargetMsg),
     SetMode {
         target_system: u8,
         base_mode: u8,
@@ -264,6 +311,10 @@ pub(super) fn decode(msg_id: u32, payload: &[u8]) -> Inbound {
             target_system: p.u8(30),
             target_component: p.u8(31),
             params: std::array::from_fn(|i| p.f32(4 * i)),
+            int_position: false,
+            x_int: None,
+            y_int: None,
+            source_component: 0,
         }),
         mav::COMMAND_INT_DATA::ID => {
             let mut params = [0f32; 7];
@@ -273,23 +324,57 @@ pub(super) fn decode(msg_id: u32, payload: &[u8]) -> Inbound {
             params[4] = p.i32(16) as f32;
             params[5] = p.i32(20) as f32;
             params[6] = p.f32(24);
+            let unset = |v: i32| (v != i32::MAX).then_some(v);
             Inbound::Command(Command {
                 command: p.u16(28),
                 target_system: p.u8(30),
                 target_component: p.u8(31),
                 params,
+                int_position: true,
+                x_int: unset(p.i32(16)),
+                y_int: unset(p.i32(20)),
+                source_component: 0,
             })
         }
         mav::SET_POSITION_TARGET_LOCAL_NED_DATA::ID => Inbound::SetPositionTarget(PositionTarget {
-            pos: [p.f32(4), p.f32(8), p.f32(12)],
-            vel: [p.f32(16), p.f32(20), p.f32(24)],
-            acc: [p.f32(28), p.f32(32), p.f32(36)],
-            yaw: p.f32(40),
-            yaw_rate: p.f32(44),
+            pos: [p.f32(4), p.f32(8), p.f32(12)].map(f64::from),
+            vel: [p.f32(16), p.f32(20), p.f32(24)].map(f64::from),
+            acc: [p.f32(28), p.f32(32), p.f32(36)].map(f64::from),
+            yaw: f64::from(p.f32(40)),
+            yaw_rate: f64::from(p.f32(44)),
             type_mask: p.u16(48),
             target_system: p.u8(50),
             target_component: p.u8(51),
             frame: p.u8(52),
+        }),
+        // The same layout with lat_int, lon_int (i32 degE7) and alt (f32) for x, y, z.
+        mav::SET_POSITION_TARGET_GLOBAL_INT_DATA::ID => {
+            Inbound::SetPositionTargetGlobal(PositionTarget {
+                pos: [
+                    f64::from(p.i32(4)) * 1e-7,
+                    f64::from(p.i32(8)) * 1e-7,
+                    f64::from(p.f32(12)),
+                ],
+                vel: [p.f32(16), p.f32(20), p.f32(24)].map(f64::from),
+                acc: [p.f32(28), p.f32(32), p.f32(36)].map(f64::from),
+                yaw: f64::from(p.f32(40)),
+                yaw_rate: f64::from(p.f32(44)),
+                type_mask: p.u16(48),
+                target_system: p.u8(50),
+                target_component: p.u8(51),
+                frame: p.u8(52),
+            })
+        }
+        // time_boot_ms u32, q f32[4], body roll/pitch/yaw rate f32, thrust f32,
+        // target_system, target_component, type_mask u8, then the extension thrust_body.
+        mav::SET_ATTITUDE_TARGET_DATA::ID => Inbound::SetAttitudeTarget(AttitudeTargetMsg {
+            q: [p.f32(4), p.f32(8), p.f32(12), p.f32(16)],
+            body_rates: [p.f32(20), p.f32(24), p.f32(28)],
+            thrust: p.f32(32),
+            target_system: p.u8(36),
+            target_component: p.u8(37),
+            type_mask: p.u8(38),
+            thrust_body: [p.f32(39), p.f32(43), p.f32(47)],
         }),
         MSG_SET_MODE => Inbound::SetMode {
             custom_mode: p.u32(0),
@@ -308,6 +393,8 @@ pub(super) fn command_name(id: u16) -> String {
     let name = match id {
         CMD_NAV_RETURN_TO_LAUNCH => "MAV_CMD_NAV_RETURN_TO_LAUNCH",
         CMD_NAV_LAND => "MAV_CMD_NAV_LAND",
+        CMD_NAV_TAKEOFF => "MAV_CMD_NAV_TAKEOFF",
+        CMD_DO_REPOSITION => "MAV_CMD_DO_REPOSITION",
         CMD_DO_SET_MODE => "MAV_CMD_DO_SET_MODE",
         CMD_COMPONENT_ARM_DISARM => "MAV_CMD_COMPONENT_ARM_DISARM",
         CMD_GET_MESSAGE_INTERVAL => "MAV_CMD_GET_MESSAGE_INTERVAL",
@@ -322,6 +409,8 @@ pub(super) fn command_name(id: u16) -> String {
 #[cfg(test)]
 #[allow(clippy::unwrap_used, clippy::expect_used, deprecated)]
 mod tests {
+    use super::super::Px4CustomMode;
+    use super::super::setpoints::FRAME_BODY_NED;
     use super::*;
     use mavlink::{MavHeader, Message};
 
@@ -462,7 +551,7 @@ mod tests {
         assert_eq!(p.pos, [1.0, 2.0, 3.0]);
         assert_eq!(p.vel, [0.5, -0.25, 0.125]);
         assert_eq!(p.acc, [7.0, 8.0, 9.0]);
-        assert_eq!((p.yaw, p.yaw_rate), (1.5, -0.3));
+        assert_eq!((p.yaw, p.yaw_rate), (1.5, f64::from(-0.3f32)));
         assert_eq!(p.type_mask, 1479);
         assert_eq!(p.frame, FRAME_BODY_NED);
 
