@@ -541,6 +541,9 @@ impl WindConfig {
 pub enum OffboardLossAction {
     /// Switch to AUTO.LOITER (hold position).
     Hold,
+    /// Switch to Position mode (POSCTL), which without sticks holds position: what PX4 main
+    /// does by default (COM_OBL_RC_ACT = 0), measured on PX4 SITL by `tests/conformance.rs`.
+    Position,
     /// Switch to AUTO.LAND. The default, as PX4's COM_OBL_ACT = 0 for a vehicle without RC
     /// (a companion-computer vehicle).
     #[default]

@@ -991,7 +991,7 @@ impl Simulator {
                     ),
                 );
                 let mode = match action {
-                    OffboardLossAction::Hold => FlightMode::Hold,
+                    OffboardLossAction::Hold | OffboardLossAction::Position => FlightMode::Hold,
                     OffboardLossAction::Land => FlightMode::Land,
                 };
                 self.enter_mode(mode, "offboard loss failsafe");

@@ -84,7 +84,7 @@ use msgs::{LandedState, Telemetry};
 use serde::{Deserialize, Serialize};
 use thiserror::Error;
 
-use crate::{FlightMode, Simulator, VehicleState};
+use crate::{FlightMode, OffboardLossAction, Simulator, VehicleState};
 
 mod commands;
 mod modes;
@@ -447,6 +447,8 @@ pub struct VehicleLink {
     disarmed_mode: Px4CustomMode,
     /// The simulator left OFFBOARD on its own (offboard loss): PX4's failsafe flag.
     failsafe: bool,
+    /// The simulator's offboard-loss action (read from it at every look).
+    offboard_loss: OffboardLossAction,
     last_setpoint_ns: Option<u64>,
     last_setpoint_rejection: Option<String>,
     last_publish_ns: Option<u64>,
@@ -509,6 +511,7 @@ impl VehicleLink {
             last_setpoint_rejection: None,
             last_publish_ns: None,
             statustext_id: 0,
+            offboard_loss: OffboardLossAction::default(),
             observed_landed: None,
             taken_off: false,
             takeoff_height_m: None,
@@ -560,6 +563,7 @@ impl VehicleLink {
     /// Receives every pending datagram (at most [`MAX_DATAGRAMS_PER_POLL`]) without blocking
     /// and applies each with [`VehicleLink::handle_datagram`]; returns what happened.
     pub fn poll(&mut self, sim: &mut Simulator) -> Vec<VehicleLinkEvent> {
+        self.offboard_loss = sim.config().offboard_loss;
         self.observe(&sim.state());
         let mut buf = std::mem::take(&mut self.recv_buf);
         let mut consecutive_errors = 0;
@@ -616,6 +620,7 @@ impl VehicleLink {
         datagram: &[u8],
         sim: &mut Simulator,
     ) -> Vec<VehicleLinkEvent> {
+        self.offboard_loss = sim.config().offboard_loss;
         self.observe(&sim.state());
         self.handle(from, datagram, sim);
         std::mem::take(&mut self.events)
@@ -633,6 +638,7 @@ impl VehicleLink {
         }
         self.last_publish_ns = Some(now);
         let st = sim.state();
+        self.offboard_loss = sim.config().offboard_loss;
         self.observe(&st);
         self.expire_peers(now);
         let tel = sim.telemetry();
