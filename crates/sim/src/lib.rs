@@ -9,9 +9,12 @@
 //!   friction, no restitution.
 //! - **PX4**: the multicopter cascade with PX4's default parameters (position P → velocity
 //!   PID → acceleration → thrust vector and tilt limit → attitude P → rate PID → control
-//!   allocation → motor speeds), the modes Offboard (velocity setpoints in
-//!   MAV_FRAME_BODY_NED), Hold (AUTO.LOITER) and Land (AUTO.LAND), the offboard stream rules
-//!   and failsafe, arming, the land detector and auto-disarm.
+//!   allocation → motor speeds), the modes Offboard (PX4's trajectory setpoints: position,
+//!   velocity, acceleration, yaw, yaw rate per axis, or attitude / body-rate setpoints with a
+//!   thrust: [`OffboardTarget`]), Hold (AUTO.LOITER, with a reposition target or not), Takeoff
+//!   (AUTO.TAKEOFF), Land (AUTO.LAND) and ReturnToLaunch (AUTO.RTL), the offboard stream rules
+//!   and failsafe, arming with the estimator's alignment time, the takeoff ramp, the land
+//!   detector and auto-disarm.
 //! - **Lockstep**: time advances only in [`Simulator::step`], at the physics rate (250 Hz by
 //!   default), with PX4's controllers running every physics step. Same config, seed and
 //!   inputs give bit-identical states.
@@ -49,8 +52,15 @@
 //!   velocity integrator to wind the thrust down (≈ 4 s at 0.5 m/s, ≈ 7 s at 0.3 m/s), as
 //!   on a real PX4: finish with Land.
 //! - Auto-disarm: COM_DISARM_LAND after landing, COM_DISARM_PRFLT when armed on the ground and
-//!   never took off. A landed vehicle keeps zero thrust until a setpoint asks to climb
-//!   (vz < −0.3 m/s, or a position setpoint 0.2 m above): that is the takeoff.
+//!   never took off. Takeoff as PX4's `TakeoffHandling`: COM_SPOOLUP_TIME after arming, then,
+//!   once a setpoint asks to climb (vz < −0.3 m/s, a position 0.2 m above, an upward
+//!   acceleration, or AUTO.TAKEOFF), the climb-rate limit ramps over MPC_TKO_RAMP_T from
+//!   −g / MPC_Z_VEL_P_ACC (no thrust) to the mode's climb rate, with MPC_TILTMAX_LND and no
+//!   minimum thrust until the ramp ends. AUTO.TAKEOFF climbs at MPC_TKO_SPEED, accelerating
+//!   at MPC_TKO_SPEED / MPC_TKO_RAMP_T, and hands over to AUTO.LOITER NAV_MC_ALT_RAD below its
+//!   height. DO_REPOSITION and RTL's return fly at MPC_XY_CRUISE, braking at MPC_ACC_HOR,
+//!   without PX4's jerk-limited trajectories. Arming is refused for `preflight_align_s`
+//!   (5 s) after boot, PX4 SITL's estimator alignment.
 //! - Offboard loss switches to the failsafe as soon as the last setpoint is older than
 //!   COM_OF_LOSS_T (no COM_FAIL_ACT_T hold delay). Offboard is accepted when a setpoint is at
 //!   most `offboard_stream_max_age_s` (0.5 s) old, standing in for PX4's "stream above 2 Hz".

@@ -28,44 +28,72 @@
 //!   While disarmed the heartbeat keeps the mode the vehicle was in (PX4 keeps its navigation
 //!   state across a disarm), or the mode requested while disarmed; before any, AUTO.LOITER
 //!   (what the simulator enters on arming; PX4 would boot in POSCTL).
-//! - **In**: SET_POSITION_TARGET_LOCAL_NED (velocity + yaw rate in MAV_FRAME_BODY_NED or
-//!   MAV_FRAME_LOCAL_NED, see below), SET_MODE, COMMAND_LONG and COMMAND_INT (see
-//!   [`VehicleLink::handle_datagram`] for the commands), HEARTBEAT (tracks the peer), TIMESYNC
-//!   requests (answered with sim time, as PX4 answers with its clock). MAVLink 1 frames are
-//!   accepted too; signed frames are accepted without checking the signature (PX4 without a
-//!   signing key does the same); frames with unknown incompatibility flags are dropped.
+//! - **In**: SET_POSITION_TARGET_LOCAL_NED, SET_POSITION_TARGET_GLOBAL_INT and
+//!   SET_ATTITUDE_TARGET (see *Setpoints*), SET_MODE, COMMAND_LONG and COMMAND_INT (see
+//!   [`VehicleLink::handle_datagram`] for the commands), HEARTBEAT (tracks the peer and
+//!   whether it is a ground station), TIMESYNC requests (answered with sim time, as PX4
+//!   answers with its clock). MAVLink 1 frames are accepted too; signed frames are accepted
+//!   without checking the signature (PX4 without a signing key does the same); frames with
+//!   unknown incompatibility flags are dropped.
 //! - **COMMAND_ACK** for every command addressed to us (target system ours, target component
 //!   ours or 0), including unknown ones (MAV_RESULT_UNSUPPORTED): sent from the socket we
 //!   listen on, to the address the command came from, with the extension fields
 //!   target_system / target_component set to the sender's system and component. Commands for
 //!   other systems or components are not answered (PX4 ignores them) and are counted.
+//! - **STATUSTEXT** with PX4's texts and severities (arming denied, armed / disarmed by
+//!   external command, takeoff and landing detected, disarmed by landing, using the default
+//!   takeoff altitude, failsafe activated, refused setpoint frames, ...), only to peers that
+//!   sent a GCS heartbeat in the last 2.5 s (PX4's `is_gcs_connected`), split into 50-byte
+//!   chunks with `id` and `chunk_seq` as PX4 does.
+//!
+//! The code is split by concern: `wire.rs` frames and decodes, `modes.rs` names PX4's modes,
+//! `commands.rs` answers commands and mode requests, `setpoints.rs` reads offboard setpoints,
+//! `streams.rs` publishes telemetry.
 //!
 //! # Setpoints
 //!
-//! The simulator follows velocity + yaw-rate setpoints ([`Simulator::set_velocity_setpoint`],
-//! which rotates body x/y by the yaw only). Accepted: type_mask with vx, vy, vz used, yaw
-//! ignored (bit 10 set), yaw rate used or ignored (0 then); in MAV_FRAME_BODY_NED the position
-//! fields are ignored whatever the mask says (as PX4 does); in MAV_FRAME_LOCAL_NED x, y, z must
-//! be ignored and the NED velocity is rotated into the yaw frame the simulator expects;
-//! acceleration fields may be used only with the value 0 (a zero feed-forward changes nothing).
-//! Anything else (position setpoints, non-zero accelerations, force, yaw-angle setpoints, other
-//! frames, non-finite values) is ignored — it does not feed the offboard stream, so the offboard
-//! failsafe follows, loudly — counted in [`VehicleLinkStats::unsupported_setpoints`] and
+//! As PX4's `mavlink_receiver.cpp` (main, 2025) reads them, into an [`crate::OffboardTarget`]
+//! for [`Simulator::set_offboard_target`]:
+//!
+//! - SET_POSITION_TARGET_LOCAL_NED in MAV_FRAME_LOCAL_NED takes every field its type_mask
+//!   bit leaves in (position, velocity, acceleration per axis; yaw; yaw rate). In
+//!   MAV_FRAME_BODY_NED the position is ignored, the velocity is taken only whole and rotated
+//!   by the yaw alone, the acceleration only whole and rotated by the full attitude. Every
+//!   other frame (LOCAL_OFFSET_NED, BODY_OFFSET_NED, ...) is refused with PX4's STATUSTEXT
+//!   "coordinate frame N unsupported", as are force setpoints and messages that use nothing.
+//! - SET_POSITION_TARGET_GLOBAL_INT: the position only whole, projected around home,
+//!   altitude by frame (GLOBAL_INT AMSL, GLOBAL_RELATIVE_ALT_INT above home,
+//!   GLOBAL_TERRAIN_ALT_INT above the flat ground); velocity and acceleration NED.
+//! - SET_ATTITUDE_TARGET: the attitude (with the yaw rate as feed-forward) unless bit 7, else
+//!   the body rates when roll and pitch rates are used; thrust from `thrust`, or from
+//!   `thrust_body` when bit 5 is set.
+//!
+//! Each valid setpoint feeds the offboard stream, in any mode (PX4's offboard signal). The
+//! simulator then checks what PX4's position controller checks (every axis controlled, x
+//! and y in pairs, finite): a setpoint failing that is refused here, where PX4 would fly its
+//! failsafe setpoint. Refusals are counted in [`VehicleLinkStats::unsupported_setpoints`] and
 //! reported once per distinct reason as [`VehicleLinkEventKind::SetpointRejected`].
 //!
-//! # Modes
+//! # Modes and commands
 //!
-//! The simulator has OFFBOARD ([`FlightMode::Offboard`]), AUTO.LOITER ([`FlightMode::Hold`])
-//! and AUTO.LAND ([`FlightMode::Land`]). A request for one of them gets ACCEPTED, or
-//! TEMPORARILY_REJECTED when the simulator refuses it (OFFBOARD without a fresh setpoint
-//! stream, AUTO.LAND while disarmed) — PX4's answer when a mode cannot be entered now. While
-//! disarmed, OFFBOARD (with a stream) and AUTO.LOITER are remembered and entered on arming, as
-//! PX4 arms into the selected mode. Any other PX4 mode (POSCTL, ALTCTL, MANUAL, AUTO.MISSION,
-//! AUTO.RTL, ...) and unknown mode numbers are DENIED: retrying will not help, the simulator
-//! does not fly them (PX4 would accept them). MAV_CMD_DO_SET_MODE reads the main and sub mode
-//! from param2 and param3 when param1 has MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, whatever else
-//! param1 carries (1, 129 with the armed flag, 29 from pymavlink): like PX4 it never arms.
-//! Stopping offboard is a request for AUTO.LOITER.
+//! The simulator flies OFFBOARD, AUTO.LOITER (with a DO_REPOSITION target or not),
+//! AUTO.TAKEOFF, AUTO.LAND and AUTO.RTL ([`FlightMode`]). While disarmed every mode switch
+//! to one of them is accepted, OFFBOARD without a stream too (PX4's `always_allow`), and
+//! entered on arming; arming then refuses (TEMPORARILY_REJECTED, "Arming denied: Resolve
+//! system health failures first") before the estimator has aligned (5 s after boot, as PX4
+//! SITL), in OFFBOARD without an offboard signal, and in AUTO.RTL. Armed, OFFBOARD needs a
+//! fresh stream, else TEMPORARILY_REJECTED. MAV_CMD_NAV_TAKEOFF (param7 AMSL or NaN for
+//! MIS_TAKEOFF_ALT = 2.5 m) climbs at MPC_TKO_SPEED after PX4's spool-up and takeoff ramp,
+//! then holds; MAV_CMD_DO_REPOSITION (param2 = 1) flies to its latitude, longitude and
+//! altitude and holds; MAV_CMD_NAV_RETURN_TO_LAUNCH climbs to PX4's return height (at least
+//! 20 m), flies home and lands; MAV_CMD_NAV_LAND lands where it is. The offboard-loss
+//! failsafe reports POSCTL with `offboard_loss = "position"` (PX4 main's default), else
+//! AUTO.LOITER or AUTO.LAND. Any other PX4 mode (POSCTL, ALTCTL, MANUAL, AUTO.MISSION, ...)
+//! and unknown mode numbers are DENIED: the simulator does not fly them. MAV_CMD_DO_SET_MODE
+//! reads the main and sub mode from param2 and param3 when param1 has
+//! MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, whatever else param1 carries (1, 129 with the armed
+//! flag, 29 from pymavlink): like PX4 it never arms. Stopping offboard is a request for
+//! AUTO.LOITER.
 //!
 //! # Robustness
 //!
