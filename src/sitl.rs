@@ -78,7 +78,12 @@ pub struct SitlOptions {
     pub live_port: Option<u16>,
 }
 
-/// Runs the vehicle until it has landed and disarmed, the timeout, or a signal.
+/// Sim time the process keeps running (heartbeats, telemetry) after the vehicle has landed
+/// and disarmed, ns.
+const LINGER_AFTER_LANDING_NS: u64 = 1_500_000_000;
+
+/// Runs the vehicle until it has landed and disarmed (and [`LINGER_AFTER_LANDING_NS`] more),
+/// the timeout, or a signal.
 pub fn run(loaded: &LoadedConfig, options: &SitlOptions) -> Result<Summary> {
     let config = &loaded.config;
     let sitl = &config.sitl;
@@ -226,7 +231,7 @@ pub fn run(loaded: &LoadedConfig, options: &SitlOptions) -> Result<Summary> {
             scorer.fcu_event(&e);
             match e.kind {
                 SimEventKind::Takeoff => airborne = true,
-                SimEventKind::Disarmed { .. } if airborne => {
+                SimEventKind::Disarmed { .. } if airborne && touchdown_at.is_none() => {
                     let state = vehicle.state();
                     if state.landed || state.on_ground_contact {
                         touchdown_at = Some(state);
@@ -248,7 +253,9 @@ pub fn run(loaded: &LoadedConfig, options: &SitlOptions) -> Result<Summary> {
                 scorer.phase(&p);
             }
         }
-        if touchdown_at.is_some() {
+        // Linger after the landing so that clients see the disarmed heartbeat (1 Hz), as a
+        // real PX4 SITL would still be there to send it.
+        if touchdown_at.is_some_and(|s| t_ns >= s.t_ns + LINGER_AFTER_LANDING_NS) {
             break "landed".to_string();
         }
         if sequence.is_multiple_of(10) {

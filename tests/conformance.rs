@@ -22,6 +22,9 @@
 //! each run's position track (CSV) there. Unset TOUCHDOWN_PX4_SITL: the test says so and passes.
 #![cfg(feature = "sim")]
 #![allow(clippy::unwrap_used, clippy::expect_used)]
+// MAV_FRAME_BODY_NED, _BODY_OFFSET_NED and _GLOBAL_RELATIVE_ALT_INT are deprecated in the
+// dialect, and what offboard clients send.
+#![allow(deprecated)]
 
 use std::collections::HashMap;
 use std::fmt::Write as _;
@@ -61,8 +64,43 @@ const YAW: Tol = Tol::Rel {
     rel: 0.2,
     floor: 5.0,
 };
+/// Speeds: 10 % of PX4's, at least 0.1 m/s.
+const SPEED: Tol = Tol::Rel {
+    rel: 0.1,
+    floor: 0.1,
+};
 /// Directions of travel.
 const DIRECTION: Tol = Tol::Angle { deg: 10.0 };
+
+/// Where real PX4 varies from run to run by more than the tolerances above: its spread
+/// (max − min over the runs, in the metric's unit) is the least tolerance. PX4's position
+/// estimate (LOCAL_POSITION_NED) wanders by up to ~0.5 m/s against its own velocity estimate
+/// in SIH, hence the displacement directions.
+const PX4_SPREAD: &[(&str, f64)] = &[
+    // The widest of two 3-run measurements (2026-12-22, PX4 SITL from /work/shared/px4-sitl).
+    ("5a climb: time to 90 % speed (s)", 0.83),
+    ("5a climb: horizontal drift (m)", 0.53),
+    ("5b forward: direction from heading (°)", 10.28),
+    ("5b forward: height change (m)", 0.42),
+    ("5c sideways: distance (m)", 1.33),
+    ("5c sideways: direction from heading (°)", 38.67),
+    ("5c sideways: height change (m)", 0.35),
+    ("5c sideways: yaw change (°)", 6.18),
+    ("5e local position: direction (° from north)", 16.34),
+    ("5e local position: settling time (s)", 1.15),
+    ("5f global position: distance (m)", 0.98),
+    ("5f global position: settling time (s)", 2.86),
+    ("5f global position: error to target (m)", 2.09),
+    ("7 land: time to ON_GROUND (s)", 5.04),
+    ("7 land: disarmed after ON_GROUND (s)", 0.81),
+];
+
+fn measured_spread(key: &str) -> f64 {
+    PX4_SPREAD
+        .iter()
+        .find(|(k, _)| *k == key)
+        .map_or(0.0, |(_, s)| *s)
+}
 
 // ---------------------------------------------------------------------------------------------
 // MAVLink: ids, modes, the link.
@@ -104,8 +142,6 @@ struct Mode {
 }
 
 impl Mode {
-    const POSCTL: Mode = Mode { main: 3, sub: 0 };
-    const TAKEOFF: Mode = Mode { main: 4, sub: 2 };
     const LOITER: Mode = Mode { main: 4, sub: 3 };
     const OFFBOARD: Mode = Mode { main: 6, sub: 0 };
 
@@ -292,17 +328,18 @@ impl Trace {
         let raw: [u8; 50] = p.bytes(1);
         let len = raw.iter().position(|&b| b == 0).unwrap_or(raw.len());
         let chunk = String::from_utf8_lossy(&raw[..len]).to_string();
+        let done = len < raw.len();
         let id = p.u16(51);
-        if id == 0 {
-            self.texts.push((t, chunk));
-            return;
-        }
-        let text = self.chunks.entry(id).or_default();
-        text.push_str(&chunk);
-        if len < raw.len() {
-            let text = self.chunks.remove(&id).unwrap_or_default();
-            self.texts.push((t, text));
-        }
+        let text = if id == 0 {
+            chunk
+        } else {
+            self.chunks.entry(id).or_default().push_str(&chunk);
+            if !done {
+                return;
+            }
+            self.chunks.remove(&id).unwrap_or_default()
+        };
+        self.texts.push((t, text.trim().to_string()));
     }
 
     fn mode(&self) -> Option<Mode> {
@@ -355,18 +392,24 @@ impl Trace {
             .map(|l| l.0)
     }
 
-    /// Mode names from the one in force at `t0` through every change until `t1`.
-    fn modes_between(&self, t0: f64, t1: f64) -> Vec<String> {
-        let at_start = self.modes.iter().rev().find(|m| m.t <= t0);
-        let during = self.modes.iter().filter(|m| m.t > t0 && m.t <= t1);
-        let mut names: Vec<String> = Vec::new();
-        for m in at_start.into_iter().chain(during) {
+    /// The modes entered in (t0, t1], in order (the 1 Hz heartbeat may miss a short one).
+    fn modes_entered(&self, t0: f64, t1: f64) -> Vec<String> {
+        let before = self
+            .modes
+            .iter()
+            .rev()
+            .find(|m| m.t <= t0)
+            .map(|m| m.mode.name());
+        let before_known = before.is_some();
+        let mut names: Vec<String> = before.into_iter().collect();
+        for m in self.modes.iter().filter(|m| m.t > t0 && m.t <= t1) {
             let name = m.mode.name();
             if names.last() != Some(&name) {
                 names.push(name);
             }
         }
-        names
+        let skip = usize::from(before_known);
+        names.into_iter().skip(skip).collect()
     }
 
     /// Landed-state names from the one in force at `t0` through every change until `t1`.
@@ -388,11 +431,12 @@ impl Trace {
             .map(|a| a.2)
     }
 
-    /// The texts received in [t0, t1], joined.
+    /// The texts received in [t0, t1], each once, joined (PX4's log-file notices left out).
     fn texts_between(&self, t0: f64, t1: f64) -> Option<String> {
         let mut texts: Vec<&str> = Vec::new();
         for (t, text) in &self.texts {
-            if *t >= t0 && *t <= t1 && !texts.contains(&text.as_str()) {
+            let noise = text.starts_with("[logger]");
+            if *t >= t0 && *t <= t1 && !noise && !texts.contains(&text.as_str()) {
                 texts.push(text);
             }
         }
@@ -672,8 +716,12 @@ struct Flight {
     boot_arm: Option<u8>,
     boot_text: Option<String>,
     offboard_unstreamed: Option<u8>,
+    /// The mode a second after that request.
+    mode_after_offboard: Option<Mode>,
     arm_after_offboard: Option<u8>,
+    arm_after_offboard_text: Option<String>,
     loiter_disarmed: Option<u8>,
+    mode_after_loiter: Option<Mode>,
     ready_s: Option<f64>,
     takeoff_ack: Option<u8>,
     /// (command time, time AUTO.LOITER was entered, end of the settle).
@@ -726,9 +774,16 @@ fn boot(link: &mut Link, f: &mut Flight) {
 /// 2. OFFBOARD without a setpoint stream, ARM, AUTO.LOITER, all disarmed.
 fn refusals_while_disarmed(link: &mut Link, f: &mut Flight) {
     f.offboard_unstreamed = link.set_mode(Mode::OFFBOARD);
+    link.wait(Duration::from_millis(1200)); // a heartbeat or so
+    f.mode_after_offboard = link.trace.mode();
+    let t = link.now();
     f.arm_after_offboard = link.arm(true);
+    link.wait(Duration::from_millis(500));
+    f.arm_after_offboard_text = link.trace.texts_between(t, link.now());
     disarm_if_armed(link, f, "2 ARM after OFFBOARD");
     f.loiter_disarmed = link.set_mode(Mode::LOITER);
+    link.wait(Duration::from_millis(1200));
+    f.mode_after_loiter = link.trace.mode();
 }
 
 /// 3. ARM once a second until accepted (at most 30 s).
@@ -861,7 +916,6 @@ fn segment(
 fn stream_loss(link: &mut Link, f: &mut Flight) {
     let t0 = link.now();
     f.frame9_start = Some(t0);
-    #[allow(deprecated)]
     let frame9 = local_setpoint(
         mav::MavFrame::MAV_FRAME_BODY_OFFSET_NED,
         MASK_VEL_YAWRATE,
@@ -958,6 +1012,22 @@ fn first_time(
         .map(|s| s.t - t0)
 }
 
+/// The mean velocity reported in the last 2 s of a segment (NED, m/s).
+fn mean_velocity(samples: &[Sample], s: &Segment) -> Option<[f64; 3]> {
+    let last: Vec<[f64; 3]> = samples
+        .iter()
+        .filter(|x| x.t >= s.t1 - 2.0 && x.t <= s.t1)
+        .map(|x| x.v)
+        .collect();
+    let n = last.len() as f64;
+    (!last.is_empty()).then(|| {
+        let sum = last
+            .iter()
+            .fold([0.0; 3], |a, v| [a[0] + v[0], a[1] + v[1], a[2] + v[2]]);
+        [sum[0] / n, sum[1] / n, sum[2] / n]
+    })
+}
+
 /// Settling: the time from t0 after which the position stays within 10 % of the final
 /// displacement (at least 5 cm) of where it ends.
 fn settling_s(samples: &[Sample], t0: f64, t1: f64, start: [f64; 3]) -> Option<f64> {
@@ -1048,8 +1118,22 @@ fn metrics(f: &Flight) -> Vec<Metric> {
         "2 disarmed: OFFBOARD, no stream, ack",
         f.offboard_unstreamed,
     );
+    let mode = f
+        .mode_after_offboard
+        .map_or("(no heartbeat)".into(), Mode::name);
+    m.text("2 disarmed: mode 1 s after OFFBOARD", mode, Tol::Exact);
     m.ack("2 disarmed: ARM after it, ack", f.arm_after_offboard);
+    let text = f.arm_after_offboard_text.clone();
+    m.text(
+        "2 disarmed: ARM STATUSTEXT",
+        text.unwrap_or_else(|| "(none)".into()),
+        Tol::Info,
+    );
     m.ack("2 disarmed: AUTO.LOITER ack", f.loiter_disarmed);
+    let mode = f
+        .mode_after_loiter
+        .map_or("(no heartbeat)".into(), Mode::name);
+    m.text("2 disarmed: mode 1 s after AUTO.LOITER", mode, Tol::Exact);
     m.num("3 ready: ARM accepted at (s)", f.ready_s, "never", READY);
     takeoff_metrics(&mut m, f);
     m.ack("5 OFFBOARD ack", f.offboard_ack);
@@ -1069,8 +1153,8 @@ fn takeoff_metrics(m: &mut Metrics, f: &Flight) {
         return;
     };
     m.text(
-        "4 takeoff: modes",
-        tr.modes_between(t, settled).join(" → "),
+        "4 takeoff: modes after NAV_TAKEOFF",
+        tr.modes_entered(t, settled).join(" → "),
         Tol::Exact,
     );
     m.text(
@@ -1129,6 +1213,8 @@ fn segment_metrics(m: &mut Metrics, tr: &Trace, s: &Segment) {
             );
             let t90 = speed_time([0.0, 0.0, -1.0], speed);
             m.num(&key("time to 90 % speed (s)"), t90, "never", TIME);
+            let v = mean_velocity(&tr.positions, s).map(|v| -v[2]);
+            m.num(&key("speed, last 2 s (m/s)"), v, "no position", SPEED);
             m.num(&key("horizontal drift (m)"), Some(horizontal), "", DISTANCE);
             m.num(&key("yaw change (°)"), Some(yaw), "", YAW);
         }
@@ -1144,8 +1230,16 @@ fn segment_metrics(m: &mut Metrics, tr: &Trace, s: &Segment) {
                 DIRECTION,
             );
             let az = (s.yaw0.to_degrees() + direction_deg).to_radians();
-            let t90 = speed_time([az.cos(), az.sin(), 0.0], speed);
+            let dir = [az.cos(), az.sin(), 0.0];
+            let t90 = speed_time(dir, speed);
             m.num(&key("time to 90 % speed (s)"), t90, "never", TIME);
+            let v = mean_velocity(&tr.positions, s);
+            let along = v.map(|v| v[0] * dir[0] + v[1] * dir[1]);
+            m.num(&key("speed, last 2 s (m/s)"), along, "no position", SPEED);
+            let v_heading =
+                v.map(|v| wrap_deg(v[1].atan2(v[0]).to_degrees() - s.yaw0.to_degrees()));
+            let k = key("velocity direction, last 2 s (° from heading)");
+            m.num(&k, v_heading, "no position", DIRECTION);
             m.num(&key("height change (m)"), Some(-d[2]), "", DISTANCE);
             m.num(&key("yaw change (°)"), Some(yaw), "", YAW);
         }
@@ -1327,7 +1421,10 @@ fn compare(key: &str, reference: &Reference, sim: Option<&Val>) -> Row {
                     if ok { Verdict::Pass } else { Verdict::Fail },
                 );
             };
-            let tol = (rel * mean.abs()).max(floor).max(spread);
+            let tol = (rel * mean.abs())
+                .max(floor)
+                .max(spread)
+                .max(measured_spread(key));
             let ok = matches!(sim_val, Val::Num(x) if (x - mean).abs() <= tol);
             let verdict = if ok { Verdict::Pass } else { Verdict::Fail };
             row(format!("{mean:.2}"), format!("±{tol:.2}"), verdict)
@@ -1336,7 +1433,7 @@ fn compare(key: &str, reference: &Reference, sim: Option<&Val>) -> Row {
             let Some((mean, spread)) = reference.centre_and_spread() else {
                 return row(shown_px4(), "equal".into(), Verdict::Fail);
             };
-            let tol = deg.max(spread);
+            let tol = deg.max(spread).max(measured_spread(key));
             let ok = matches!(sim_val, Val::Num(x) if wrap_deg(x - mean).abs() <= tol);
             let verdict = if ok { Verdict::Pass } else { Verdict::Fail };
             row(format!("{mean:.1}"), format!("±{tol:.1}°"), verdict)
@@ -1618,10 +1715,13 @@ impl Target {
 
 /// The simulated PX4 on the ground, heading north, for longer than the script flies; its own
 /// iceoryx2 namespace.
+/// The simulated PX4 with SIH's airframe and that build's parameters
+/// (`configs/px4-sih.toml`, on the ground), on a bus of its own.
 fn sim_config() -> String {
+    let sih =
+        std::fs::read_to_string(repo().join("configs/px4-sih.toml")).expect("configs/px4-sih.toml");
     format!(
-        "[scenario]\nstart = \"ground\"\ntimeout_s = 300.0\nstart_yaw_deg = [0.0, 0.0]\n\
-         [sitl]\nbus_prefix = \"tdconformance{}\"\n",
+        "{sih}\n[sitl]\nbus_prefix = \"tdconformance{}\"\n",
         std::process::id()
     )
 }

@@ -351,6 +351,19 @@ fn table() -> Vec<(String, Range)> {
         ("lndmc_z_vel_max_mps", R::above(0.0, 10.0)),
         ("lndmc_xy_vel_max_mps", R::above(0.0, 10.0)),
         ("lndmc_rot_max_degps", R::above(0.0, 360.0)),
+        ("mpc_tko_ramp_t_s", R::closed(0.0, 10.0)),
+        ("mpc_tko_speed_mps", R::above(0.0, 5.0)),
+        ("mpc_tiltmax_lnd_deg", R::open(0.0, 90.0)),
+        ("com_spoolup_time_s", R::closed(0.0, 30.0)),
+        ("mis_takeoff_alt_m", R::above(0.0, 80.0)),
+        ("nav_mc_alt_rad_m", R::above(0.0, 10.0)),
+        ("nav_acc_rad_m", R::above(0.0, 200.0)),
+        ("mpc_xy_cruise_mps", R::above(0.0, 20.0)),
+        ("mpc_acc_hor_mps2", R::above(0.0, 15.0)),
+        ("mpc_z_v_auto_up_mps", R::above(0.0, 8.0)),
+        ("rtl_return_alt_m", R::closed(0.0, 150.0)),
+        ("rtl_cone_ang_deg", R::closed(0.0, 89.0)),
+        ("preflight_align_s", R::closed(0.0, 120.0)),
     ] {
         add(&format!("sim.px4.{key}"), r);
     }

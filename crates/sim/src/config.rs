@@ -285,6 +285,9 @@ pub struct Px4Params {
     /// NAV_MC_ALT_RAD: AUTO.TAKEOFF is done (and AUTO.LOITER begins) this close to its
     /// altitude, m.
     pub nav_mc_alt_rad_m: f64,
+    /// NAV_ACC_RAD: acceptance radius of AUTO waypoints, m; RTL returns at least
+    /// 2 · NAV_ACC_RAD above home, and within it of home at 2 · distance.
+    pub nav_acc_rad_m: f64,
     /// MPC_XY_CRUISE: horizontal speed of AUTO modes (DO_REPOSITION, RTL), m/s.
     pub mpc_xy_cruise_mps: f64,
     /// MPC_ACC_HOR: horizontal acceleration of AUTO modes (braking before a target), m/s².
@@ -292,7 +295,7 @@ pub struct Px4Params {
     /// MPC_Z_V_AUTO_UP: climb rate of AUTO modes (RTL), m/s.
     pub mpc_z_v_auto_up_mps: f64,
     /// RTL_RETURN_ALT: AUTO.RTL climbs to this height above home before returning, m (lower
-    /// close to home, see RTL_CONE_ANG; never below 20 m, PX4's 2 · NAV_ACC_RAD).
+    /// close to home, see RTL_CONE_ANG; never below 2 · NAV_ACC_RAD).
     pub rtl_return_alt_m: f64,
     /// RTL_CONE_ANG: half-angle of the cone above home inside which the return height is
     /// lowered to distance / tan(angle), degrees; 0 switches the cone off.
@@ -357,6 +360,7 @@ impl Default for Px4Params {
             com_spoolup_time_s: 1.0,
             mis_takeoff_alt_m: 2.5,
             nav_mc_alt_rad_m: 0.8,
+            nav_acc_rad_m: 10.0,
             mpc_xy_cruise_mps: 5.0,
             mpc_acc_hor_mps2: 3.0,
             mpc_z_v_auto_up_mps: 3.0,
@@ -431,6 +435,7 @@ impl Px4Params {
             ("px4.mpc_tiltmax_lnd_deg", self.mpc_tiltmax_lnd_deg),
             ("px4.mis_takeoff_alt_m", self.mis_takeoff_alt_m),
             ("px4.nav_mc_alt_rad_m", self.nav_mc_alt_rad_m),
+            ("px4.nav_acc_rad_m", self.nav_acc_rad_m),
             ("px4.mpc_xy_cruise_mps", self.mpc_xy_cruise_mps),
             ("px4.mpc_acc_hor_mps2", self.mpc_acc_hor_mps2),
             ("px4.mpc_z_v_auto_up_mps", self.mpc_z_v_auto_up_mps),
@@ -541,8 +546,9 @@ impl WindConfig {
 pub enum OffboardLossAction {
     /// Switch to AUTO.LOITER (hold position).
     Hold,
-    /// Switch to Position mode (POSCTL), which without sticks holds position: what PX4 main
-    /// does by default (COM_OBL_RC_ACT = 0), measured on PX4 SITL by `tests/conformance.rs`.
+    /// Switch to Position mode (POSCTL), which without sticks holds x/y and descends at
+    /// MPC_LAND_SPEED: what PX4 main does by default (COM_OBL_RC_ACT = 0), measured on PX4
+    /// SITL by `tests/conformance.rs`.
     Position,
     /// Switch to AUTO.LAND. The default, as PX4's COM_OBL_ACT = 0 for a vehicle without RC
     /// (a companion-computer vehicle).

@@ -117,6 +117,10 @@ pub enum FlightMode {
     Takeoff,
     /// AUTO.RTL: climbs to the return height, flies home, descends and lands there.
     ReturnToLaunch,
+    /// POSCTL without sticks (no RC, as on a companion-computer vehicle): PX4's manual
+    /// position task finds no valid stick input, holds x/y and heading and descends at
+    /// MPC_LAND_SPEED. PX4 main's offboard-loss failsafe (COM_OBL_RC_ACT = 0).
+    Position,
 }
 
 /// Where AUTO.RTL is.
@@ -573,7 +577,7 @@ impl Simulator {
         }
         // Already higher: PX4 holds the current height ("Already higher than takeoff
         // altitude").
-        self.takeoff_z = (self.home[2] - h).max(self.estimate().pos[2].min(self.home[2]));
+        self.takeoff_z = (self.home[2] - h).min(self.estimate().pos[2]);
         // Re-entering refreshes the target.
         if self.mode == FlightMode::Takeoff {
             return Ok(());
@@ -893,7 +897,7 @@ impl Simulator {
                 self.hold_pos = est.pos;
                 self.hold_yaw = yaw;
             }
-            FlightMode::Land => {
+            FlightMode::Land | FlightMode::Position => {
                 self.land_xy = [est.pos[0], est.pos[1]];
                 self.hold_yaw = yaw;
             }
@@ -920,17 +924,17 @@ impl Simulator {
     }
 
     /// PX4's RTL return height (`computeReturnAltitude`, multicopter, cone on), as NED z:
-    /// within NAV_ACC_RAD (10 m) of home 2 · distance, within RTL_MIN_DIST (10 m) the cone's
+    /// within NAV_ACC_RAD of home 2 · distance, within RTL_MIN_DIST (10 m) the cone's
     /// distance / tan(RTL_CONE_ANG) capped at RTL_RETURN_ALT, else RTL_RETURN_ALT; then at
     /// least 2 · NAV_ACC_RAD above home, never below the current height, never above
     /// RTL_RETURN_ALT.
     fn rtl_return_z(&self, est: &Estimate) -> f64 {
-        const NAV_ACC_RAD_M: f64 = 10.0;
         const RTL_MIN_DIST_M: f64 = 10.0;
         let p = &self.config.px4;
+        let nav_acc_rad_m = p.nav_acc_rad_m;
         let dist = (est.pos[0] - self.home[0]).hypot(est.pos[1] - self.home[1]);
         let height_now = self.home[2] - est.pos[2];
-        let mut h = if dist <= NAV_ACC_RAD_M {
+        let mut h = if dist <= nav_acc_rad_m {
             2.0 * dist
         } else if dist <= RTL_MIN_DIST_M && p.rtl_cone_ang_deg > 0.0 {
             let cone = dist / p.rtl_cone_ang_deg.clamp(1.0, 89.0).to_radians().tan();
@@ -938,7 +942,7 @@ impl Simulator {
         } else {
             p.rtl_return_alt_m
         };
-        h = h.max(2.0 * NAV_ACC_RAD_M);
+        h = h.max(2.0 * nav_acc_rad_m);
         h = h.max(height_now).min(p.rtl_return_alt_m.max(height_now));
         self.home[2] - h
     }
@@ -1001,7 +1005,8 @@ impl Simulator {
                     ),
                 );
                 let mode = match action {
-                    OffboardLossAction::Hold | OffboardLossAction::Position => FlightMode::Hold,
+                    OffboardLossAction::Hold => FlightMode::Hold,
+                    OffboardLossAction::Position => FlightMode::Position,
                     OffboardLossAction::Land => FlightMode::Land,
                 };
                 self.enter_mode(mode, "offboard loss failsafe");
@@ -1141,6 +1146,13 @@ impl Simulator {
                     yawspeed: t.yaw_rate_radps.unwrap_or(0.0),
                 },
                 None => TrajectorySetpoint::velocity([0.0; 3], yaw_now, 0.0),
+            },
+            FlightMode::Position => TrajectorySetpoint {
+                pos: [Some(self.land_xy[0]), Some(self.land_xy[1]), None],
+                vel: [None, None, Some(p.mpc_land_speed_mps)],
+                acc: [None; 3],
+                yaw: self.hold_yaw,
+                yawspeed: 0.0,
             },
             FlightMode::Land => TrajectorySetpoint {
                 pos: [Some(self.land_xy[0]), Some(self.land_xy[1]), None],

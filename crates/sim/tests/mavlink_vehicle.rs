@@ -748,7 +748,10 @@ fn commands_are_answered_like_px4() {
     c.set_mode_cmd(1.0, Px4CustomMode::AUTO_LOITER);
     assert_eq!(rig.wait_ack(&mut c, 176).1.result, RESULT_ACCEPTED);
     // Modes the simulator lacks: DENIED, mode unchanged.
-    for mode in [Px4CustomMode::POSCTL, Px4CustomMode::new(99, 0)] {
+    for mode in [
+        Px4CustomMode::new(sim::mavlink_vehicle::main_mode::ALTCTL, 0),
+        Px4CustomMode::new(99, 0),
+    ] {
         c.set_mode_cmd(1.0, mode);
         assert_eq!(
             rig.wait_ack(&mut c, 176).1.result,

@@ -311,6 +311,11 @@ fn arming_rules_takeoff_and_preflight_disarm() {
     // On the ground: arm, stay landed in Hold, take off on a climb setpoint, fly, land.
     let mut s = Simulator::new_on_ground(SimConfig::default(), [0.0, 0.0], 0.0, 1).unwrap();
     assert_eq!(s.telemetry().landed, LandedState::OnGround);
+    // Not before the estimator has aligned (PX4 SITL: about 5 s after boot).
+    let err = s.arm().unwrap_err();
+    assert!(err.to_string().contains("Resolve system health failures first"), "{err}");
+    s.step(s.preflight_wait_s().unwrap());
+    assert!(s.preflight_wait_s().is_none());
     s.arm().unwrap();
     assert_eq!(s.state().mode, FlightMode::Hold);
     s.step(2.0);
@@ -318,7 +323,14 @@ fn arming_rules_takeoff_and_preflight_disarm() {
     assert!(st.armed && st.landed && st.on_ground_contact, "{st:?}");
     s.set_velocity_setpoint(&cmd(0.0, 0.0, -1.0, 0.0));
     s.request_mode(FlightMode::Offboard).unwrap();
-    stream(&mut s, &cmd(0.0, 0.0, -1.0, 0.0), 3.0, |_, _| {});
+    // The takeoff ramp (MPC_TKO_RAMP_T = 3 s from −2.45 m/s): off the ground about 2 s in,
+    // then climbing at 1 m/s.
+    stream(&mut s, &cmd(0.0, 0.0, -1.0, 0.0), 1.5, |_, _| {});
+    assert!(
+        s.state().on_ground_contact,
+        "left the ground before the ramp allowed it"
+    );
+    stream(&mut s, &cmd(0.0, 0.0, -1.0, 0.0), 4.5, |_, _| {});
     let st = s.state();
     assert!(!st.landed && st.position_ned_m[2] < -2.0, "{st:?}");
     assert_eq!(s.telemetry().landed, LandedState::InAir);
@@ -332,6 +344,7 @@ fn arming_rules_takeoff_and_preflight_disarm() {
 
     // Armed on the ground and never taking off: COM_DISARM_PRFLT.
     let mut s = Simulator::new_on_ground(SimConfig::default(), [0.0, 0.0], 0.0, 1).unwrap();
+    s.step(5.0);
     s.arm().unwrap();
     s.step(9.9);
     assert!(s.state().armed);

@@ -86,14 +86,6 @@ impl VehicleLink {
     }
 
     pub(super) fn mode_for(&self, st: &VehicleState) -> Px4CustomMode {
-        if st.armed && self.failsafe && st.mode == FlightMode::Hold {
-            // The offboard-loss failsafe's hold: PX4 reports Position mode when that is the
-            // action (COM_OBL_RC_ACT = 0), AUTO.LOITER when it is Hold.
-            return match self.offboard_loss {
-                OffboardLossAction::Position => Px4CustomMode::POSCTL,
-                _ => Px4CustomMode::AUTO_LOITER,
-            };
-        }
         if st.armed {
             Px4CustomMode::of_flight_mode(st.mode).unwrap_or(self.disarmed_mode)
         } else {

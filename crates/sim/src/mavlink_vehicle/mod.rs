@@ -77,7 +77,8 @@
 //! # Modes and commands
 //!
 //! The simulator flies OFFBOARD, AUTO.LOITER (with a DO_REPOSITION target or not),
-//! AUTO.TAKEOFF, AUTO.LAND and AUTO.RTL ([`FlightMode`]). While disarmed every mode switch
+//! AUTO.TAKEOFF, AUTO.LAND, AUTO.RTL and POSCTL as PX4 flies it without sticks (hold x/y,
+//! descend at MPC_LAND_SPEED) ([`FlightMode`]). While disarmed every mode switch
 //! to one of them is accepted, OFFBOARD without a stream too (PX4's `always_allow`), and
 //! entered on arming; arming then refuses (TEMPORARILY_REJECTED, "Arming denied: Resolve
 //! system health failures first") before the estimator has aligned (5 s after boot, as PX4
@@ -86,9 +87,9 @@
 //! MIS_TAKEOFF_ALT = 2.5 m) climbs at MPC_TKO_SPEED after PX4's spool-up and takeoff ramp,
 //! then holds; MAV_CMD_DO_REPOSITION (param2 = 1) flies to its latitude, longitude and
 //! altitude and holds; MAV_CMD_NAV_RETURN_TO_LAUNCH climbs to PX4's return height (at least
-//! 20 m), flies home and lands; MAV_CMD_NAV_LAND lands where it is. The offboard-loss
-//! failsafe reports POSCTL with `offboard_loss = "position"` (PX4 main's default), else
-//! AUTO.LOITER or AUTO.LAND. Any other PX4 mode (POSCTL, ALTCTL, MANUAL, AUTO.MISSION, ...)
+//! 2 · NAV_ACC_RAD), flies home and lands; MAV_CMD_NAV_LAND lands where it is. The
+//! offboard-loss failsafe enters POSCTL with `offboard_loss = "position"` (PX4 main's
+//! default), else AUTO.LOITER or AUTO.LAND. Any other PX4 mode (ALTCTL, MANUAL, AUTO.MISSION, ...)
 //! and unknown mode numbers are DENIED: the simulator does not fly them. MAV_CMD_DO_SET_MODE
 //! reads the main and sub mode from param2 and param3 when param1 has
 //! MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, whatever else param1 carries (1, 129 with the armed
@@ -112,7 +113,7 @@ use msgs::{LandedState, Telemetry};
 use serde::{Deserialize, Serialize};
 use thiserror::Error;
 
-use crate::{FlightMode, OffboardLossAction, Simulator, VehicleState};
+use crate::{FlightMode, Simulator, VehicleState};
 
 mod commands;
 mod modes;
@@ -475,8 +476,6 @@ pub struct VehicleLink {
     disarmed_mode: Px4CustomMode,
     /// The simulator left OFFBOARD on its own (offboard loss): PX4's failsafe flag.
     failsafe: bool,
-    /// The simulator's offboard-loss action (read from it at every look).
-    offboard_loss: OffboardLossAction,
     last_setpoint_ns: Option<u64>,
     last_setpoint_rejection: Option<String>,
     last_publish_ns: Option<u64>,
@@ -539,7 +538,6 @@ impl VehicleLink {
             last_setpoint_rejection: None,
             last_publish_ns: None,
             statustext_id: 0,
-            offboard_loss: OffboardLossAction::default(),
             observed_landed: None,
             taken_off: false,
             takeoff_height_m: None,
@@ -591,7 +589,6 @@ impl VehicleLink {
     /// Receives every pending datagram (at most [`MAX_DATAGRAMS_PER_POLL`]) without blocking
     /// and applies each with [`VehicleLink::handle_datagram`]; returns what happened.
     pub fn poll(&mut self, sim: &mut Simulator) -> Vec<VehicleLinkEvent> {
-        self.offboard_loss = sim.config().offboard_loss;
         self.observe(&sim.state());
         let mut buf = std::mem::take(&mut self.recv_buf);
         let mut consecutive_errors = 0;
@@ -648,7 +645,6 @@ impl VehicleLink {
         datagram: &[u8],
         sim: &mut Simulator,
     ) -> Vec<VehicleLinkEvent> {
-        self.offboard_loss = sim.config().offboard_loss;
         self.observe(&sim.state());
         self.handle(from, datagram, sim);
         std::mem::take(&mut self.events)
@@ -666,7 +662,6 @@ impl VehicleLink {
         }
         self.last_publish_ns = Some(now);
         let st = sim.state();
-        self.offboard_loss = sim.config().offboard_loss;
         self.observe(&st);
         self.expire_peers(now);
         let tel = sim.telemetry();

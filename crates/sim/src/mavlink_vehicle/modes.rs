@@ -118,6 +118,7 @@ impl Px4CustomMode {
             FlightMode::Land => Some(Self::AUTO_LAND),
             FlightMode::Takeoff => Some(Self::AUTO_TAKEOFF),
             FlightMode::ReturnToLaunch => Some(Self::AUTO_RTL),
+            FlightMode::Position => Some(Self::POSCTL),
             FlightMode::Disarmed => None,
         }
     }
@@ -130,6 +131,7 @@ impl Px4CustomMode {
             (main_mode::AUTO, auto_sub_mode::LAND) => Some(FlightMode::Land),
             (main_mode::AUTO, auto_sub_mode::TAKEOFF) => Some(FlightMode::Takeoff),
             (main_mode::AUTO, auto_sub_mode::RTL) => Some(FlightMode::ReturnToLaunch),
+            (main_mode::POSCTL, _) => Some(FlightMode::Position),
             _ => None,
         }
     }
@@ -217,6 +219,10 @@ mod tests {
             Px4CustomMode::AUTO_LAND.flight_mode(),
             Some(FlightMode::Land)
         );
-        assert_eq!(Px4CustomMode::POSCTL.flight_mode(), None);
+        assert_eq!(
+            Px4CustomMode::POSCTL.flight_mode(),
+            Some(FlightMode::Position)
+        );
+        assert_eq!(Px4CustomMode::new(main_mode::ALTCTL, 0).flight_mode(), None);
     }
 }
