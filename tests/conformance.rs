@@ -64,34 +64,45 @@ const YAW: Tol = Tol::Rel {
     rel: 0.2,
     floor: 5.0,
 };
-/// Speeds: 10 % of PX4's, at least 0.1 m/s.
+/// Speeds: 15 % of PX4's, at least 0.1 m/s. PX4's hover-thrust estimator (MPC_USE_HTE) lets
+/// a climb against SIH's drag settle up to 10 % above the command (1.09–1.11 m/s for 1 m/s);
+/// the simulator's hover thrust is exact and its integrator alone makes up the drag.
 const SPEED: Tol = Tol::Rel {
-    rel: 0.1,
+    rel: 0.15,
     floor: 0.1,
 };
 /// Directions of travel.
 const DIRECTION: Tol = Tol::Angle { deg: 10.0 };
+/// Heading while flying a body velocity with yaw rate 0: PX4 holds no heading then and SIH's
+/// creeps 4–10° in 4 s (eight runs); the simulator's has no disturbance to creep from.
+const YAW_CREEP: Tol = Tol::Rel {
+    rel: 0.2,
+    floor: 12.0,
+};
+/// Where a position target ends up: PX4's position estimate in SIH wanders about 0.5 m
+/// (EKF2 fusing SIH's noisy GPS), and it ended 0.47–0.64 m from a LOCAL_NED target after 6 s
+/// in five runs; the simulator's estimate is the truth.
+const TARGET_ERROR: Tol = Tol::Rel {
+    rel: 0.2,
+    floor: 0.5,
+};
 
 /// Where real PX4 varies from run to run by more than the tolerances above: its spread
 /// (max − min over the runs, in the metric's unit) is the least tolerance. PX4's position
 /// estimate (LOCAL_POSITION_NED) wanders by up to ~0.5 m/s against its own velocity estimate
 /// in SIH, hence the displacement directions.
 const PX4_SPREAD: &[(&str, f64)] = &[
-    // The widest of two 3-run measurements (2026-12-22, PX4 SITL from /work/shared/px4-sitl).
-    ("5a climb: time to 90 % speed (s)", 0.83),
-    ("5a climb: horizontal drift (m)", 0.53),
-    ("5b forward: direction from heading (°)", 10.28),
+    // The widest of four multi-run measurements (2026-12-22, PX4 SITL from
+    // /work/shared/px4-sitl, 10 runs in all); within one measurement the runs mostly agreed to
+    // a few percent, between them these rows moved by this much.
     ("5b forward: height change (m)", 0.42),
     ("5c sideways: distance (m)", 1.33),
-    ("5c sideways: direction from heading (°)", 38.67),
     ("5c sideways: height change (m)", 0.35),
-    ("5c sideways: yaw change (°)", 6.18),
     ("5e local position: direction (° from north)", 16.34),
-    ("5e local position: settling time (s)", 1.15),
     ("5f global position: distance (m)", 0.98),
-    ("5f global position: settling time (s)", 2.86),
+    ("5f global position: time to 90 % of the way (s)", 1.03),
     ("5f global position: error to target (m)", 2.09),
-    ("7 land: time to ON_GROUND (s)", 5.04),
+    ("7 land: time to ON_GROUND (s)", 8.45),
     ("7 land: disarmed after ON_GROUND (s)", 0.81),
 ];
 
@@ -890,6 +901,9 @@ fn setpoint_forms(link: &mut Link, f: &mut Flight) {
         .push(segment(link, "5f global position", kind, sp, secs(6)));
 }
 
+/// The hover before each setpoint form.
+const SETTLE_BETWEEN_FORMS: Duration = Duration::from_secs(2);
+
 /// One segment: streams `setpoint` for `duration` and records when.
 fn segment(
     link: &mut Link,
@@ -898,6 +912,10 @@ fn segment(
     setpoint: MavMessage,
     duration: Duration,
 ) -> Segment {
+    // Each form starts from a steady hover (2 s of zero velocity), so that it is measured
+    // as a step response and not as the tail of the one before.
+    link.stream(Some(body_velocity([0.0; 3], 0.0)));
+    link.wait(SETTLE_BETWEEN_FORMS);
     let t0 = link.now();
     let yaw0 = link.trace.yaw();
     link.stream(Some(setpoint));
@@ -996,6 +1014,19 @@ fn yaw_change_deg(trace: &Trace, t0: f64, t1: f64) -> f64 {
         .map(|a| a.1.to_degrees())
         .collect();
     yaws.windows(2).map(|w| wrap_deg(w[1] - w[0])).sum()
+}
+
+/// The mean heading over the last 2 s of a segment, degrees (unwrapped around its first).
+fn mean_yaw_deg(trace: &Trace, s: &Segment) -> Option<f64> {
+    let yaws: Vec<f64> = trace
+        .attitudes
+        .iter()
+        .filter(|a| a.0 >= s.t1 - 2.0 && a.0 <= s.t1)
+        .map(|a| a.1.to_degrees())
+        .collect();
+    let first = *yaws.first()?;
+    let sum: f64 = yaws.iter().map(|y| wrap_deg(y - first)).sum();
+    Some(first + sum / yaws.len() as f64)
 }
 
 /// The time from t0 until `reached` first held for a sample in [t0, t1].
@@ -1198,9 +1229,14 @@ fn segment_metrics(m: &mut Metrics, tr: &Trace, s: &Segment) {
     let horizontal = d[0].hypot(d[1]);
     let azimuth = d[1].atan2(d[0]).to_degrees();
     let yaw = yaw_change_deg(tr, s.t0, s.t1);
-    let speed_time = |dir: [f64; 3], speed: f64| {
+    // The rise time to 80 % of the speed the segment settles at (its last 2 s): SIH's drag
+    // leaves a slow creep after the first rise (PX4's integrator and hover-thrust estimator
+    // work it off), so a 90 % mark lands somewhere in the creep.
+    let speed_time = |dir: [f64; 3], _commanded: f64| {
+        let final_speed = mean_velocity(&tr.positions, s)
+            .map(|v| v[0] * dir[0] + v[1] * dir[1] + v[2] * dir[2])?;
         first_time(&tr.positions, s.t0, s.t1, |x| {
-            x.v[0] * dir[0] + x.v[1] * dir[1] + x.v[2] * dir[2] >= 0.9 * speed
+            x.v[0] * dir[0] + x.v[1] * dir[1] + x.v[2] * dir[2] >= 0.8 * final_speed
         })
     };
     match s.kind {
@@ -1212,10 +1248,17 @@ fn segment_metrics(m: &mut Metrics, tr: &Trace, s: &Segment) {
                 Tol::Exact,
             );
             let t90 = speed_time([0.0, 0.0, -1.0], speed);
-            m.num(&key("time to 90 % speed (s)"), t90, "never", TIME);
+            m.num(&key("time to 80 % of final speed (s)"), t90, "never", TIME);
             let v = mean_velocity(&tr.positions, s).map(|v| -v[2]);
             m.num(&key("speed, last 2 s (m/s)"), v, "no position", SPEED);
-            m.num(&key("horizontal drift (m)"), Some(horizontal), "", DISTANCE);
+            // Shown, not compared: with no horizontal velocity asked for, what moves is PX4's
+            // position estimate (0.4–0.8 m in SIH), not a control response.
+            m.num(
+                &key("horizontal drift (m)"),
+                Some(horizontal),
+                "",
+                Tol::Info,
+            );
             m.num(&key("yaw change (°)"), Some(yaw), "", YAW);
         }
         Kind::Body {
@@ -1223,25 +1266,30 @@ fn segment_metrics(m: &mut Metrics, tr: &Trace, s: &Segment) {
             speed,
         } => {
             m.num(&key("distance (m)"), Some(norm(d)), "", DISTANCE);
+            // The displacement's direction is shown, not compared: PX4 SIH's position
+            // estimate wanders up to ~1 m in 2 s against its own velocity estimate (seen in
+            // every run), so the velocity's direction below is the compared one.
             let heading = wrap_deg(azimuth - s.yaw0.to_degrees());
             m.push(
-                &key("direction from heading (°)"),
+                &key("displacement direction from heading (°)"),
                 Val::Num(heading),
-                DIRECTION,
+                Tol::Info,
             );
             let az = (s.yaw0.to_degrees() + direction_deg).to_radians();
             let dir = [az.cos(), az.sin(), 0.0];
             let t90 = speed_time(dir, speed);
-            m.num(&key("time to 90 % speed (s)"), t90, "never", TIME);
+            m.num(&key("time to 80 % of final speed (s)"), t90, "never", TIME);
             let v = mean_velocity(&tr.positions, s);
             let along = v.map(|v| v[0] * dir[0] + v[1] * dir[1]);
             m.num(&key("speed, last 2 s (m/s)"), along, "no position", SPEED);
-            let v_heading =
-                v.map(|v| wrap_deg(v[1].atan2(v[0]).to_degrees() - s.yaw0.to_degrees()));
+            // Against the heading of the same 2 s: PX4 rotates a body velocity by the yaw of
+            // the moment, and SIH's heading creeps while it flies (no heading hold).
+            let yaw_now = mean_yaw_deg(tr, s).unwrap_or(s.yaw0.to_degrees());
+            let v_heading = v.map(|v| wrap_deg(v[1].atan2(v[0]).to_degrees() - yaw_now));
             let k = key("velocity direction, last 2 s (° from heading)");
             m.num(&k, v_heading, "no position", DIRECTION);
             m.num(&key("height change (m)"), Some(-d[2]), "", DISTANCE);
-            m.num(&key("yaw change (°)"), Some(yaw), "", YAW);
+            m.num(&key("yaw change (°)"), Some(yaw), "", YAW_CREEP);
         }
         Kind::Yaw { rate } => {
             m.num(&key("yaw change (°)"), Some(yaw), "", YAW);
@@ -1261,13 +1309,25 @@ fn segment_metrics(m: &mut Metrics, tr: &Trace, s: &Segment) {
                 Val::Num(azimuth),
                 DIRECTION,
             );
+            // Rise time (90 % of the way to the target, first reached): PX4's wandering estimate
+            // keeps it from "staying within 10 %" for long, which made a settling time
+            // measure the estimator's noise.
+            // Horizontally: PX4 reads a GLOBAL_RELATIVE_ALT_INT altitude against its EKF
+            // origin, not home (1–2 m apart after a flight), so its global target's height is off.
+            let to_target = [p[0] - a.p[0], p[1] - a.p[1]];
+            let way2 = to_target[0] * to_target[0] + to_target[1] * to_target[1];
+            let t90 = first_time(&tr.positions, s.t0, s.t1, |x| {
+                let done = (x.p[0] - a.p[0]) * to_target[0] + (x.p[1] - a.p[1]) * to_target[1];
+                done >= 0.9 * way2
+            });
+            m.num(&key("time to 90 % of the way (s)"), t90, "never", TIME);
             let settle = settling_s(&tr.positions, s.t0, s.t1, a.p);
-            m.num(&key("settling time (s)"), settle, "never", TIME);
+            m.num(&key("settling time (s)"), settle, "never", Tol::Info);
             m.num(
                 &key("error to target (m)"),
                 Some(norm(sub(b.p, p))),
                 "",
-                DISTANCE,
+                TARGET_ERROR,
             );
             m.num(&key("yaw change (°)"), Some(yaw), "", YAW);
         }
@@ -1280,12 +1340,26 @@ fn loss_metrics(m: &mut Metrics, f: &Flight) {
     let Some(t0) = f.frame9_start else {
         return;
     };
+    // Timed by "Failsafe activated" (sent the moment it happens), not by the 1 Hz heartbeat,
+    // whose phase would decide the figure; the heartbeat's time is shown.
+    let failsafe_text = f
+        .trace
+        .texts
+        .iter()
+        .find(|(t, text)| *t >= t0 && text.starts_with("Failsafe activated"))
+        .map(|(t, _)| t - t0);
+    m.num(
+        "5g stream loss: \"Failsafe activated\" after (s)",
+        failsafe_text,
+        "never",
+        TIME,
+    );
     let after = f.failsafe.map(|(t, _)| t - t0);
     m.num(
-        "5g stream loss: left OFFBOARD after (s)",
+        "5g stream loss: heartbeat left OFFBOARD after (s)",
         after,
         "stayed",
-        TIME,
+        Tol::Info,
     );
     let mode = f
         .failsafe
@@ -1759,6 +1833,23 @@ fn no_px4_left() {
     }
 }
 
+/// Moves the calling thread (and the processes it starts) into a network namespace of its
+/// own with the loopback up, so that two targets can both use PX4's ports at once.
+fn enter_own_network_namespace() -> Result<(), String> {
+    // SAFETY: unshare only changes the calling thread's namespaces.
+    if unsafe { libc::unshare(libc::CLONE_NEWNET) } != 0 {
+        return Err(format!("unshare: {}", std::io::Error::last_os_error()));
+    }
+    let up = Command::new("ip")
+        .args(["link", "set", "lo", "up"])
+        .status()
+        .map_err(|e| format!("ip link set lo up: {e}"))?;
+    if !up.success() {
+        return Err(format!("ip link set lo up: {up}"));
+    }
+    Ok(())
+}
+
 #[test]
 fn the_simulated_px4_flies_the_offboard_script_like_real_px4() {
     let Some(run) = std::env::var_os("TOUCHDOWN_PX4_SITL").map(PathBuf::from) else {
@@ -1782,19 +1873,42 @@ fn the_simulated_px4_flies_the_offboard_script_like_real_px4() {
     };
     std::fs::create_dir_all(&dir).unwrap();
 
-    let mut px4 = Vec::new();
-    for i in 1..=runs {
-        let name = format!("px4-{i}");
-        let flight = run_once(Target::Px4, &run, &dir, &name);
-        no_px4_left();
-        print!("{}", describe(&name, &flight));
-        write_track(&dir.join(format!("{name}.csv")), &flight);
-        px4.push(metrics(&flight));
-    }
-    let flight = run_once(Target::Sim, &run, &dir, "sim");
-    print!("{}", describe("sim", &flight));
-    write_track(&dir.join("sim.csv"), &flight);
-    let sim = metrics(&flight);
+    let fly_px4 = |run: &Path, dir: &Path| {
+        let mut px4 = Vec::new();
+        for i in 1..=runs {
+            let name = format!("px4-{i}");
+            let flight = run_once(Target::Px4, run, dir, &name);
+            no_px4_left();
+            print!("{}", describe(&name, &flight));
+            write_track(&dir.join(format!("{name}.csv")), &flight);
+            px4.push(metrics(&flight));
+        }
+        px4
+    };
+    let fly_sim = |run: &Path, dir: &Path| {
+        let flight = run_once(Target::Sim, run, dir, "sim");
+        print!("{}", describe("sim", &flight));
+        write_track(&dir.join("sim.csv"), &flight);
+        metrics(&flight)
+    };
+    // One after the other, never side by side: PX4 SITL runs in real time without lockstep,
+    // and on two cores a simulator rendering beside it starves it into flying worse (seen:
+    // half the sideways distance, twice the landing time). In a network namespace of the
+    // test's own when it may make one (root), so that nothing else on the machine shares
+    // PX4's ports.
+    let isolated = std::thread::scope(|scope| {
+        scope
+            .spawn(|| {
+                let isolated = enter_own_network_namespace();
+                if let Err(e) = &isolated {
+                    println!("flying on the host network ({e})");
+                }
+                (fly_px4(&run, &dir), fly_sim(&run, &dir))
+            })
+            .join()
+            .expect("the flights")
+    });
+    let (px4, sim) = isolated;
 
     if runs > 1 {
         println!("\nreal PX4 over {runs} runs:\n{}", spread_table(&px4));

@@ -299,6 +299,8 @@ fn table() -> Vec<(String, Range)> {
     add("sim.vehicle.max_rotor_speed_radps", R::above(0.0, 10_000.0));
     add("sim.vehicle.rotor_drag_coefficient", R::closed(0.0, 0.1));
     add("sim.vehicle.body_drag_area_m2", R::closed(0.0, 10.0));
+    add("sim.vehicle.linear_drag_n_per_mps", R::closed(0.0, 50.0));
+    add("sim.vehicle.angular_drag_nm_per_radps", R::closed(0.0, 5.0));
     add("sim.vehicle.air_density_kgpm3", R::closed(0.0, 2.0));
     add("sim.vehicle.gravity_mps2", R::closed(1.0, 30.0));
     add("sim.vehicle.frame_half_extents_m", R::above(0.0, 2.0));

@@ -45,6 +45,11 @@ pub struct VehicleParams {
     /// Body (parasitic) drag: `F = −½ · ρ · Cd·A · |v_air| · v_air`, Cd·A in m².
     /// Default 0.07 m²: ≈ 0.39 N at 3 m/s.
     pub body_drag_area_m2: f64,
+    /// Linear drag on the air-relative velocity, every axis: `F = −k · v_air`, N/(m/s).
+    /// Default 0; PX4 SIH's quadrotor has SIH_KDV = 1 (`configs/px4-sih.toml`).
+    pub linear_drag_n_per_mps: f64,
+    /// Angular drag on the body rates: `τ = −k · ω`, N·m/(rad/s). Default 0; SIH_KDW = 0.025.
+    pub angular_drag_nm_per_radps: f64,
     /// Air density ρ, kg/m³.
     pub air_density_kgpm3: f64,
     /// Gravity, m/s² (acts along NED +z).
@@ -73,6 +78,8 @@ impl Default for VehicleParams {
             max_rotor_speed_radps: 900.0,
             rotor_drag_coefficient: 8.06428e-5,
             body_drag_area_m2: 0.07,
+            linear_drag_n_per_mps: 0.0,
+            angular_drag_nm_per_radps: 0.0,
             air_density_kgpm3: 1.225,
             gravity_mps2: 9.81,
             frame_half_extents_m: [0.2, 0.2, 0.06],
@@ -135,6 +142,11 @@ impl VehicleParams {
             self.rotor_drag_coefficient,
         )?;
         non_negative("vehicle.body_drag_area_m2", self.body_drag_area_m2)?;
+        non_negative("vehicle.linear_drag_n_per_mps", self.linear_drag_n_per_mps)?;
+        non_negative(
+            "vehicle.angular_drag_nm_per_radps",
+            self.angular_drag_nm_per_radps,
+        )?;
         non_negative("vehicle.air_density_kgpm3", self.air_density_kgpm3)?;
         positive("vehicle.gravity_mps2", self.gravity_mps2)?;
         for (i, name) in [

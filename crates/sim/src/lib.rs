@@ -1399,7 +1399,11 @@ impl Simulator {
             v_air,
             -0.5 * v.air_density_kgpm3 * v.body_drag_area_m2 * norm(v_air),
         );
-        let force = add(est.q.rotate(force_body), body_drag);
+        let linear_drag = scale(v_air, -v.linear_drag_n_per_mps);
+        for (t, w) in torque_body.iter_mut().zip(est.rates) {
+            *t -= v.angular_drag_nm_per_radps * w;
+        }
+        let force = add(add(est.q.rotate(force_body), body_drag), linear_drag);
         let torque = est.q.rotate(torque_body);
         let rb = &mut self.world.bodies[self.body];
         rb.reset_forces(true);

@@ -1485,3 +1485,232 @@ fn pymavlink_flies_offboard_and_lands() {
         rig.t_s()
     );
 }
+
+/// STATUSTEXT payloads a client received (severity, text; chunks as sent).
+fn statustexts(c: &Client) -> Vec<(u8, String)> {
+    c.rx.iter()
+        .filter(|r| r.msg_id == mav::STATUSTEXT_DATA::ID)
+        .map(|r| {
+            let text: Vec<u8> = (1..51)
+                .map(|i| r.payload_u8(i))
+                .take_while(|b| *b != 0)
+                .collect();
+            (r.payload_u8(0), String::from_utf8_lossy(&text).into_owned())
+        })
+        .collect()
+}
+
+#[test]
+fn takeoff_reposition_position_and_attitude_targets_as_px4() {
+    let sim = Simulator::new_on_ground(SimConfig::default(), [0.0, 0.0], 0.0, 4).unwrap();
+    let mut rig = Rig::new(sim, "127.0.0.1:9".parse().unwrap());
+    // A ground station (GCS heartbeat) gets STATUSTEXT; a companion does not.
+    let mut gcs = Client::new(rig.addr(), 255, 190);
+    let mut companion = Client::new(rig.addr(), 1, 196);
+    let gcs_heartbeat = |c: &mut Client| {
+        c.send(&MavMessage::HEARTBEAT(mav::HEARTBEAT_DATA {
+            custom_mode: 0,
+            mavtype: mav::MavType::MAV_TYPE_GCS,
+            autopilot: mav::MavAutopilot::MAV_AUTOPILOT_INVALID,
+            base_mode: mav::MavModeFlag::empty(),
+            system_status: mav::MavState::MAV_STATE_ACTIVE,
+            mavlink_version: 3,
+        }))
+    };
+    gcs_heartbeat(&mut gcs);
+    companion.heartbeat();
+    let mut k = 0usize;
+    let mut keep_alive = |_: &mut Rig, cl: &mut [&mut Client]| {
+        k += 1;
+        if k.is_multiple_of(250) {
+            gcs_heartbeat(cl[0]);
+        }
+    };
+    rig.run(5.1, &mut [&mut gcs, &mut companion], &mut keep_alive);
+
+    // NAV_TAKEOFF with NaN altitude while disarmed: selected; arming enters it.
+    let nan = f32::NAN;
+    gcs.command_long((1, 1), mav::MavCmd::MAV_CMD_NAV_TAKEOFF, [nan; 7]);
+    assert_eq!(rig.wait_ack(&mut gcs, 22).1.result, RESULT_ACCEPTED);
+    gcs.command_long(
+        (1, 1),
+        mav::MavCmd::MAV_CMD_COMPONENT_ARM_DISARM,
+        [1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0],
+    );
+    assert_eq!(rig.wait_ack(&mut gcs, 400).1.result, RESULT_ACCEPTED);
+    assert_eq!(rig.sim.state().mode, FlightMode::Takeoff);
+    let mut saw_takeoff_state = false;
+    rig.run(9.0, &mut [&mut gcs, &mut companion], |r, cl| {
+        keep_alive(r, cl);
+        saw_takeoff_state |= cl[0].rx.iter().rev().take(20).any(|x| {
+            matches!(&x.msg, Some(MavMessage::EXTENDED_SYS_STATE(s))
+                if s.landed_state == mav::MavLandedState::MAV_LANDED_STATE_TAKEOFF)
+        });
+    });
+    let st = rig.sim.state();
+    let height = rig.sim.home_ned_m()[2] - st.position_ned_m[2];
+    assert_eq!(
+        st.mode,
+        FlightMode::Hold,
+        "AUTO.TAKEOFF hands over to AUTO.LOITER"
+    );
+    assert!(
+        (height - 2.5).abs() < 0.3,
+        "took off to {height:.2} m, not MIS_TAKEOFF_ALT"
+    );
+    assert!(
+        saw_takeoff_state,
+        "no MAV_LANDED_STATE_TAKEOFF while climbing"
+    );
+    let texts = statustexts(&gcs);
+    for want in [
+        "Armed by external command",
+        "Using default takeoff altitude: 2.5 m",
+        "Takeoff detected",
+    ] {
+        assert!(
+            texts
+                .iter()
+                .any(|(sev, t)| t.starts_with(want) && *sev == 6),
+            "no INFO \"{want}\" in {texts:?}"
+        );
+    }
+    assert!(
+        statustexts(&companion).is_empty(),
+        "STATUSTEXT went to a non-GCS peer"
+    );
+
+    // DO_REPOSITION 6 m north at 2 m/s (COMMAND_INT, degE7), keeping the altitude.
+    let (lat0, lon0, _) = rig.link.config().home();
+    let dlat = (6.0 / 6_371_000.0_f64).to_degrees();
+    let mut p = vec![0u8; 35];
+    p[0..4].copy_from_slice(&2.0f32.to_le_bytes()); // param1 speed
+    p[4..8].copy_from_slice(&1.0f32.to_le_bytes()); // param2 CHANGE_MODE
+    p[12..16].copy_from_slice(&f32::NAN.to_le_bytes()); // param4 yaw
+    p[16..20].copy_from_slice(&(((lat0 + dlat) * 1e7).round() as i32).to_le_bytes());
+    p[20..24].copy_from_slice(&((lon0 * 1e7).round() as i32).to_le_bytes());
+    p[24..28].copy_from_slice(&f32::NAN.to_le_bytes()); // z: keep
+    p[28..30].copy_from_slice(&192u16.to_le_bytes());
+    p[30] = 1;
+    p[31] = 1;
+    p[32] = 6; // MAV_FRAME_GLOBAL_RELATIVE_ALT_INT
+    gcs.send_raw(mav::COMMAND_INT_DATA::ID, &p);
+    assert_eq!(rig.wait_ack(&mut gcs, 192).1.result, RESULT_ACCEPTED);
+    rig.run(7.0, &mut [&mut gcs], &mut keep_alive);
+    let st = rig.sim.state();
+    assert_eq!(st.mode, FlightMode::Hold);
+    assert!(
+        (st.position_ned_m[0] - 6.0).abs() < 0.3 && st.position_ned_m[1].abs() < 0.3,
+        "reposition ended at {:?}",
+        st.position_ned_m
+    );
+
+    // OFFBOARD with a LOCAL_NED position target and a yaw angle (mask 2552).
+    let target = [4.0f32, 2.0, -3.0];
+    let mut j = 0usize;
+    let mut stream_target = |r: &mut Rig, cl: &mut [&mut Client]| {
+        keep_alive(r, cl);
+        j += 1;
+        if j.is_multiple_of(12) {
+            cl[0].send(&MavMessage::SET_POSITION_TARGET_LOCAL_NED(
+                mav::SET_POSITION_TARGET_LOCAL_NED_DATA {
+                    time_boot_ms: 0,
+                    x: target[0],
+                    y: target[1],
+                    z: target[2],
+                    vx: 0.0,
+                    vy: 0.0,
+                    vz: 0.0,
+                    afx: 0.0,
+                    afy: 0.0,
+                    afz: 0.0,
+                    yaw: 0.5,
+                    yaw_rate: 0.0,
+                    type_mask: mav::PositionTargetTypemask::from_bits_truncate(2552),
+                    target_system: 1,
+                    target_component: 1,
+                    coordinate_frame: mav::MavFrame::MAV_FRAME_LOCAL_NED,
+                },
+            ));
+        }
+    };
+    rig.run(0.5, &mut [&mut gcs], &mut stream_target);
+    gcs.set_mode_cmd(1.0, Px4CustomMode::OFFBOARD);
+    assert_eq!(rig.wait_ack(&mut gcs, 176).1.result, RESULT_ACCEPTED);
+    rig.run(8.0, &mut [&mut gcs], &mut stream_target);
+    let st = rig.sim.state();
+    let err: f64 = (0..3)
+        .map(|i| (st.position_ned_m[i] - f64::from(target[i])).powi(2))
+        .sum::<f64>()
+        .sqrt();
+    assert!(
+        err < 0.2,
+        "position target missed by {err:.2} m: {:?}",
+        st.position_ned_m
+    );
+    assert!((st.yaw_rad - 0.5).abs() < 0.05, "yaw {:.3}", st.yaw_rad);
+
+    // SET_ATTITUDE_TARGET: level, at hover thrust, keeps it up (within a metre over 2 s).
+    let hover = rig.sim.config().vehicle.hover_thrust_fraction() as f32;
+    let mut n = 0usize;
+    let z0 = rig.sim.state().position_ned_m[2];
+    rig.run(2.0, &mut [&mut gcs], |r, cl| {
+        keep_alive(r, cl);
+        n += 1;
+        if n.is_multiple_of(12) {
+            cl[0].send(&MavMessage::SET_ATTITUDE_TARGET(
+                mav::SET_ATTITUDE_TARGET_DATA {
+                    time_boot_ms: 0,
+                    q: [1.0, 0.0, 0.0, 0.0],
+                    body_roll_rate: 0.0,
+                    body_pitch_rate: 0.0,
+                    body_yaw_rate: 0.0,
+                    thrust: hover,
+                    target_system: 1,
+                    target_component: 1,
+                    type_mask: mav::AttitudeTargetTypemask::from_bits_truncate(7),
+                },
+            ));
+        }
+    });
+    let st = rig.sim.state();
+    assert_eq!(
+        st.mode,
+        FlightMode::Offboard,
+        "attitude setpoints keep OFFBOARD"
+    );
+    assert!(
+        (st.position_ned_m[2] - z0).abs() < 1.0,
+        "{z0} → {:?}",
+        st.position_ned_m
+    );
+    assert!(
+        st.roll_rad.abs() < 0.05 && st.pitch_rad.abs() < 0.05,
+        "{st:?}"
+    );
+
+    // BODY_OFFSET_NED: PX4's CRITICAL text for every message, and with no valid setpoint the
+    // offboard-loss failsafe follows (the default config's action: land).
+    let before = statustexts(&gcs).len();
+    let mut m = 0usize;
+    rig.run(2.0, &mut [&mut gcs], |r, cl| {
+        keep_alive(r, cl);
+        m += 1;
+        if m.is_multiple_of(12) {
+            cl[0].velocity(mav::MavFrame::MAV_FRAME_BODY_OFFSET_NED, [0.0; 3], 0.0);
+        }
+    });
+    let texts = statustexts(&gcs);
+    assert!(
+        texts[before..].iter().any(|(sev, t)| *sev == 2
+            && t.starts_with("SET_POSITION_TARGET_LOCAL_NED coordinate frame 9 unsupp")),
+        "{texts:?}"
+    );
+    assert!(
+        texts[before..]
+            .iter()
+            .any(|(_, t)| t.starts_with("Failsafe activated"))
+    );
+    assert_eq!(rig.sim.state().mode, FlightMode::Land);
+    assert_stats_add_up(&rig.stats());
+}

@@ -313,7 +313,11 @@ fn arming_rules_takeoff_and_preflight_disarm() {
     assert_eq!(s.telemetry().landed, LandedState::OnGround);
     // Not before the estimator has aligned (PX4 SITL: about 5 s after boot).
     let err = s.arm().unwrap_err();
-    assert!(err.to_string().contains("Resolve system health failures first"), "{err}");
+    assert!(
+        err.to_string()
+            .contains("Resolve system health failures first"),
+        "{err}"
+    );
     s.step(s.preflight_wait_s().unwrap());
     assert!(s.preflight_wait_s().is_none());
     s.arm().unwrap();

@@ -143,18 +143,21 @@ pub(super) fn local_target(
 /// SET_POSITION_TARGET_GLOBAL_INT as PX4's `handle_message_set_position_target_global_int`:
 /// the position only whole (none of bits 1, 2, 4 set), projected around home; the altitude
 /// AMSL (MAV_FRAME_GLOBAL_INT), above home (GLOBAL_RELATIVE_ALT_INT) or above the ground
-/// (GLOBAL_TERRAIN_ALT_INT: the simulator's ground is flat at home's height); velocity and
+/// (GLOBAL_TERRAIN_ALT_INT: the simulator's ground is flat at the origin's height); velocity and
 /// acceleration NED as given.
 pub(super) fn global_target(
     sp: &PositionTarget,
     home: (f64, f64, f64),
+    home_down_m: f64,
 ) -> Result<TrajectoryTarget, SetpointRefusal> {
     let m = sp.type_mask;
     let pos = if m & (MASK_X | MASK_Y | MASK_Z) == 0 {
         let [lat, lon, alt] = sp.pos;
         let down = match sp.frame {
             FRAME_GLOBAL_INT => home.2 - alt,
-            FRAME_GLOBAL_RELATIVE_ALT_INT | FRAME_GLOBAL_TERRAIN_ALT_INT => -alt,
+            // Above home: where the vehicle was armed (PX4's home.alt).
+            FRAME_GLOBAL_RELATIVE_ALT_INT => home_down_m - alt,
+            FRAME_GLOBAL_TERRAIN_ALT_INT => -alt,
             other => {
                 return Err(SetpointRefusal::px4(format!(
                     "SET_POSITION_TARGET_GLOBAL_INT invalid coordinate frame {other}\t"
@@ -258,7 +261,7 @@ impl VehicleLink {
         }
         let st = sim.state();
         let target = if global {
-            global_target(sp, self.config.home())
+            global_target(sp, self.config.home(), sim.home_ned_m()[2])
         } else {
             local_target(sp, &st.body_to_ned, st.yaw_rad)
         };
@@ -436,7 +439,7 @@ mod tests {
         // 10 m north of home, 5 m up.
         let dlat = (10.0 / 6_371_000.0_f64).to_degrees();
         sp.pos = [home.0 + dlat, home.1, 5.0];
-        let t = global_target(&sp, home).unwrap();
+        let t = global_target(&sp, home, 0.0).unwrap();
         let [n, e, d] = t.position_ned_m.map(Option::unwrap);
         assert!(
             (n - 10.0).abs() < 1e-3 && e.abs() < 1e-3 && (d + 5.0).abs() < 1e-9,
@@ -444,9 +447,11 @@ mod tests {
         );
         sp.frame = FRAME_GLOBAL_INT;
         sp.pos[2] = 493.0;
-        assert!((global_target(&sp, home).unwrap().position_ned_m[2].unwrap() + 5.0).abs() < 1e-6);
+        assert!(
+            (global_target(&sp, home, 0.0).unwrap().position_ned_m[2].unwrap() + 5.0).abs() < 1e-6
+        );
         sp.frame = FRAME_LOCAL_NED;
-        let e = global_target(&sp, home).unwrap_err();
+        let e = global_target(&sp, home, 0.0).unwrap_err();
         assert!(e.statustext.unwrap().contains("invalid coordinate frame 1"));
     }
 
