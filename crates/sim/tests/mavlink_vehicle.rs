@@ -1700,10 +1700,16 @@ fn takeoff_reposition_position_and_attitude_targets_as_px4() {
             cl[0].velocity(mav::MavFrame::MAV_FRAME_BODY_OFFSET_NED, [0.0; 3], 0.0);
         }
     });
+    // 61 bytes: two chunks, as PX4 splits it.
     let texts = statustexts(&gcs);
+    let new = &texts[before..];
     assert!(
-        texts[before..].iter().any(|(sev, t)| *sev == 2
-            && t.starts_with("SET_POSITION_TARGET_LOCAL_NED coordinate frame 9 unsupp")),
+        new.windows(2).any(|w| w[0]
+            == (
+                2,
+                "SET_POSITION_TARGET_LOCAL_NED coordinate frame 9 u".to_string()
+            )
+            && w[1] == (2, "nsupported\t".to_string())),
         "{texts:?}"
     );
     assert!(

@@ -342,6 +342,15 @@ impl VehicleLink {
                         }
                         Some(FlightMode::Takeoff) => {
                             let h = self.takeoff_height_m;
+                            if h.is_none() {
+                                // The navigator fills in the default when the mode starts.
+                                let default_m = sim.config().px4.mis_takeoff_alt_m;
+                                self.statustext(
+                                    Severity::Info,
+                                    &format!("Using default takeoff altitude: {default_m:.1} m\t"),
+                                    now,
+                                );
+                            }
                             match sim.takeoff(h) {
                                 Ok(()) => detail.push_str(" into AUTO.TAKEOFF"),
                                 Err(e) => detail.push_str(&format!(" into AUTO.LOITER ({e})")),
