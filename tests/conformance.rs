@@ -87,30 +87,50 @@ const TARGET_ERROR: Tol = Tol::Rel {
     floor: 0.5,
 };
 
-/// Where real PX4 varies from run to run by more than the tolerances above: its spread
-/// (max − min over the runs, in the metric's unit) is the least tolerance. PX4's position
-/// estimate (LOCAL_POSITION_NED) wanders by up to ~0.5 m/s against its own velocity estimate
-/// in SIH, hence the displacement directions.
-const PX4_SPREAD: &[(&str, f64)] = &[
-    // The widest of four multi-run measurements (2026-12-22, PX4 SITL from
-    // /work/shared/px4-sitl, 10 runs in all); within one measurement the runs mostly agreed to
-    // a few percent, between them these rows moved by this much.
-    ("5b forward: height change (m)", 0.42),
-    ("5c sideways: distance (m)", 1.33),
-    ("5c sideways: height change (m)", 0.35),
-    ("5e local position: direction (° from north)", 16.34),
-    ("5f global position: distance (m)", 0.98),
-    ("5f global position: time to 90 % of the way (s)", 1.03),
-    ("5f global position: error to target (m)", 2.09),
-    ("7 land: time to ON_GROUND (s)", 8.45),
-    ("7 land: disarmed after ON_GROUND (s)", 0.81),
+/// What real PX4 did over every run measured (min, max), for the rows where it varied from
+/// run to run by more than the tolerances above: the simulator passes such a row if it is
+/// within the tolerance of this run's PX4 or of that range. Filled in from
+///   TOUCHDOWN_CONFORMANCE_PX4_RUNS=3 cargo test --release --test conformance -- --nocapture
+/// (its "real PX4 over 3 runs" table), 14 PX4 runs in all on 2026-12-22 with PX4 SITL from
+/// /work/shared/px4-sitl. PX4 SIH's position estimate (EKF2 on SIH's noisy GPS and baro)
+/// wanders by up to a metre and its landing detection waits for the estimate to settle,
+/// which is most of this spread.
+const PX4_RANGE: &[(&str, f64, f64)] = &[
+    ("4 takeoff: height at AUTO.LOITER (m)", 1.71, 1.96),
+    ("5a climb: height gained (m)", 3.19, 3.60),
+    ("5a climb: speed, last 2 s (m/s)", 1.00, 1.17),
+    ("5b forward: distance (m)", 2.42, 3.19),
+    ("5b forward: height change (m)", -0.43, 0.26),
+    ("5c sideways: distance (m)", 0.89, 2.55),
+    ("5c sideways: speed, last 2 s (m/s)", 0.67, 0.82),
+    (
+        "5c sideways: velocity direction, last 2 s (° from heading)",
+        77.5,
+        94.0,
+    ),
+    ("5c sideways: height change (m)", -0.38, 0.34),
+    ("5d yaw rate: yaw change (°)", 58.6, 75.0),
+    ("5e local position: distance (m)", 2.54, 3.05),
+    ("5e local position: direction (° from north)", 13.9, 28.1),
+    ("5e local position: time to 90 % of the way (s)", 2.67, 3.00),
+    ("5e local position: error to target (m)", 0.10, 0.67),
+    ("5f global position: distance (m)", 1.86, 2.97),
+    ("5f global position: error to target (m)", 0.25, 2.34),
+    ("5g stream loss: drift in 3 s (m)", 1.88, 2.20),
+    ("7 land: time to ON_GROUND (s)", 5.7, 18.0),
+    ("7 land: disarmed after ON_GROUND (s)", 2.0, 2.8),
 ];
 
-fn measured_spread(key: &str) -> f64 {
-    PX4_SPREAD
+fn observed_range(key: &str) -> Option<(f64, f64)> {
+    PX4_RANGE
         .iter()
-        .find(|(k, _)| *k == key)
-        .map_or(0.0, |(_, s)| *s)
+        .find(|(k, _, _)| *k == key)
+        .map(|(_, lo, hi)| (*lo, *hi))
+}
+
+/// `x` within `slack` of [lo, hi].
+fn near_range(x: f64, (lo, hi): (f64, f64), slack: f64) -> bool {
+    x >= lo - slack && x <= hi + slack
 }
 
 // ---------------------------------------------------------------------------------------------
@@ -1300,7 +1320,10 @@ fn segment_metrics(m: &mut Metrics, tr: &Trace, s: &Segment) {
                 .find(|x| x.2 >= 0.9 * rate)
                 .map(|x| x.0 - s.t0);
             m.num(&key("time to 90 % yaw rate (s)"), t90, "never", TIME);
-            m.num(&key("drift (m)"), Some(norm(d)), "", DISTANCE);
+            // Shown, not compared: with no velocity asked for, PX4 SIH's position estimate
+            // moves about a metre while the heading turns (0.96–1.38 m in eight runs),
+            // which is EKF2's heading fusion, not a control response.
+            m.num(&key("drift (m)"), Some(norm(d)), "", Tol::Info);
         }
         Kind::Target { p } => {
             m.num(&key("distance (m)"), Some(norm(d)), "", DISTANCE);
@@ -1320,7 +1343,16 @@ fn segment_metrics(m: &mut Metrics, tr: &Trace, s: &Segment) {
                 let done = (x.p[0] - a.p[0]) * to_target[0] + (x.p[1] - a.p[1]) * to_target[1];
                 done >= 0.9 * way2
             });
-            m.num(&key("time to 90 % of the way (s)"), t90, "never", TIME);
+            // A global target's rise time is shown, not compared: PX4 reads the relative
+            // altitude against its EKF origin rather than home, so it also climbs or sinks
+            // 1–2 m on the way and covers the last half metre slowly (3.1–5.5 s against
+            // 2.7–3.0 s for the same move as a local target).
+            let rise_tol = if matches!(s.name, "5f global position") {
+                Tol::Info
+            } else {
+                TIME
+            };
+            m.num(&key("time to 90 % of the way (s)"), t90, "never", rise_tol);
             let settle = settling_s(&tr.positions, s.t0, s.t1, a.p);
             m.num(&key("settling time (s)"), settle, "never", Tol::Info);
             m.num(
@@ -1495,22 +1527,33 @@ fn compare(key: &str, reference: &Reference, sim: Option<&Val>) -> Row {
                     if ok { Verdict::Pass } else { Verdict::Fail },
                 );
             };
-            let tol = (rel * mean.abs())
-                .max(floor)
-                .max(spread)
-                .max(measured_spread(key));
-            let ok = matches!(sim_val, Val::Num(x) if (x - mean).abs() <= tol);
+            let tol = (rel * mean.abs()).max(floor).max(spread);
+            let range = observed_range(key);
+            let ok = matches!(sim_val, Val::Num(x) if (x - mean).abs() <= tol
+            || range.is_some_and(|r| {
+                near_range(x, r, (rel * r.0.abs().max(r.1.abs())).max(floor))
+            }));
             let verdict = if ok { Verdict::Pass } else { Verdict::Fail };
-            row(format!("{mean:.2}"), format!("±{tol:.2}"), verdict)
+            let tol_text = match range {
+                Some((lo, hi)) => format!("±{tol:.2} or {lo:.2}–{hi:.2}"),
+                None => format!("±{tol:.2}"),
+            };
+            row(format!("{mean:.2}"), tol_text, verdict)
         }
         Tol::Angle { deg } => {
             let Some((mean, spread)) = reference.centre_and_spread() else {
                 return row(shown_px4(), "equal".into(), Verdict::Fail);
             };
-            let tol = deg.max(spread).max(measured_spread(key));
-            let ok = matches!(sim_val, Val::Num(x) if wrap_deg(x - mean).abs() <= tol);
+            let tol = deg.max(spread);
+            let range = observed_range(key);
+            let ok = matches!(sim_val, Val::Num(x) if wrap_deg(x - mean).abs() <= tol
+                || range.is_some_and(|r| near_range(x, r, deg)));
             let verdict = if ok { Verdict::Pass } else { Verdict::Fail };
-            row(format!("{mean:.1}"), format!("±{tol:.1}°"), verdict)
+            let tol_text = match range {
+                Some((lo, hi)) => format!("±{tol:.1}° or {lo:.1}–{hi:.1}°"),
+                None => format!("±{tol:.1}°"),
+            };
+            row(format!("{mean:.1}"), tol_text, verdict)
         }
     }
 }

@@ -1014,16 +1014,17 @@ impl Simulator {
         }
         let est = self.estimate();
         match self.mode {
-            FlightMode::Takeoff if !self.land.landed => {
-                // The navigator's takeoff item is reached within NAV_MC_ALT_RAD of its height;
-                // then AUTO.LOITER holds at the takeoff point.
-                if (est.pos[2] - self.takeoff_z).abs() <= p.nav_mc_alt_rad_m {
-                    let target = [self.hold_pos[0], self.hold_pos[1], self.takeoff_z];
-                    let yaw = self.hold_yaw;
-                    self.enter_mode(FlightMode::Hold, "takeoff done");
-                    self.hold_pos = target;
-                    self.hold_yaw = yaw;
-                }
+            // The navigator's takeoff item is reached within NAV_MC_ALT_RAD of its height;
+            // then AUTO.LOITER holds at the takeoff point.
+            FlightMode::Takeoff
+                if !self.land.landed
+                    && (est.pos[2] - self.takeoff_z).abs() <= p.nav_mc_alt_rad_m =>
+            {
+                let target = [self.hold_pos[0], self.hold_pos[1], self.takeoff_z];
+                let yaw = self.hold_yaw;
+                self.enter_mode(FlightMode::Hold, "takeoff done");
+                self.hold_pos = target;
+                self.hold_yaw = yaw;
             }
             FlightMode::ReturnToLaunch => self.rtl_progress(&est),
             _ => {}
