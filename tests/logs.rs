@@ -564,7 +564,13 @@ fn replay_reproduces_a_sim_log_with_its_config_and_compares_honestly_with_orb() 
 fn a_log_cut_at_sixty_percent_replays_its_readable_part() {
     let _machine = shared_machine();
     let dir = tempfile::tempdir().unwrap();
-    let config = short_config(dir.path(), "short.toml", "");
+    // The writer closes the chunk of numeric channels by wall time: a run faster than the
+    // default 0.5 s would leave them all in one chunk at the end, past any cut.
+    let config = short_config(
+        dir.path(),
+        "short.toml",
+        "[log.record]\nflush_interval_s = 0.05\n",
+    );
     let log = dir.path().join("run.mcap");
     let summary = sim(&config, 5, &log);
     let frames = summary["frames"].as_u64().unwrap();
