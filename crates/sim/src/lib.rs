@@ -1118,6 +1118,18 @@ impl Simulator {
         }
     }
 
+    /// AUTO.LAND's (and RTL's landing): hold x/y where the landing began, descend at the
+    /// land speed for the height above home.
+    fn land_setpoint(&self, est: &Estimate) -> TrajectorySetpoint {
+        TrajectorySetpoint {
+            pos: [Some(self.land_xy[0]), Some(self.land_xy[1]), None],
+            vel: [None, None, Some(self.land_speed(self.home[2] - est.pos[2]))],
+            acc: [None; 3],
+            yaw: self.hold_yaw,
+            yawspeed: 0.0,
+        }
+    }
+
     /// The trajectory setpoint of the current mode, with the climb rate the mode allows
     /// (before the takeoff ramp); in OFFBOARD with an attitude setpoint, that (`Err`).
     fn mode_setpoint(
@@ -1155,13 +1167,7 @@ impl Simulator {
                 yaw: self.hold_yaw,
                 yawspeed: 0.0,
             },
-            FlightMode::Land => TrajectorySetpoint {
-                pos: [Some(self.land_xy[0]), Some(self.land_xy[1]), None],
-                vel: [None, None, Some(self.land_speed(self.home[2] - est.pos[2]))],
-                acc: [None; 3],
-                yaw: self.hold_yaw,
-                yawspeed: 0.0,
-            },
+            FlightMode::Land => self.land_setpoint(est),
             FlightMode::Takeoff => {
                 // FlightTaskAuto's takeoff: the climb accelerates at MPC_TKO_SPEED /
                 // MPC_TKO_RAMP_T up to MPC_TKO_SPEED and brakes as smoothly before the target.
@@ -1192,13 +1198,7 @@ impl Simulator {
                     let target = [self.home[0], self.home[1], self.rtl_z];
                     self.goto_setpoint(est, target, p.mpc_xy_cruise_mps, self.hold_yaw)
                 }
-                RtlPhase::Land => TrajectorySetpoint {
-                    pos: [Some(self.land_xy[0]), Some(self.land_xy[1]), None],
-                    vel: [None, None, Some(self.land_speed(self.home[2] - est.pos[2]))],
-                    acc: [None; 3],
-                    yaw: self.hold_yaw,
-                    yawspeed: 0.0,
-                },
+                RtlPhase::Land => self.land_setpoint(est),
             },
             FlightMode::Hold | FlightMode::Disarmed => match self.hold_goto {
                 Some(g) => {

@@ -23,6 +23,9 @@ impl Outcome {
     }
 }
 
+/// PX4's STATUSTEXT for every arming refusal a client can cause here.
+const ARMING_DENIED: &str = "Arming denied: Resolve system health failures first\t";
+
 impl VehicleLink {
     /// Keeps track of armed/mode changes the simulator made on its own: a disarm (PX4 keeps
     /// the mode) and leaving OFFBOARD without being asked (the offboard-loss failsafe).
@@ -318,11 +321,7 @@ impl VehicleLink {
             }
             let now = sim.time_ns();
             if let Some(reason) = self.arming_blocker(sim) {
-                self.statustext(
-                    Severity::Critical,
-                    "Arming denied: Resolve system health failures first\t",
-                    now,
-                );
+                self.statustext(Severity::Critical, ARMING_DENIED, now);
                 return Outcome::new(CommandResult::TemporarilyRejected, reason);
             }
             return match sim.arm() {
@@ -366,11 +365,7 @@ impl VehicleLink {
                     Outcome::new(CommandResult::Accepted, detail)
                 }
                 Err(e) => {
-                    self.statustext(
-                        Severity::Critical,
-                        "Arming denied: Resolve system health failures first\t",
-                        now,
-                    );
+                    self.statustext(Severity::Critical, ARMING_DENIED, now);
                     Outcome::new(CommandResult::TemporarilyRejected, e.to_string())
                 }
             };

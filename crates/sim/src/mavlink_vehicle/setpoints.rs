@@ -66,6 +66,43 @@ fn used(mask: u16, bit: u16, v: f64) -> Option<f64> {
     (mask & bit == 0).then_some(v)
 }
 
+/// Each of three fields its bit (x, y, z order) leaves in.
+fn used3(mask: u16, bits: [u16; 3], v: [f64; 3]) -> [Option<f64>; 3] {
+    std::array::from_fn(|i| used(mask, bits[i], v[i]))
+}
+
+/// What both SET_POSITION_TARGET readers do last: refuse a force setpoint (PX4's text) and a
+/// message that uses nothing (`nothing` says how PX4 answers that), add yaw and yaw rate.
+fn trajectory(
+    sp: &PositionTarget,
+    message: &str,
+    [pos, vel, acc]: [[Option<f64>; 3]; 3],
+    nothing: SetpointRefusal,
+) -> Result<TrajectoryTarget, SetpointRefusal> {
+    let m = sp.type_mask;
+    if acc.iter().any(Option::is_some) && m & MASK_FORCE != 0 {
+        return Err(SetpointRefusal::px4(format!(
+            "{message} force not supported\t"
+        )));
+    }
+    if [pos, vel, acc]
+        .iter()
+        .all(|v| v.iter().all(Option::is_none))
+    {
+        return Err(nothing);
+    }
+    Ok(TrajectoryTarget {
+        position_ned_m: pos,
+        velocity_ned_mps: vel,
+        acceleration_ned_mps2: acc,
+        yaw_rad: used(m, MASK_YAW, sp.yaw),
+        yaw_rate_radps: used(m, MASK_YAW_RATE, sp.yaw_rate),
+    })
+}
+
+const VEL_BITS: [u16; 3] = [MASK_VX, MASK_VY, MASK_VZ];
+const ACC_BITS: [u16; 3] = [MASK_AX, MASK_AY, MASK_AZ];
+
 /// SET_POSITION_TARGET_LOCAL_NED as PX4's `handle_message_set_position_target_local_ned`:
 /// MAV_FRAME_LOCAL_NED takes each field its bit leaves in; MAV_FRAME_BODY_NED ignores the
 /// position, takes the velocity only whole (rotated by the yaw alone) and the acceleration
@@ -79,21 +116,9 @@ pub(super) fn local_target(
     let m = sp.type_mask;
     let (pos, vel, acc) = match sp.frame {
         FRAME_LOCAL_NED => (
-            [
-                used(m, MASK_X, sp.pos[0]),
-                used(m, MASK_Y, sp.pos[1]),
-                used(m, MASK_Z, sp.pos[2]),
-            ],
-            [
-                used(m, MASK_VX, sp.vel[0]),
-                used(m, MASK_VY, sp.vel[1]),
-                used(m, MASK_VZ, sp.vel[2]),
-            ],
-            [
-                used(m, MASK_AX, sp.acc[0]),
-                used(m, MASK_AY, sp.acc[1]),
-                used(m, MASK_AZ, sp.acc[2]),
-            ],
+            used3(m, [MASK_X, MASK_Y, MASK_Z], sp.pos),
+            used3(m, VEL_BITS, sp.vel),
+            used3(m, ACC_BITS, sp.acc),
         ),
         FRAME_BODY_NED => {
             let vel = if m & (MASK_VX | MASK_VY | MASK_VZ) == 0 {
@@ -118,26 +143,9 @@ pub(super) fn local_target(
             )));
         }
     };
-    if acc.iter().any(Option::is_some) && m & MASK_FORCE != 0 {
-        return Err(SetpointRefusal::px4(
-            "SET_POSITION_TARGET_LOCAL_NED force not supported\t".to_string(),
-        ));
-    }
-    if [pos, vel, acc]
-        .iter()
-        .all(|v| v.iter().all(Option::is_none))
-    {
-        return Err(SetpointRefusal::px4(
-            "SET_POSITION_TARGET_LOCAL_NED invalid\t".to_string(),
-        ));
-    }
-    Ok(TrajectoryTarget {
-        position_ned_m: pos,
-        velocity_ned_mps: vel,
-        acceleration_ned_mps2: acc,
-        yaw_rad: used(m, MASK_YAW, sp.yaw),
-        yaw_rate_radps: used(m, MASK_YAW_RATE, sp.yaw_rate),
-    })
+    let name = "SET_POSITION_TARGET_LOCAL_NED";
+    let nothing = SetpointRefusal::px4(format!("{name} invalid\t"));
+    trajectory(sp, name, [pos, vel, acc], nothing)
 }
 
 /// SET_POSITION_TARGET_GLOBAL_INT as PX4's `handle_message_set_position_target_global_int`:
@@ -169,37 +177,16 @@ pub(super) fn global_target(
     } else {
         [None; 3]
     };
-    let vel = [
-        used(m, MASK_VX, sp.vel[0]),
-        used(m, MASK_VY, sp.vel[1]),
-        used(m, MASK_VZ, sp.vel[2]),
-    ];
-    let acc = [
-        used(m, MASK_AX, sp.acc[0]),
-        used(m, MASK_AY, sp.acc[1]),
-        used(m, MASK_AZ, sp.acc[2]),
-    ];
-    if acc.iter().any(Option::is_some) && m & MASK_FORCE != 0 {
-        return Err(SetpointRefusal::px4(
-            "SET_POSITION_TARGET_GLOBAL_INT force not supported\t".to_string(),
-        ));
-    }
-    if [pos, vel, acc]
-        .iter()
-        .all(|v| v.iter().all(Option::is_none))
-    {
-        // PX4 says nothing and publishes nothing.
-        return Err(SetpointRefusal::quiet(
-            "no position, velocity or acceleration used",
-        ));
-    }
-    Ok(TrajectoryTarget {
-        position_ned_m: pos,
-        velocity_ned_mps: vel,
-        acceleration_ned_mps2: acc,
-        yaw_rad: used(m, MASK_YAW, sp.yaw),
-        yaw_rate_radps: used(m, MASK_YAW_RATE, sp.yaw_rate),
-    })
+    let vel = used3(m, VEL_BITS, sp.vel);
+    let acc = used3(m, ACC_BITS, sp.acc);
+    // PX4 says nothing and publishes nothing for a message that uses nothing.
+    let nothing = SetpointRefusal::quiet("no position, velocity or acceleration used");
+    trajectory(
+        sp,
+        "SET_POSITION_TARGET_GLOBAL_INT",
+        [pos, vel, acc],
+        nothing,
+    )
 }
 
 /// SET_ATTITUDE_TARGET as PX4's `handle_message_set_attitude_target` (multicopter): the

@@ -302,6 +302,22 @@ pub(super) enum Inbound {
     Other,
 }
 
+/// SET_POSITION_TARGET_LOCAL_NED / _GLOBAL_INT share their layout after x, y, z (or
+/// latitude, longitude, altitude), which the caller decodes.
+fn position_target(p: &Payload, pos: [f64; 3]) -> PositionTarget {
+    PositionTarget {
+        pos,
+        vel: [p.f32(16), p.f32(20), p.f32(24)].map(f64::from),
+        acc: [p.f32(28), p.f32(32), p.f32(36)].map(f64::from),
+        yaw: f64::from(p.f32(40)),
+        yaw_rate: f64::from(p.f32(44)),
+        type_mask: p.u16(48),
+        target_system: p.u8(50),
+        target_component: p.u8(51),
+        frame: p.u8(52),
+    }
+}
+
 pub(super) fn decode(msg_id: u32, payload: &[u8]) -> Inbound {
     let p = Payload::new(payload);
     match msg_id {
@@ -336,34 +352,18 @@ pub(super) fn decode(msg_id: u32, payload: &[u8]) -> Inbound {
                 source_component: 0,
             })
         }
-        mav::SET_POSITION_TARGET_LOCAL_NED_DATA::ID => Inbound::SetPositionTarget(PositionTarget {
-            pos: [p.f32(4), p.f32(8), p.f32(12)].map(f64::from),
-            vel: [p.f32(16), p.f32(20), p.f32(24)].map(f64::from),
-            acc: [p.f32(28), p.f32(32), p.f32(36)].map(f64::from),
-            yaw: f64::from(p.f32(40)),
-            yaw_rate: f64::from(p.f32(44)),
-            type_mask: p.u16(48),
-            target_system: p.u8(50),
-            target_component: p.u8(51),
-            frame: p.u8(52),
-        }),
+        mav::SET_POSITION_TARGET_LOCAL_NED_DATA::ID => {
+            let xyz = [p.f32(4), p.f32(8), p.f32(12)].map(f64::from);
+            Inbound::SetPositionTarget(position_target(&p, xyz))
+        }
         // The same layout with lat_int, lon_int (i32 degE7) and alt (f32) for x, y, z.
         mav::SET_POSITION_TARGET_GLOBAL_INT_DATA::ID => {
-            Inbound::SetPositionTargetGlobal(PositionTarget {
-                pos: [
-                    f64::from(p.i32(4)) * 1e-7,
-                    f64::from(p.i32(8)) * 1e-7,
-                    f64::from(p.f32(12)),
-                ],
-                vel: [p.f32(16), p.f32(20), p.f32(24)].map(f64::from),
-                acc: [p.f32(28), p.f32(32), p.f32(36)].map(f64::from),
-                yaw: f64::from(p.f32(40)),
-                yaw_rate: f64::from(p.f32(44)),
-                type_mask: p.u16(48),
-                target_system: p.u8(50),
-                target_component: p.u8(51),
-                frame: p.u8(52),
-            })
+            let lat_lon_alt = [
+                f64::from(p.i32(4)) * 1e-7,
+                f64::from(p.i32(8)) * 1e-7,
+                f64::from(p.f32(12)),
+            ];
+            Inbound::SetPositionTargetGlobal(position_target(&p, lat_lon_alt))
         }
         // time_boot_ms u32, q f32[4], body roll/pitch/yaw rate f32, thrust f32,
         // target_system, target_component, type_mask u8, then the extension thrust_body.
