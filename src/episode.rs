@@ -34,6 +34,11 @@ pub struct Summary {
     pub error_m: f64,
     /// Vehicle heading minus pad heading, wrapped by the pad's symmetry, degrees.
     pub heading_error_deg: f64,
+    /// The vehicle's horizontal speed over the pad (a moving deck's) at the first ground
+    /// contact, m/s: what the land detector had to take. NaN when it did not land or is not
+    /// known (a real autopilot's ground truth has no velocity).
+    #[serde(default = "nan")]
+    pub touchdown_speed_over_pad_mps: f64,
     /// Tracker centre vs the true pad centre over the frames with the pad in view, px.
     pub centroid_rmse_px: f64,
     /// Raw detector centre vs truth over the frames it found the pad, px.
@@ -78,6 +83,7 @@ impl Summary {
             error_y_m: f64::NAN,
             error_m: f64::NAN,
             heading_error_deg: f64::NAN,
+            touchdown_speed_over_pad_mps: f64::NAN,
             centroid_rmse_px: f64::NAN,
             detection_rmse_px: f64::NAN,
             detection_rate: 0.0,
@@ -236,6 +242,7 @@ impl Scorer {
             t_ns: s.t_ns,
             position_ned_m: s.position_ned_m,
             yaw_rad: s.yaw_rad,
+            velocity_ned_mps: Some(s.velocity_ned_mps),
         };
         self.finish_at(
             seed,
@@ -262,6 +269,12 @@ impl Scorer {
         let pad = episode.pad_at(end.t_ns as f64 * 1e-9);
         let (ex, ey, e) = horizontal_error(&end.position_ned_m, pad.centre_ned_m);
         let heading = wrap_angle_deg((end.yaw_rad - pad.yaw_rad).to_degrees(), symmetry_deg);
+        let touchdown_speed_over_pad_mps = match (touchdown_at, end.velocity_ned_mps) {
+            (Some(_), Some(v)) => {
+                (v[0] - pad.velocity_ne_mps[0]).hypot(v[1] - pad.velocity_ne_mps[1])
+            }
+            _ => f64::NAN,
+        };
         let rmse = |(s, n): (f64, u64)| {
             if n == 0 {
                 f64::NAN
@@ -302,6 +315,7 @@ impl Scorer {
             error_y_m: ey,
             error_m: e,
             heading_error_deg: heading,
+            touchdown_speed_over_pad_mps,
             centroid_rmse_px: rmse(self.track_sq),
             detection_rmse_px: rmse(self.detect_sq),
             detection_rate: if self.in_view_frames == 0 {
@@ -328,6 +342,22 @@ pub struct ScoredPose {
     /// Body origin, NED, m.
     pub position_ned_m: [f64; 3],
     pub yaw_rad: f64,
+    /// NED, m/s, where known.
+    pub velocity_ned_mps: Option<[f64; 3]>,
+}
+
+fn nan() -> f64 {
+    f64::NAN
+}
+
+/// Moves the simulated ground with the pad once the vehicle has flown: the first contact
+/// after a flight is with the pad's deck, which carries the vehicle along (a rover, a ship).
+pub fn move_deck(vehicle: &mut Simulator, episode: &Episode, airborne: bool) {
+    if !airborne {
+        return;
+    }
+    let pad = episode.pad_at(vehicle.time_ns() as f64 * 1e-9);
+    vehicle.set_ground_motion(pad.centre_ned_m, pad.velocity_ne_mps, pad.yaw_rate_radps);
 }
 
 /// The camera's view and the ground truth of the scene for the vehicle's state now.
@@ -716,6 +746,7 @@ fn run_inner(
             if let Command::Velocity(v) = command {
                 vehicle.set_velocity_setpoint(&v);
             }
+            move_deck(&mut vehicle, episode, airborne);
             vehicle.step(frame_dt_s / stream_substeps as f64);
         }
         times.render += (t1 - t0).as_secs_f64();

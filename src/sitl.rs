@@ -221,6 +221,7 @@ pub fn run(loaded: &LoadedConfig, options: &SitlOptions) -> Result<Summary> {
                 sequence += 1;
             }
         }
+        episode::move_deck(&mut vehicle, &episode, airborne);
         vehicle.step(period_s);
         link.publish_telemetry(&vehicle);
         for e in vehicle.drain_events() {

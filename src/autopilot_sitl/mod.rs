@@ -832,12 +832,14 @@ pub fn run(loaded: &LoadedConfig, options: &Options) -> Result<Summary> {
         t_ns: p.t_ns.saturating_sub(t0_ns),
         position_ned_m: p.position_ned_m,
         yaw_rad: p.yaw_rad,
+        velocity_ned_mps: None,
     };
     let end = end_pose.as_ref().map_or(
         ScoredPose {
             t_ns: 0,
             position_ned_m: [f64::NAN; 3],
             yaw_rad: f64::NAN,
+            velocity_ned_mps: None,
         },
         scored,
     );

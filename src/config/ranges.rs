@@ -379,6 +379,12 @@ fn table() -> Vec<(String, Range)> {
     add("scenario.start_yaw_deg", R::closed(-360.0, 360.0));
     add("scenario.pad_yaw_deg", R::closed(-360.0, 360.0));
     add("scenario.pad_velocity_ne_mps", R::closed(-10.0, 10.0));
+    add("scenario.pad_speed_mps", R::closed(0.0, 20.0));
+    add("scenario.pad_heading_deg", R::closed(-360.0, 360.0));
+    add("scenario.pad_circle_radius_m", R::above(0.0, 1000.0));
+    add("scenario.pad_accel_mps2", R::above(0.0, 20.0));
+    add("scenario.pad_go_s", R::closed(0.0, 3600.0));
+    add("scenario.pad_stop_s", R::closed(0.0, 3600.0));
     add("scenario.wind_speed_mps", R::closed(0.0, 30.0));
     add("scenario.gust_sigma_mps", R::closed(0.0, 15.0));
     add("scenario.gust_length_m", R::above(0.0, 2000.0));

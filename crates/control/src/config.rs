@@ -189,6 +189,10 @@ pub struct FailsafeConfig {
     /// Blind final: carried this far from where the pad was last seen (the FCU's position),
     /// the vehicle climbs to find the pad again instead of touching down off it, m.
     pub final_drift_abort_m: f64,
+    /// A track coasting through missed detections for up to this long is still servoed on
+    /// (its prediction, at the height held) before the vehicle holds: a pad at the edge of the
+    /// view or a gust costs a frame or two, not the approach, s.
+    pub coast_servo_s: f64,
 }
 
 impl Default for FailsafeConfig {
@@ -205,6 +209,7 @@ impl Default for FailsafeConfig {
             blind_commit_height_m: 0.8,
             ground_claim_max_height_m: 1.0,
             final_drift_abort_m: 0.3,
+            coast_servo_s: 0.5,
         }
     }
 }
@@ -355,6 +360,7 @@ impl ControlConfig {
         non_negative("phases.final_hold_gain_per_s", p.final_hold_gain_per_s)?;
         let f = &self.failsafe;
         non_negative("failsafe.hold_time_s", f.hold_time_s)?;
+        non_negative("failsafe.coast_servo_s", f.coast_servo_s)?;
         positive("failsafe.search_height_m", f.search_height_m)?;
         positive("failsafe.search_climb_mps", f.search_climb_mps)?;
         positive("failsafe.search_timeout_s", f.search_timeout_s)?;

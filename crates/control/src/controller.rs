@@ -83,6 +83,9 @@ struct View {
     width_px: f64,
     height_px: f64,
     theta_deg: f64,
+    /// The tracker's prediction through a short gap in the detections, not a measurement:
+    /// servoed on at the height held, and never a reason to change phase.
+    coasting: bool,
 }
 
 /// The visual-servoing controller and landing state machine.
@@ -201,8 +204,9 @@ impl Controller {
         let view = self.view(&input.track, &tel);
         let height_fcu_m = tel.height_m;
         // Only a Locked track measures the height: a coasting one extrapolates the width.
-        let height_vision_m =
-            view.and_then(|v| vision_height_m(&self.camera, self.pad_side_m, v.width_px));
+        let height_vision_m = view
+            .filter(|v| !v.coasting)
+            .and_then(|v| vision_height_m(&self.camera, self.pad_side_m, v.width_px));
         // "On the ground" with the pad seen from metres up is not believed (unless a
         // rangefinder agrees): one forged or mistaken message must not end the descent there.
         let max_claim_m = self.config.failsafe.ground_claim_max_height_m;
@@ -412,6 +416,20 @@ impl Controller {
                 let (lateral, yaw_rate, centre_err, heading_err) = self.servo(t, view, height);
                 diagnostics.centre_error_px = Some(centre_err);
                 diagnostics.heading_error_deg = Some(heading_err);
+                if view.coasting {
+                    let near_ground = height.is_some_and(|h| h <= fs.blind_commit_height_m);
+                    if near_ground && self.phase == Phase::Descend {
+                        return self.commit_blind(height);
+                    }
+                    // Follow the prediction at the height held until a detection confirms it.
+                    let command = Command::Velocity(VelocityCommand {
+                        vx_mps: lateral[0],
+                        vy_mps: lateral[1],
+                        vz_mps: 0.0,
+                        yaw_rate_radps: yaw_rate,
+                    });
+                    return (command, None);
+                }
                 let e = centre_err[0].hypot(centre_err[1]);
                 let eh = heading_err.abs();
                 let aligned = e < p.align_centre_tol_px && eh < p.align_heading_tol_deg;
@@ -511,7 +529,7 @@ impl Controller {
                         Some((Phase::Landed, "touchdown reported by the FCU".into())),
                     );
                 }
-                let lateral = match view {
+                let lateral = match view.filter(|v| !v.coasting) {
                     Some(v) => {
                         let (lateral, _, c, h) = self.servo(t, v, height);
                         diagnostics.centre_error_px = Some(c);
@@ -522,9 +540,11 @@ impl Controller {
                     // (a gust must not carry the vehicle off the pad unnoticed).
                     None => match self.blind_hold(t, tel) {
                         Some((_, drift_m)) if drift_m > fs.final_drift_abort_m => {
-                            return self.start_search(format!(
-                                "drifted {drift_m:.2} m from the pad in the blind final"
-                            ));
+                            return self.start_search(
+                                t,
+                                tel,
+                                format!("drifted {drift_m:.2} m from the pad in the blind final"),
+                            );
                         }
                         Some((lateral, _)) => Some(lateral),
                         None => None,
@@ -539,10 +559,10 @@ impl Controller {
                 if frames_stale {
                     return (Command::STOP, None);
                 }
-                if view.is_some() {
+                if view.is_some_and(|v| !v.coasting) {
                     self.reset_pids();
                     return (
-                        Command::STOP,
+                        self.follow_command(t, tel, 0.0),
                         Some((Phase::Acquire, "pad back in view".into())),
                     );
                 }
@@ -553,12 +573,18 @@ impl Controller {
                 let lost = matches!(track.status, TrackStatus::Lost | TrackStatus::Uninitialised);
                 if lost || in_phase_s >= fs.hold_time_s {
                     let why = if lost { "track lost" } else { "pad not back" };
-                    return self.start_search(format!("{why} after {in_phase_s:.1} s of hold"));
+                    return self.start_search(
+                        t,
+                        tel,
+                        format!("{why} after {in_phase_s:.1} s of hold"),
+                    );
                 }
-                (Command::STOP, None)
+                (self.follow_command(t, tel, 0.0), None)
             }
             Phase::Search => {
-                if view.is_some() && self.locked_frames >= p.acquire_locked_frames {
+                if view.is_some_and(|v| !v.coasting)
+                    && self.locked_frames >= p.acquire_locked_frames
+                {
                     self.reset_pids();
                     return (
                         Command::STOP,
@@ -572,7 +598,7 @@ impl Controller {
                     let reason = format!("pad not found in {:.0} s of search", fs.search_timeout_s);
                     return (self.abort_command(), Some((Phase::Aborted, reason)));
                 }
-                (self.search_command(height), None)
+                (self.search_command(t, tel, height), None)
             }
             Phase::Aborted => (self.abort_command(), None),
             Phase::Yielded => (Command::None, None),
@@ -608,7 +634,7 @@ impl Controller {
         (self.final_command(None), Some((Phase::Final, reason)))
     }
 
-    fn start_search(&mut self, why: String) -> Step {
+    fn start_search(&mut self, t: u64, tel: &Telemetry, why: String) -> Step {
         let fs = self.config.failsafe;
         if self.searches >= fs.max_search_retries {
             let reason = format!("{why}; out of searches ({} used)", self.searches);
@@ -620,12 +646,14 @@ impl Controller {
             fs.search_height_m, self.searches, fs.max_search_retries
         );
         (
-            self.search_command(self.height_estimate_m),
+            self.search_command(t, tel, self.height_estimate_m),
             Some((Phase::Search, reason)),
         )
     }
 
-    fn search_command(&self, height: Option<f64>) -> Command {
+    /// Search: climb to see more ground while flying to where the pad should be now (where it
+    /// was last seen, carried on by its velocity while that estimate is fresh).
+    fn search_command(&self, t: u64, tel: &Telemetry, height: Option<f64>) -> Command {
         let fs = self.config.failsafe;
         let vz = match height {
             Some(h) if h < fs.search_height_m => {
@@ -633,9 +661,21 @@ impl Controller {
             }
             _ => 0.0,
         };
+        self.follow_command(t, tel, vz)
+    }
+
+    /// Without a view of the pad: toward where it should be (see [`Controller::blind_hold`]),
+    /// or on with its last velocity when the FCU gives no position, at the vertical speed
+    /// `vz_mps`. Over a static pad that is a position hold where the pad was last seen.
+    fn follow_command(&self, t: u64, tel: &Telemetry, vz_mps: f64) -> Command {
+        let [vx, vy] = self
+            .blind_hold(t, tel)
+            .map_or(self.feedforward_mps, |(lateral, _)| lateral);
         Command::Velocity(VelocityCommand {
-            vz_mps: vz,
-            ..VelocityCommand::default()
+            vx_mps: vx,
+            vy_mps: vy,
+            vz_mps,
+            yaw_rate_radps: 0.0,
         })
     }
 
@@ -730,7 +770,8 @@ impl Controller {
         self.pid_x.reset();
         self.pid_y.reset();
         self.pid_yaw.reset();
-        self.motion.reset();
+        // The pad's velocity estimate survives a gap (it goes stale after `hold_s` by itself):
+        // re-acquiring a moving pad must not start following it from zero.
     }
 
     /// An image point levelled for attitude if configured (None when not finite).
@@ -747,7 +788,13 @@ impl Controller {
 
     /// The tracked pad, levelled for attitude if configured; None unless Locked and finite.
     fn view(&self, track: &TrackState, tel: &Telemetry) -> Option<View> {
-        if track.status != TrackStatus::Locked {
+        let coast_s = track.since_detection_ns as f64 * 1e-9;
+        let usable = match track.status {
+            TrackStatus::Locked => true,
+            TrackStatus::Coasting => coast_s <= self.config.failsafe.coast_servo_s,
+            TrackStatus::Lost | TrackStatus::Uninitialised => false,
+        };
+        if !usable {
             return None;
         }
         let tr = finite_track(track)?;
@@ -761,6 +808,7 @@ impl Controller {
             width_px: tr.width_px,
             height_px: tr.height_px,
             theta_deg: tr.theta_deg,
+            coasting: track.status == TrackStatus::Coasting,
         })
     }
 
@@ -848,7 +896,14 @@ impl Controller {
     /// The largest |vx|, |vy|, climb, descent and |yaw rate| this controller can command.
     pub fn limits(&self) -> CommandLimits {
         let c = &self.config;
-        let lateral = c.pid_x.output_limit.max(c.pid_y.output_limit);
+        // The servo's correction on top of the pad's own motion: a pad moving at the
+        // feed-forward's limit still leaves the servo its full authority.
+        let feedforward_mps = if c.feedforward.enabled {
+            c.feedforward.max_mps
+        } else {
+            0.0
+        };
+        let lateral = c.pid_x.output_limit.max(c.pid_y.output_limit) + feedforward_mps;
         CommandLimits {
             lateral_mps: lateral,
             climb_mps: c.max_climb_mps,

@@ -38,7 +38,7 @@ impl Default for FeedforwardConfig {
             enabled: true,
             time_constant_s: 0.8,
             warmup_frames: 5,
-            max_mps: 0.75,
+            max_mps: 1.5,
             // Long enough to carry the blind last half metre of the descent.
             hold_s: 3.0,
         }
@@ -258,7 +258,7 @@ mod tests {
             m.update(&camera, &sample(k, 100.0 * k as f64));
         }
         let ff = m.feedforward_body(1_900_000_000, 0.0);
-        assert!((ff[0].hypot(ff[1]) - 0.75).abs() < 1e-9, "{ff:?}");
+        assert!((ff[0].hypot(ff[1]) - 1.5).abs() < 1e-9, "{ff:?}");
         let before = m.estimate_ned_mps();
         m.update(
             &camera,

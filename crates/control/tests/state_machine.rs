@@ -18,6 +18,8 @@ enum Pad {
     Nudged,
     Coasting,
     Lost,
+    /// Coasting for longer than `failsafe.coast_servo_s` (0.6 s since the last detection).
+    LongCoast,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -63,6 +65,7 @@ fn kind(c: &Command) -> Cmd {
 fn track(pad: Pad, t_ns: u64) -> TrackState {
     let cam = CameraModel::default();
     let [cx, cy] = cam.principal_point_px();
+    let since_detection_ns = if pad == Pad::LongCoast { 600_000_000 } else { 0 };
     let (centre, theta, status) = match pad {
         Pad::Centred => ([cx, cy], 0.0, TrackStatus::Locked),
         Pad::OffCentre => ([cx + 100.0, cy + 60.0], 0.0, TrackStatus::Locked),
@@ -70,6 +73,7 @@ fn track(pad: Pad, t_ns: u64) -> TrackState {
         Pad::Nudged => ([cx + 25.0, cy], 0.0, TrackStatus::Locked),
         Pad::Coasting => ([cx, cy], 0.0, TrackStatus::Coasting),
         Pad::Lost => ([cx, cy], 0.0, TrackStatus::Lost),
+        Pad::LongCoast => ([cx, cy], 0.0, TrackStatus::Coasting),
     };
     TrackState {
         t_ns,
@@ -80,7 +84,7 @@ fn track(pad: Pad, t_ns: u64) -> TrackState {
         theta_deg: theta,
         velocity: [0.0; 5],
         covariance_diag: [1.0; 10],
-        since_detection_ns: 0,
+        since_detection_ns,
         nis: None,
     }
 }
@@ -169,7 +173,11 @@ fn rows() -> Vec<Row> {
         // final_align_timeout_s land where it is.
         r(Descend,    0.0, 0.5, Nudged,    Flying,        0.0,  10, d,           Descend,  Servo),
         r(Descend,    0.0, 0.5, Nudged,    Flying,        0.0,  81, d,           Final,    Down),
-        r(Descend,    0.0, 2.0, Coasting,  Flying,        0.0,  1,  d,           Hold,     Stop),
+        // A missed frame or two: follow the tracker's prediction at the height held; longer
+        // than coast_servo_s: hold.
+        r(Descend,    0.0, 2.0, Coasting,  Flying,        0.0,  1,  d,           Descend,  Stop),
+        r(Descend,    0.0, 2.0, LongCoast, Flying,        0.0,  1,  d,           Hold,     Stop),
+        r(Acquire,    0.0, 3.5, LongCoast, Flying,        0.0,  1,  d,           Hold,     Stop),
         r(Descend,    0.0, 2.0, Lost,      Flying,        0.0,  1,  d,           Hold,     Stop),
         r(Descend,    0.0, 0.6, Coasting,  Flying,        0.0,  1,  d,           Final,    Down),
         r(Descend,    0.0, 1.0, Centred,   OnGround,      0.0,  1,  d,           Landed,   Land),

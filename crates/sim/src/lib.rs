@@ -89,7 +89,7 @@ pub use wind::{DrydenGust, MIN_TURBULENCE_AIRSPEED_MPS, WindModel};
 use msgs::{LandedState, Telemetry, VelocityCommand};
 use rapier3d::prelude::{
     ColliderBuilder, ColliderHandle, MassProperties, PhysicsWorld, Pose, RigidBodyBuilder,
-    RigidBodyHandle, Rotation, SharedShape, Vector,
+    RigidBodyHandle, RigidBodyType, Rotation, SharedShape, Vector,
 };
 use serde::{Deserialize, Serialize};
 
@@ -255,6 +255,7 @@ pub struct Simulator {
     body: RigidBodyHandle,
     frame_collider: ColliderHandle,
     ground_collider: ColliderHandle,
+    ground_body: RigidBodyHandle,
     t_ns: u64,
     /// Requested time not yet simulated (less than one physics period), ns.
     pending_ns: u64,
@@ -440,6 +441,7 @@ impl Simulator {
             body,
             frame_collider,
             ground_collider,
+            ground_body,
             t_ns: 0,
             pending_ns: 0,
             motor_speed: [start.motor_speed; 4],
@@ -746,6 +748,46 @@ impl Simulator {
             self.pending_ns -= self.period_ns;
             self.physics_step();
         }
+    }
+
+    /// Moves the ground as one rigid deck (a rover's, a truck bed's, a ship's): its point
+    /// `point_ne_m` (north, east) moves at `velocity_ne_mps` and the deck turns at
+    /// `yaw_rate_radps` about it. A vehicle standing on it is carried along by friction, as on
+    /// a moving pad; the surface stays at z = 0. Kept until the next call; all zero (or
+    /// anything non-finite) is a ground at rest again.
+    pub fn set_ground_motion(
+        &mut self,
+        point_ne_m: [f64; 2],
+        velocity_ne_mps: [f64; 2],
+        yaw_rate_radps: f64,
+    ) {
+        let finite = point_ne_m
+            .iter()
+            .chain(&velocity_ne_mps)
+            .chain(std::iter::once(&yaw_rate_radps))
+            .all(|v| v.is_finite());
+        let moving = finite && (velocity_ne_mps.iter().any(|v| *v != 0.0) || yaw_rate_radps != 0.0);
+        let rb = &mut self.world.bodies[self.ground_body];
+        if !moving {
+            if rb.body_type() != RigidBodyType::Fixed {
+                rb.set_body_type(RigidBodyType::Fixed, true);
+            }
+            return;
+        }
+        if rb.body_type() != RigidBodyType::KinematicVelocityBased {
+            rb.set_body_type(RigidBodyType::KinematicVelocityBased, true);
+        }
+        // Rapier turns a body about its centre of mass: the linear velocity there is the
+        // point's plus ω × (com − point).
+        let com = rb.center_of_mass();
+        let r = [
+            f64::from(com.x) - point_ne_m[0],
+            f64::from(com.y) - point_ne_m[1],
+        ];
+        let w = yaw_rate_radps;
+        let v = [velocity_ne_mps[0] - w * r[1], velocity_ne_mps[1] + w * r[0]];
+        rb.set_linvel(Vector::new(v[0] as f32, v[1] as f32, 0.0), true);
+        rb.set_angvel(Vector::new(0.0, 0.0, w as f32), true);
     }
 
     /// Ground truth now.
