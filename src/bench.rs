@@ -389,6 +389,7 @@ fn bench_control(batches: usize, bar: &ProgressBar) -> Result<BenchResult> {
                     track,
                     last_frame_t_ns: Some(t_ns),
                     observed_centre_px: None,
+                    observed_theta_deg: None,
                     telemetry: telemetry(t_ns),
                 });
                 black_box(out);

@@ -115,6 +115,7 @@ impl Pipeline {
             track,
             last_frame_t_ns: Some(t_ns),
             observed_centre_px: observation.as_ref().map(|o| o.centre_px),
+            observed_theta_deg: observation.as_ref().map(|o| o.theta_deg),
             telemetry: input.telemetry,
         });
         FrameResult {
@@ -140,6 +141,7 @@ impl Pipeline {
             track,
             last_frame_t_ns: self.last_frame_t_ns,
             observed_centre_px: None,
+            observed_theta_deg: None,
             telemetry: *telemetry,
         })
     }

@@ -352,9 +352,9 @@ mod tests {
                 let t = k as f64 * 0.1;
                 let (a, b) = (e.pad_at(t - 1e-4), e.pad_at(t + 1e-4));
                 let v = e.pad_at(t).velocity_ne_mps;
-                for i in 0..2 {
+                for (i, v_i) in v.iter().enumerate() {
                     let d = (b.centre_ned_m[i] - a.centre_ned_m[i]) / 2e-4;
-                    assert!((d - v[i]).abs() < 1e-3, "{path:?} t {t}: {d} vs {}", v[i]);
+                    assert!((d - v_i).abs() < 1e-3, "{path:?} t {t}: {d} vs {v_i}");
                 }
                 let dyaw = (b.yaw_rad - a.yaw_rad) / 2e-4;
                 assert!((dyaw - e.pad_at(t).yaw_rate_radps).abs() < 1e-3);

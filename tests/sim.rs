@@ -164,3 +164,57 @@ fn a_small_campaign_writes_its_table_csv_and_picture() {
     assert!(csv.lines().nth(1).unwrap().starts_with("10,"), "{csv}");
     assert!(std::path::Path::new(s["png"].as_str().unwrap()).is_file());
 }
+
+/// A landing on a pad carried along: the short start, the pad on a rover at `speed` m/s
+/// heading east (a `path`), seed 3.
+fn moving_landing(dir: &std::path::Path, speed: f64, path: &str) -> (std::process::Output, Value) {
+    let cfg = dir.join("moving.toml");
+    std::fs::write(
+        &cfg,
+        format!(
+            "[scenario]\nstart_height_m = [2.5, 2.5]\nstart_offset_m = [0.3, 0.6]\nstart_yaw_deg = [-20.0, 20.0]\ntimeout_s = 40.0\npad_speed_mps = [{speed}, {speed}]\npad_heading_deg = [90.0, 90.0]\npad_path = \"{path}\"\n[log]\ndir = {:?}\n",
+            dir.join("runs").display().to_string()
+        ),
+    )
+    .unwrap();
+    let out = touchdown(&[
+        "sim",
+        "--config",
+        cfg.to_str().unwrap(),
+        "--seed",
+        "3",
+        "--json",
+    ]);
+    let s = last_json(&out);
+    (out, s)
+}
+
+#[test]
+fn a_pad_on_a_moving_rover_is_landed_on_and_ridden() {
+    let dir = tempfile::tempdir().unwrap();
+    let (out, s) = moving_landing(dir.path(), 1.0, "straight");
+    assert!(out.status.success(), "{s}");
+    assert_eq!(s["landed"], true, "{s}");
+    // Scored against where the pad was at the first contact: on it, not behind it.
+    let error_m = s["error_m"].as_f64().unwrap();
+    assert!(error_m < 0.1, "{s}");
+    // The deck carries the vehicle: at contact it moves with the pad, not 1 m/s over it.
+    let over_pad = s["touchdown_speed_over_pad_mps"].as_f64().unwrap();
+    assert!(over_pad.is_finite() && over_pad < 0.5, "{s}");
+}
+
+#[test]
+fn a_pad_too_fast_to_follow_aborts_with_that_reason() {
+    let dir = tempfile::tempdir().unwrap();
+    let (_, s) = moving_landing(dir.path(), 2.5, "straight");
+    assert_eq!(s["landed"], false, "{s}");
+    let reason = s["reason"].as_str().unwrap();
+    assert!(reason.contains("faster than this vehicle follows"), "{s}");
+    // Never a touchdown off the pad: the abort lands where the vehicle is, and no episode
+    // counts it as a landing (checked above); it did not reach Final either.
+    let phases = s["phases"].as_array().unwrap();
+    assert!(
+        !phases.iter().any(|p| p[1] == "final"),
+        "it committed to a touchdown: {s}"
+    );
+}

@@ -207,6 +207,15 @@ fn table() -> Vec<(String, Range)> {
     add("control.phases.contact_height_m", R::closed(0.0, 2.0));
     add("control.phases.final_hold_gain_per_s", R::closed(0.0, 10.0));
     add("control.failsafe.final_drift_abort_m", R::above(0.0, 10.0));
+    add("control.failsafe.coast_servo_s", R::closed(0.0, 10.0));
+    add(
+        "control.failsafe.blind_commit_max_offset_m",
+        R::closed(0.0, 10.0),
+    );
+    add(
+        "control.failsafe.final_drift_min_height_m",
+        R::closed(0.0, 10.0),
+    );
     add("control.failsafe.hold_time_s", R::closed(0.0, 600.0));
     // 120 m: the usual legal ceiling for small unmanned aircraft.
     add("control.failsafe.search_height_m", R::above(0.0, 120.0));
@@ -236,6 +245,11 @@ fn table() -> Vec<(String, Range)> {
     add("control.feedforward.warmup_frames", R::closed(0.0, 1000.0));
     add("control.feedforward.max_mps", R::closed(0.0, 12.0));
     add("control.feedforward.hold_s", R::above(0.0, 600.0));
+    add("control.feedforward.too_fast_abort_s", R::above(0.0, 600.0));
+    add(
+        "control.feedforward.max_yaw_rate_radps",
+        R::closed(0.0, 6.0),
+    );
 
     add("link.system_id", R::closed(1.0, 255.0));
     add("link.component_id", R::closed(1.0, 255.0));

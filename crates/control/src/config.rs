@@ -193,6 +193,13 @@ pub struct FailsafeConfig {
     /// (its prediction, at the height held) before the vehicle holds: a pad at the edge of the
     /// view or a gust costs a frame or two, not the approach, s.
     pub coast_servo_s: f64,
+    /// Below this height the blind final's drift no longer sends the vehicle back up: it is
+    /// about to touch down (or already rides a moving deck while the land detector decides), m.
+    pub final_drift_min_height_m: f64,
+    /// The pad lost below `blind_commit_height_m` is landed on blind only when the vehicle
+    /// is within this of where it should be (last seen, carried on by its velocity); further
+    /// off, the vehicle holds to find it again, m.
+    pub blind_commit_max_offset_m: f64,
 }
 
 impl Default for FailsafeConfig {
@@ -210,6 +217,8 @@ impl Default for FailsafeConfig {
             ground_claim_max_height_m: 1.0,
             final_drift_abort_m: 0.3,
             coast_servo_s: 0.5,
+            final_drift_min_height_m: 0.3,
+            blind_commit_max_offset_m: 0.2,
         }
     }
 }
@@ -361,6 +370,14 @@ impl ControlConfig {
         let f = &self.failsafe;
         non_negative("failsafe.hold_time_s", f.hold_time_s)?;
         non_negative("failsafe.coast_servo_s", f.coast_servo_s)?;
+        non_negative(
+            "failsafe.final_drift_min_height_m",
+            f.final_drift_min_height_m,
+        )?;
+        non_negative(
+            "failsafe.blind_commit_max_offset_m",
+            f.blind_commit_max_offset_m,
+        )?;
         positive("failsafe.search_height_m", f.search_height_m)?;
         positive("failsafe.search_climb_mps", f.search_climb_mps)?;
         positive("failsafe.search_timeout_s", f.search_timeout_s)?;
@@ -381,6 +398,8 @@ impl ControlConfig {
         positive("feedforward.time_constant_s", ff.time_constant_s)?;
         non_negative("feedforward.max_mps", ff.max_mps)?;
         positive("feedforward.hold_s", ff.hold_s)?;
+        non_negative("feedforward.max_yaw_rate_radps", ff.max_yaw_rate_radps)?;
+        positive("feedforward.too_fast_abort_s", ff.too_fast_abort_s)?;
         let h = &self.height_check;
         non_negative("height_check.tolerance_m", h.tolerance_m)?;
         non_negative("height_check.tolerance_fraction", h.tolerance_fraction)?;

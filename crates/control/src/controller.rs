@@ -25,6 +25,9 @@ pub struct ControlInput {
     /// The detector's own pad centre in this step's frame, when it found the pad: the pad's
     /// motion is measured on it (the track smooths, and lags).
     pub observed_centre_px: Option<msgs::PointPx>,
+    /// The detector's own pad heading in this step's frame, deg: the deck's yaw rate is
+    /// measured on it (the track's heading lags the vehicle's own turns).
+    pub observed_theta_deg: Option<f64>,
     pub telemetry: Telemetry,
 }
 
@@ -118,6 +121,8 @@ pub struct Controller {
     motion: PadMotion,
     /// This step's feed-forward, body (forward, right), m/s.
     feedforward_mps: [f64; 2],
+    /// Since when the pad has been faster than the feed-forward can follow.
+    too_fast_since_ns: Option<u64>,
 }
 
 type Step = (Command, Option<(Phase, String)>);
@@ -161,6 +166,7 @@ impl Controller {
             final_wait_since_ns: None,
             height_confirmed: false,
             feedforward_mps: [0.0, 0.0],
+            too_fast_since_ns: None,
         })
     }
 
@@ -247,7 +253,8 @@ impl Controller {
                 .map(|h| (h - self.last_vz_mps * dt_s).max(0.0)),
         };
         let mut pad_offset_body_m = None;
-        if let (Some(v), Some(h)) = (view, self.height_estimate_m) {
+        // Measured places only: a coasting track's prediction is not where the pad was seen.
+        if let (Some(v), Some(h)) = (view.filter(|v| !v.coasting), self.height_estimate_m) {
             let sp = centre_setpoint_px(&self.camera, Some(h));
             let err = [v.centre_px[0] - sp[0], v.centre_px[1] - sp[1]];
             let f = self.camera.focal_px();
@@ -285,6 +292,9 @@ impl Controller {
                 },
             );
         }
+        if let Some(theta) = input.observed_theta_deg.filter(|_| view.is_some()) {
+            self.motion.update_yaw(t, theta, tel.yaw_rad);
+        }
         self.feedforward_mps = self.motion.feedforward_body(t, tel.yaw_rad);
         let mut diagnostics = Diagnostics {
             feedforward_mps: Some(self.feedforward_mps),
@@ -308,8 +318,10 @@ impl Controller {
         let frames_stale = input.last_frame_t_ns.is_none_or(|f| {
             t.saturating_sub(f) as f64 * 1e-9 > self.config.failsafe.frame_timeout_s
         });
+        let too_fast = self.too_fast(t);
         let (command, transition) = self
             .guards(input, &tel)
+            .or(too_fast)
             .map(|next| (Command::None, Some(next)))
             .unwrap_or_else(|| {
                 self.phase_step(t, &tel, &input.track, view, frames_stale, &mut diagnostics)
@@ -332,6 +344,36 @@ impl Controller {
             event,
             diagnostics,
         }
+    }
+
+    /// A pad faster than the vehicle may follow (`feedforward.max_mps`) for
+    /// `too_fast_abort_s`: the landing is aborted with that reason, never flown to a
+    /// touchdown behind the pad.
+    fn too_fast(&mut self, t: u64) -> Option<(Phase, String)> {
+        let ff = self.config.feedforward;
+        let chasing = matches!(
+            self.phase,
+            Phase::Acquire | Phase::Align | Phase::Descend | Phase::Hold | Phase::Search
+        );
+        let speed = self
+            .motion
+            .speed_mps(t)
+            .filter(|s| *s > ff.max_mps && chasing);
+        let Some(speed) = speed else {
+            self.too_fast_since_ns = None;
+            return None;
+        };
+        let since = *self.too_fast_since_ns.get_or_insert(t);
+        let for_s = t.saturating_sub(since) as f64 * 1e-9;
+        (for_s >= ff.too_fast_abort_s).then(|| {
+            (
+                Phase::Aborted,
+                format!(
+                    "the pad moves at {speed:.1} m/s, faster than this vehicle follows (control.feedforward.max_mps = {:.1} m/s) for {for_s:.1} s",
+                    ff.max_mps
+                ),
+            )
+        })
     }
 
     /// Conditions that override every phase: the link, the pilot, the camera.
@@ -411,14 +453,15 @@ impl Controller {
             }
             Phase::Acquire | Phase::Align | Phase::Descend => {
                 let Some(view) = view else {
-                    return self.lost_while_servoing(track, height);
+                    return self.lost_while_servoing(t, tel, track, height);
                 };
                 let (lateral, yaw_rate, centre_err, heading_err) = self.servo(t, view, height);
                 diagnostics.centre_error_px = Some(centre_err);
                 diagnostics.heading_error_deg = Some(heading_err);
                 if view.coasting {
                     let near_ground = height.is_some_and(|h| h <= fs.blind_commit_height_m);
-                    if near_ground && self.phase == Phase::Descend {
+                    if near_ground && self.phase == Phase::Descend && self.may_commit_blind(t, tel)
+                    {
                         return self.commit_blind(height);
                     }
                     // Follow the prediction at the height held until a detection confirms it.
@@ -539,7 +582,12 @@ impl Controller {
                     // Blind: hold over where the pad was last seen, by the FCU's own position
                     // (a gust must not carry the vehicle off the pad unnoticed).
                     None => match self.blind_hold(t, tel) {
-                        Some((_, drift_m)) if drift_m > fs.final_drift_abort_m => {
+                        // Just above the ground climbing out is worse than touching down (and
+                        // on a moving deck the vehicle already rides it).
+                        Some((_, drift_m))
+                            if drift_m > fs.final_drift_abort_m
+                                && height.is_some_and(|h| h > fs.final_drift_min_height_m) =>
+                        {
                             return self.start_search(
                                 t,
                                 tel,
@@ -567,7 +615,10 @@ impl Controller {
                     );
                 }
                 let near_ground = height.is_some_and(|h| h <= fs.blind_commit_height_m);
-                if near_ground && self.held_from == Some(Phase::Descend) {
+                if near_ground
+                    && self.held_from == Some(Phase::Descend)
+                    && self.may_commit_blind(t, tel)
+                {
                     return self.commit_blind(height);
                 }
                 let lost = matches!(track.status, TrackStatus::Lost | TrackStatus::Uninitialised);
@@ -606,10 +657,28 @@ impl Controller {
     }
 
     /// The pad went out of view during Acquire, Align or Descend.
-    fn lost_while_servoing(&mut self, track: &TrackState, height: Option<f64>) -> Step {
+    fn lost_while_servoing(
+        &mut self,
+        t: u64,
+        tel: &Telemetry,
+        track: &TrackState,
+        height: Option<f64>,
+    ) -> Step {
         let near_ground = height.is_some_and(|h| h <= self.config.failsafe.blind_commit_height_m);
         if near_ground && self.phase == Phase::Descend {
-            return self.commit_blind(height);
+            if self.may_commit_blind(t, tel) {
+                return self.commit_blind(height);
+            }
+            self.held_from = Some(self.phase);
+            let off_m = self.blind_hold(t, tel).map_or(f64::NAN, |(_, d)| d);
+            let reason = format!(
+                "pad lost at {:.2} m while {off_m:.2} m from where it should be: holding, not landing blind off it",
+                height.unwrap_or(f64::NAN)
+            );
+            return (
+                self.follow_command(t, tel, 0.0),
+                Some((Phase::Hold, reason)),
+            );
         }
         self.held_from = Some(self.phase);
         let reason = match track.status {
@@ -623,6 +692,14 @@ impl Controller {
             }
         };
         (Command::STOP, Some((Phase::Hold, reason)))
+    }
+
+    /// Landing blind is only safe over the pad: within `blind_commit_max_offset_m` of where
+    /// it should be now (a pad that braked or turned as it left the view is not under the
+    /// vehicle). Without the FCU's position there is nothing to check against.
+    fn may_commit_blind(&self, t: u64, tel: &Telemetry) -> bool {
+        self.blind_hold(t, tel)
+            .is_none_or(|(_, off_m)| off_m <= self.config.failsafe.blind_commit_max_offset_m)
     }
 
     /// Too close to see the pad: finishing the landing beats climbing blind.
@@ -829,7 +906,7 @@ impl Controller {
             servo[1] + self.feedforward_mps[1],
         ];
         // A pad turned clockwise in the image (θ > 0) needs a clockwise yaw (positive rate).
-        let yaw_rate = -uyaw;
+        let yaw_rate = -uyaw + self.motion.yaw_rate_feedforward_radps(t);
         let err = [
             view.centre_px[0] - setpoint[0],
             view.centre_px[1] - setpoint[1],

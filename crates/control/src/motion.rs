@@ -30,6 +30,11 @@ pub struct FeedforwardConfig {
     pub max_mps: f64,
     /// Without a measurement for this long the estimate is dropped, s.
     pub hold_s: f64,
+    /// Largest yaw rate of the pad's deck fed forward, rad/s.
+    pub max_yaw_rate_radps: f64,
+    /// A pad estimated faster than `max_mps` for this long cannot be followed: the landing
+    /// is aborted with that reason rather than touching down behind it, s.
+    pub too_fast_abort_s: f64,
 }
 
 impl Default for FeedforwardConfig {
@@ -41,6 +46,8 @@ impl Default for FeedforwardConfig {
             max_mps: 1.5,
             // Long enough to carry the blind last half metre of the descent.
             hold_s: 3.0,
+            max_yaw_rate_radps: 0.3,
+            too_fast_abort_s: 1.5,
         }
     }
 }
@@ -69,6 +76,13 @@ pub struct PadMotion {
     estimate_ned_mps: Option<[f64; 2]>,
     samples: u32,
     last_update_ns: Option<u64>,
+    /// The pad's yaw over the ground (its heading in the image plus the vehicle's yaw) at
+    /// the last measurement: (t ns, deg).
+    last_yaw: Option<(u64, f64)>,
+    /// Its yaw rate, deg/s, low-passed like the velocity.
+    yaw_rate_dps: Option<f64>,
+    yaw_samples: u32,
+    last_yaw_update_ns: Option<u64>,
 }
 
 impl PadMotion {
@@ -168,6 +182,66 @@ impl PadMotion {
         let e = self.feedforward_ned(t_ns);
         let (sy, cy) = yaw_rad.sin_cos();
         [cy * e[0] + sy * e[1], -sy * e[0] + cy * e[1]]
+    }
+
+    /// Takes one measurement of the pad's heading: `theta_deg` in the (levelled) image, as
+    /// the controller servoes it to zero, with the FCU's yaw then. A deck that turns (a
+    /// rover on a curve) turns the pad with it; the yaw servo alone lags it by rate / gain.
+    pub fn update_yaw(&mut self, t_ns: u64, theta_deg: f64, vehicle_yaw_rad: f64) {
+        if !self.config.enabled || !theta_deg.is_finite() || !vehicle_yaw_rad.is_finite() {
+            return;
+        }
+        let yaw_deg = theta_deg + vehicle_yaw_rad.to_degrees();
+        if let Some((t_prev, prev)) = self.last_yaw {
+            let dt = t_ns.saturating_sub(t_prev) as f64 * 1e-9;
+            if dt > 0.02 && dt <= 0.5 {
+                // θ is wrapped by the pad's symmetry (±45° for a square): a change is taken
+                // as the smallest turn that explains it.
+                let d = (yaw_deg - prev + 45.0).rem_euclid(90.0) - 45.0;
+                let sample = d / dt;
+                let a = dt / (self.config.time_constant_s + dt);
+                let e = self.yaw_rate_dps.get_or_insert(sample);
+                *e += a * (sample - *e);
+                self.yaw_samples = self.yaw_samples.saturating_add(1);
+                self.last_yaw_update_ns = Some(t_ns);
+            } else if dt > 0.5 {
+                self.yaw_rate_dps = None;
+                self.yaw_samples = 0;
+            }
+        }
+        if self.last_yaw.is_none_or(|(t, _)| t_ns > t) {
+            self.last_yaw = Some((t_ns, yaw_deg));
+        }
+    }
+
+    /// The pad's yaw rate to feed forward at `t_ns`, rad/s (clockwise seen from above, as
+    /// NED yaw), limited to `max_yaw_rate_radps`; zero until warm and once stale.
+    pub fn yaw_rate_feedforward_radps(&self, t_ns: u64) -> f64 {
+        let fresh = self
+            .last_yaw_update_ns
+            .is_some_and(|t| t_ns.saturating_sub(t) as f64 * 1e-9 <= self.config.hold_s);
+        match self.yaw_rate_dps {
+            Some(r)
+                if self.config.enabled
+                    && fresh
+                    && self.yaw_samples >= self.config.warmup_frames =>
+            {
+                let m = self.config.max_yaw_rate_radps;
+                r.to_radians().clamp(-m, m)
+            }
+            _ => 0.0,
+        }
+    }
+
+    /// The pad's speed over the ground at `t_ns`, m/s, not limited: None until the estimate
+    /// is warm and once it went stale.
+    pub fn speed_mps(&self, t_ns: u64) -> Option<f64> {
+        let fresh = self
+            .last_update_ns
+            .is_some_and(|t| t_ns.saturating_sub(t) as f64 * 1e-9 <= self.config.hold_s);
+        self.estimate_ned_mps
+            .filter(|_| self.config.enabled && fresh && self.samples >= self.config.warmup_frames)
+            .map(|e| e[0].hypot(e[1]))
     }
 
     /// The estimate in the FCU's NED frame, m/s (None before the first).

@@ -201,6 +201,7 @@ fn fly_with(
                 track,
                 last_frame_t_ns: Some(t_ns),
                 observed_centre_px: None,
+                observed_theta_deg: None,
                 telemetry,
             });
             command = out.command;

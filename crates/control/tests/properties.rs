@@ -136,6 +136,7 @@ proptest! {
                 },
                 last_frame_t_ns: Some(t.saturating_sub(s.frame_age_ns)),
                 observed_centre_px: None,
+                observed_theta_deg: None,
                 telemetry: Telemetry {
                     t_ns: t,
                     link_ok: s.link_ok,

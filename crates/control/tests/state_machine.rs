@@ -65,7 +65,11 @@ fn kind(c: &Command) -> Cmd {
 fn track(pad: Pad, t_ns: u64) -> TrackState {
     let cam = CameraModel::default();
     let [cx, cy] = cam.principal_point_px();
-    let since_detection_ns = if pad == Pad::LongCoast { 600_000_000 } else { 0 };
+    let since_detection_ns = if pad == Pad::LongCoast {
+        600_000_000
+    } else {
+        0
+    };
     let (centre, theta, status) = match pad {
         Pad::Centred => ([cx, cy], 0.0, TrackStatus::Locked),
         Pad::OffCentre => ([cx + 100.0, cy + 60.0], 0.0, TrackStatus::Locked),
@@ -238,6 +242,7 @@ fn transitions_follow_the_table() {
                 track: track(row.pad, frame),
                 last_frame_t_ns: Some(frame),
                 observed_centre_px: None,
+                observed_theta_deg: None,
                 telemetry: telemetry(row.fcu, row.height_m, t),
             };
             let o = c.step(&input);
@@ -281,6 +286,7 @@ fn servo_signs_point_at_the_pad() {
         track: track(Pad::OffCentre, T0 + S / 10),
         last_frame_t_ns: Some(T0 + S / 10),
         observed_centre_px: None,
+        observed_theta_deg: None,
         telemetry: telemetry(Fcu::Flying, 3.5, T0 + S / 10),
     });
     let Command::Velocity(v) = out.command else {
@@ -294,6 +300,7 @@ fn servo_signs_point_at_the_pad() {
         track: track(Pad::Turned, T0 + 2 * S / 10),
         last_frame_t_ns: Some(T0 + 2 * S / 10),
         observed_centre_px: None,
+        observed_theta_deg: None,
         telemetry: telemetry(Fcu::Flying, 3.5, T0 + 2 * S / 10),
     });
     let Command::Velocity(v) = out.command else {
@@ -321,6 +328,7 @@ fn searches_are_bounded() {
                 track: track(pad, t),
                 last_frame_t_ns: Some(t),
                 observed_centre_px: None,
+                observed_theta_deg: None,
                 telemetry: telemetry(Fcu::Flying, 3.0, t),
             });
             if let Some(e) = out.event {
@@ -350,6 +358,7 @@ fn search_climb_stops_at_the_search_height_without_a_height_sensor() {
             track: track(Pad::Lost, t),
             last_frame_t_ns: Some(t),
             observed_centre_px: None,
+            observed_theta_deg: None,
             telemetry: tel,
         });
         assert_eq!(out.phase, Phase::Search, "step {k}: {:?}", out.event);
@@ -377,6 +386,7 @@ fn the_blind_final_holds_over_the_pad_and_climbs_when_carried_off_it() {
             track: track(pad, t),
             last_frame_t_ns: Some(t),
             observed_centre_px: None,
+            observed_theta_deg: None,
             telemetry: tel,
         })
     };
