@@ -157,6 +157,7 @@ fn table() -> Vec<(String, Range)> {
     add("tracker.theta_symmetry_deg", R::above(0.0, 360.0));
 
     add("control.max_climb_mps", R::above(0.0, 10.0));
+    add("control.gain_schedule_height_m", R::closed(0.0, 100.0));
     // Gains: kp = 1 already asks 1 m/s per pixel of error (200× the paper's); the lateral
     // limits stay under PX4's MPC_XY_VEL_MAX, the yaw limit under MC_YAWRATE_MAX.
     for (axis, limit) in [("pid_x", 12.0), ("pid_y", 12.0), ("pid_yaw", 3.5)] {
@@ -208,6 +209,7 @@ fn table() -> Vec<(String, Range)> {
     add("control.phases.final_hold_gain_per_s", R::closed(0.0, 10.0));
     add("control.failsafe.final_drift_abort_m", R::above(0.0, 10.0));
     add("control.failsafe.coast_servo_s", R::closed(0.0, 10.0));
+    add("control.failsafe.acquire_timeout_s", R::above(0.0, 3600.0));
     add(
         "control.failsafe.blind_commit_max_offset_m",
         R::closed(0.0, 10.0),

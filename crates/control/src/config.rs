@@ -200,6 +200,8 @@ pub struct FailsafeConfig {
     /// is within this of where it should be (last seen, carried on by its velocity); further
     /// off, the vehicle holds to find it again, m.
     pub blind_commit_max_offset_m: f64,
+    /// Engaged (offboard, armed, flying) this long without locking the pad: search, s.
+    pub acquire_timeout_s: f64,
 }
 
 impl Default for FailsafeConfig {
@@ -219,6 +221,7 @@ impl Default for FailsafeConfig {
             coast_servo_s: 0.5,
             final_drift_min_height_m: 0.3,
             blind_commit_max_offset_m: 0.2,
+            acquire_timeout_s: 3.0,
         }
     }
 }
@@ -240,6 +243,10 @@ pub struct ControlConfig {
     pub altitude_source: AltitudeSource,
     /// Largest climb speed ever commanded, m/s.
     pub max_climb_mps: f64,
+    /// Above this height the lateral gains grow with the height (h / this): the same pixel
+    /// error is that many more metres, and a pad 3 m off seen from 8 m would otherwise be
+    /// approached at a third of the speed. 0 turns it off, m.
+    pub gain_schedule_height_m: f64,
     pub descent: DescentConfig,
     pub phases: PhaseConfig,
     pub failsafe: FailsafeConfig,
@@ -325,6 +332,7 @@ impl ControlConfig {
             }
         };
         positive("max_climb_mps", self.max_climb_mps)?;
+        non_negative("gain_schedule_height_m", self.gain_schedule_height_m)?;
         let d = &self.descent;
         positive("descent.paper_step_m", d.paper_step_m)?;
         positive("descent.paper_square_tol_px", d.paper_square_tol_px)?;
@@ -379,6 +387,7 @@ impl ControlConfig {
             f.blind_commit_max_offset_m,
         )?;
         positive("failsafe.search_height_m", f.search_height_m)?;
+        positive("failsafe.acquire_timeout_s", f.acquire_timeout_s)?;
         positive("failsafe.search_climb_mps", f.search_climb_mps)?;
         positive("failsafe.search_timeout_s", f.search_timeout_s)?;
         positive("failsafe.frame_timeout_s", f.frame_timeout_s)?;
@@ -428,6 +437,8 @@ impl Default for ControlConfig {
             attitude_compensation: true,
             altitude_source: AltitudeSource::Auto,
             max_climb_mps: 1.0,
+            // The paper's start height: its gains are tuned there.
+            gain_schedule_height_m: 3.5,
             descent: DescentConfig::default(),
             phases: PhaseConfig::default(),
             failsafe: FailsafeConfig::default(),

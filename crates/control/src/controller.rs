@@ -123,9 +123,14 @@ pub struct Controller {
     feedforward_mps: [f64; 2],
     /// Since when the pad has been faster than the feed-forward can follow.
     too_fast_since_ns: Option<u64>,
+    /// Since when Idle has been engaged (offboard, armed, flying) without a lock.
+    engaged_since_ns: Option<u64>,
 }
 
 type Step = (Command, Option<(Phase, String)>);
+
+/// Within this of the search height the search holds its height, m.
+const SEARCH_BAND_M: f64 = 0.2;
 
 impl Controller {
     pub fn new(
@@ -167,6 +172,7 @@ impl Controller {
             height_confirmed: false,
             feedforward_mps: [0.0, 0.0],
             too_fast_since_ns: None,
+            engaged_since_ns: None,
         })
     }
 
@@ -449,6 +455,21 @@ impl Controller {
                     );
                     return (command, Some((Phase::Acquire, reason)));
                 }
+                if !engaged {
+                    self.engaged_since_ns = None;
+                    return (command, None);
+                }
+                // Engaged with no lock (a small pad from high up, seen in one frame of ten):
+                // search rather than hover for ever.
+                let since = *self.engaged_since_ns.get_or_insert(t);
+                let waited_s = t.saturating_sub(since) as f64 * 1e-9;
+                if waited_s >= fs.acquire_timeout_s {
+                    return self.start_search(
+                        t,
+                        tel,
+                        format!("pad not locked {waited_s:.1} s after engaging"),
+                    );
+                }
                 (command, None)
             }
             Phase::Acquire | Phase::Align | Phase::Descend => {
@@ -718,8 +739,12 @@ impl Controller {
             return (self.abort_command(), Some((Phase::Aborted, reason)));
         }
         self.searches += 1;
+        let way = match self.height_estimate_m {
+            Some(h) if h > fs.search_height_m + SEARCH_BAND_M => "descending",
+            _ => "climbing",
+        };
         let reason = format!(
-            "{why}: climbing to {:.1} m to search ({}/{})",
+            "{why}: {way} to {:.1} m to search ({}/{})",
             fs.search_height_m, self.searches, fs.max_search_retries
         );
         (
@@ -732,10 +757,13 @@ impl Controller {
     /// was last seen, carried on by its velocity while that estimate is fresh).
     fn search_command(&self, t: u64, tel: &Telemetry, height: Option<f64>) -> Command {
         let fs = self.config.failsafe;
+        // To the search height from below (to see more ground) or from above (a pad too
+        // small to detect from there), within a dead band.
         let vz = match height {
-            Some(h) if h < fs.search_height_m => {
+            Some(h) if h < fs.search_height_m - SEARCH_BAND_M => {
                 -fs.search_climb_mps.min(self.config.max_climb_mps)
             }
+            Some(h) if h > fs.search_height_m + SEARCH_BAND_M => fs.search_climb_mps,
             _ => 0.0,
         };
         self.follow_command(t, tel, vz)
@@ -899,7 +927,17 @@ impl Controller {
         let uyaw = self.pid_yaw.update(t, 0.0, view.theta_deg);
         // Move towards the pad: along +image x when it sits right of the setpoint (ux < 0),
         // on top of the pad's own velocity in the FCU's frame.
-        let toward_pad_img = [-ux, -uy];
+        let schedule_m = self.config.gain_schedule_height_m;
+        let gain = match height {
+            Some(h) if schedule_m > 0.0 && h > schedule_m => h / schedule_m,
+            _ => 1.0,
+        };
+        // Still within each PID's output limit.
+        let (lx, ly) = (
+            self.config.pid_x.output_limit,
+            self.config.pid_y.output_limit,
+        );
+        let toward_pad_img = [(-ux * gain).clamp(-lx, lx), (-uy * gain).clamp(-ly, ly)];
         let servo = image_to_body(&self.camera, toward_pad_img);
         let lateral = [
             servo[0] + self.feedforward_mps[0],

@@ -163,6 +163,11 @@ fn rows() -> Vec<Row> {
         r(Idle,       0.0, 3.5, Centred,   LinkLost,      0.0,  9,  d,           Idle,     Nothing),
         r(Idle,       0.0, 0.0, Centred,   OnGround,      0.0,  9,  d,           Idle,     Stop),
         r(Idle,       0.0, 3.5, Coasting,  Flying,        0.0,  9,  d,           Idle,     Stop),
+        // Engaged for acquire_timeout_s (3 s) without a lock: search, climbing to the search
+        // height from below, descending to it from above (a pad too small to lock from 8 m).
+        r(Idle,       0.0, 3.5, Coasting,  Flying,        0.0,  31, d,           Search,   Climb),
+        r(Idle,       0.0, 8.0, Coasting,  Flying,        0.0,  31, d,           Search,   Down),
+        r(Idle,       0.0, 8.0, Coasting,  PilotTookOver, 0.0,  31, d,           Idle,     Stop),
         r(Acquire,    0.0, 3.5, Centred,   Flying,        0.0,  1,  d,           Align,    Stop),
         r(Acquire,    0.0, 3.5, OffCentre, Flying,        0.0,  1,  d,           Acquire,  Servo),
         r(Acquire,    0.0, 3.5, Turned,    Flying,        0.0,  1,  d,           Acquire,  Servo),
@@ -203,6 +208,7 @@ fn rows() -> Vec<Row> {
         r(Hold,       0.0, 2.0, Coasting,  Flying,        3.5,  1,  d,           Aborted,  Land),
         r(Search,     0.0, 2.0, Lost,      Flying,        0.0,  1,  d,           Search,   Climb),
         r(Search,     0.0, 5.0, Lost,      Flying,        0.0,  1,  d,           Search,   Stop),
+        r(Search,     0.0, 8.0, Lost,      Flying,        0.0,  1,  d,           Search,   Down),
         r(Search,     0.0, 4.0, Centred,   Flying,        0.0,  5,  d,           Acquire,  Stop),
         r(Search,    16.0, 5.0, Lost,      Flying,        0.0,  1,  d,           Aborted,  Land),
         r(Search,     0.0, 4.0, Centred,   PilotTookOver, 0.0,  1,  d,           Yielded,  Nothing),
@@ -344,7 +350,8 @@ fn searches_are_bounded() {
 #[test]
 fn search_climb_stops_at_the_search_height_without_a_height_sensor() {
     // No FCU height and no pad: the height is dead-reckoned from the commanded climb, so the
-    // climb from 2 m to the 5 m search height at 0.5 m/s takes 6 s and then stops.
+    // climb from 2 m to the 5 m search height (less its 0.2 m dead band) at 0.5 m/s takes
+    // 5.6 s and then stops.
     let mut c = Controller::new(ControlConfig::default(), CameraModel::default(), 0.9).unwrap();
     c.force_phase(Phase::Search, T0, Some(2.0));
     let mut climbing_steps = 0;
@@ -368,7 +375,7 @@ fn search_climb_stops_at_the_search_height_without_a_height_sensor() {
         }
     }
     assert!(
-        (59..=61).contains(&climbing_steps),
+        (56..=58).contains(&climbing_steps),
         "climbed for {climbing_steps} steps"
     );
     assert_eq!(last, Cmd::Stop);

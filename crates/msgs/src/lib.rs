@@ -302,7 +302,7 @@ pub enum Phase {
     Landed,
     /// The track is coasting: holding position, waiting for the pad to come back.
     Hold,
-    /// The pad is lost: climbing to the search height to find it again.
+    /// The pad is lost (or was never locked): going to the search height to find it again.
     Search,
     /// Gave up: the configured abort action was sent.
     Aborted,
