@@ -105,6 +105,13 @@ pub fn print_summary(out: &mut impl Write, s: &Summary) -> Result<()> {
         s.error_m, s.error_x_m, s.error_y_m
     )?;
     writeln!(out, "  heading error     {:+.2}°", s.heading_error_deg)?;
+    if s.touchdown_speed_over_pad_mps.is_finite() {
+        writeln!(
+            out,
+            "  speed over pad    {:.2} m/s at the first contact",
+            s.touchdown_speed_over_pad_mps
+        )?;
+    }
     // Only the figures this mode has: over SITL the tracking figures come from the daemon
     // (none without one) and the detection time is the daemon's, not measured here.
     let px = |v: f64| {
@@ -206,6 +213,10 @@ pub struct CampaignStats {
     pub heading_error_deg_std: f64,
     pub time_s_mean: f64,
     pub time_s_std: f64,
+    /// Speed over the pad at the first contact (what the land detector had to take; a
+    /// moving deck's), m/s: NaN when none was measured.
+    pub touchdown_speed_over_pad_mps_mean: f64,
+    pub touchdown_speed_over_pad_mps_std: f64,
     pub wall_s: f64,
     pub csv: String,
     pub png: String,
@@ -351,6 +362,8 @@ pub struct EpisodeRow {
     pub detection_rmse_px: f64,
     pub detection_rate: f64,
     pub frames: u64,
+    /// Horizontal speed over the pad's deck at the first contact, m/s (NaN: not landed).
+    pub touchdown_speed_over_pad_mps: f64,
 }
 
 impl From<&Summary> for EpisodeRow {
@@ -368,18 +381,19 @@ impl From<&Summary> for EpisodeRow {
             detection_rmse_px: s.detection_rmse_px,
             detection_rate: s.detection_rate,
             frames: s.frames,
+            touchdown_speed_over_pad_mps: s.touchdown_speed_over_pad_mps,
         }
     }
 }
 
 /// The campaign CSV's first line.
-pub const CSV_HEADER: &str = "seed,landed,reason,time_s,error_x_m,error_y_m,error_m,heading_error_deg,centroid_rmse_px,detection_rmse_px,detection_rate,frames";
+pub const CSV_HEADER: &str = "seed,landed,reason,time_s,error_x_m,error_y_m,error_m,heading_error_deg,centroid_rmse_px,detection_rmse_px,detection_rate,frames,touchdown_speed_over_pad_mps";
 
 impl EpisodeRow {
     /// The row as a CSV line (without the newline).
     pub fn csv_line(&self) -> String {
         format!(
-            "{},{},\"{}\",{:.3},{:.5},{:.5},{:.5},{:.3},{:.3},{:.3},{:.4},{}",
+            "{},{},\"{}\",{:.3},{:.5},{:.5},{:.5},{:.3},{:.3},{:.3},{:.4},{},{:.3}",
             self.seed,
             self.landed,
             self.reason.replace('"', "'"),
@@ -391,7 +405,8 @@ impl EpisodeRow {
             self.centroid_rmse_px,
             self.detection_rmse_px,
             self.detection_rate,
-            self.frames
+            self.frames,
+            self.touchdown_speed_over_pad_mps
         )
     }
 }
@@ -509,6 +524,7 @@ struct Tally {
     error_m: RunningStats,
     heading_abs_deg: RunningStats,
     time_s: RunningStats,
+    touchdown_speed_mps: RunningStats,
     percentiles: ErrorPercentiles,
     failures: Vec<(u64, String)>,
     /// (north, east, total) error of the first [`PICTURE_POINTS`] landed episodes, m.
@@ -537,6 +553,10 @@ impl Tally {
         self.error_m.push(row.error_m);
         self.heading_abs_deg.push(row.heading_error_deg.abs());
         self.time_s.push(row.time_s);
+        if row.touchdown_speed_over_pad_mps.is_finite() {
+            self.touchdown_speed_mps
+                .push(row.touchdown_speed_over_pad_mps);
+        }
         self.percentiles.push(row.error_m);
         if self.points.len() < PICTURE_POINTS {
             self.points
@@ -849,6 +869,7 @@ pub fn campaign(loaded: &LoadedConfig, options: &CampaignOptions) -> Result<Camp
     let (em, es) = tally.error_m.mean_std();
     let (hm, hs) = tally.heading_abs_deg.mean_std();
     let (tm, ts) = tally.time_s.mean_std();
+    let (vm, vs) = tally.touchdown_speed_mps.mean_std();
     let stats = CampaignStats {
         episodes,
         flown: tally.flown,
@@ -867,6 +888,8 @@ pub fn campaign(loaded: &LoadedConfig, options: &CampaignOptions) -> Result<Camp
         heading_error_deg_std: hs,
         time_s_mean: tm,
         time_s_std: ts,
+        touchdown_speed_over_pad_mps_mean: vm,
+        touchdown_speed_over_pad_mps_std: vs,
         wall_s,
         csv: csv_path.display().to_string(),
         png: png_path.display().to_string(),
@@ -958,6 +981,13 @@ pub fn print_campaign(out: &mut impl Write, report: &CampaignReport) -> Result<(
         out,
         "{:<22} {:>10.2} {:>10.2}",
         "time (s)", s.time_s_mean, s.time_s_std
+    )?;
+    writeln!(
+        out,
+        "{:<22} {:>10.3} {:>10.3}",
+        "speed over pad (m/s)",
+        s.touchdown_speed_over_pad_mps_mean,
+        s.touchdown_speed_over_pad_mps_std
     )?;
     writeln!(out, "error p95: {:.4} m", s.error_m_p95)?;
     if s.failed > 0 {

@@ -102,7 +102,7 @@ fn csv_rows(path: &Path) -> Vec<String> {
     lines.map(str::to_string).collect()
 }
 
-/// A data row's fields: seed, landed, reason, and the nine numbers after the reason (the
+/// A data row's fields: seed, landed, reason, and the ten numbers after the reason (the
 /// reason is quoted and may hold commas).
 fn fields(row: &str) -> (u64, bool, String, Vec<String>) {
     let open = row
@@ -114,7 +114,7 @@ fn fields(row: &str) -> (u64, bool, String, Vec<String>) {
     let head: Vec<&str> = row[..open].split(',').collect();
     let rest: Vec<String> = row[close + 2..].split(',').map(str::to_string).collect();
     assert_eq!(head.len(), 2, "{row}");
-    assert_eq!(rest.len(), 9, "{row}");
+    assert_eq!(rest.len(), 10, "{row}");
     (
         head[0].parse().unwrap(),
         head[1].parse().unwrap(),
