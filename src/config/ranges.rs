@@ -204,6 +204,10 @@ fn table() -> Vec<(String, Range)> {
         R::above(0.0, 180.0),
     );
     add("control.phases.final_align_timeout_s", R::above(0.0, 600.0));
+    add(
+        "control.phases.final_max_pad_accel_mps2",
+        R::above(0.0, 100.0),
+    );
     add("control.phases.final_descent_mps", R::above(0.0, 3.0));
     add("control.phases.contact_height_m", R::closed(0.0, 2.0));
     add("control.phases.final_hold_gain_per_s", R::closed(0.0, 10.0));

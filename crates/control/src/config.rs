@@ -131,6 +131,9 @@ pub struct PhaseConfig {
     pub final_max_heading_error_deg: f64,
     /// ... for at most this long, then land where it is, s.
     pub final_align_timeout_s: f64,
+    /// The final descent waits at the final height while the pad's velocity changes faster
+    /// than this (a braking or accelerating rover), m/s².
+    pub final_max_pad_accel_mps2: f64,
     pub final_action: FinalAction,
     /// Final with `descend`: vertical speed, m/s.
     pub final_descent_mps: f64,
@@ -153,6 +156,7 @@ impl Default for PhaseConfig {
             final_max_centre_error_px: 20.0,
             final_max_heading_error_deg: 2.0,
             final_align_timeout_s: 8.0,
+            final_max_pad_accel_mps2: 0.15,
             final_action: FinalAction::Descend,
             final_descent_mps: 0.7,
             contact_height_m: 0.05,
@@ -372,6 +376,10 @@ impl ControlConfig {
             p.final_max_heading_error_deg,
         )?;
         positive("phases.final_align_timeout_s", p.final_align_timeout_s)?;
+        positive(
+            "phases.final_max_pad_accel_mps2",
+            p.final_max_pad_accel_mps2,
+        )?;
         positive("phases.final_descent_mps", p.final_descent_mps)?;
         non_negative("phases.contact_height_m", p.contact_height_m)?;
         non_negative("phases.final_hold_gain_per_s", p.final_hold_gain_per_s)?;

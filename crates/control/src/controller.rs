@@ -546,8 +546,14 @@ impl Controller {
                             );
                         }
                         if let Some(h) = height.filter(|h| *h <= p.final_height_m) {
+                            // A deck that is braking or speeding up is not where the velocity
+                            // estimate (which lags it) puts it a second from now: wait at the
+                            // final height until its motion is steady.
+                            let steady =
+                                self.motion.acceleration_mps2(t) <= p.final_max_pad_accel_mps2;
                             if e <= p.final_max_centre_error_px
                                 && eh <= p.final_max_heading_error_deg
+                                && steady
                             {
                                 let reason = format!(
                                     "below the final height ({h:.2} m) within {e:.1} px and {eh:.1}°"
@@ -716,11 +722,17 @@ impl Controller {
     }
 
     /// Landing blind is only safe over the pad: within `blind_commit_max_offset_m` of where
-    /// it should be now (a pad that braked or turned as it left the view is not under the
-    /// vehicle). Without the FCU's position there is nothing to check against.
+    /// it should be now, and while the pad moves steadily (a pad that braked or turned as it
+    /// left the view is not under the vehicle). Without the FCU's position there is no offset
+    /// to check.
     fn may_commit_blind(&self, t: u64, tel: &Telemetry) -> bool {
-        self.blind_hold(t, tel)
-            .is_none_or(|(_, off_m)| off_m <= self.config.failsafe.blind_commit_max_offset_m)
+        // Where it should be is only known while its motion is steady (see the final height).
+        let steady =
+            self.motion.acceleration_mps2(t) <= self.config.phases.final_max_pad_accel_mps2;
+        steady
+            && self
+                .blind_hold(t, tel)
+                .is_none_or(|(_, off_m)| off_m <= self.config.failsafe.blind_commit_max_offset_m)
     }
 
     /// Too close to see the pad: finishing the landing beats climbing blind.

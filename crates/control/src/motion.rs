@@ -83,6 +83,8 @@ pub struct PadMotion {
     yaw_rate_dps: Option<f64>,
     yaw_samples: u32,
     last_yaw_update_ns: Option<u64>,
+    /// The rate of change of the velocity estimate, low-passed, (north, east) m/s².
+    accel_ned_mps2: Option<[f64; 2]>,
 }
 
 impl PadMotion {
@@ -138,8 +140,13 @@ impl PadMotion {
                 ];
                 let a = dt / (self.config.time_constant_s + dt);
                 let e = self.estimate_ned_mps.get_or_insert(sample);
+                let before = *e;
                 e[0] += a * (sample[0] - e[0]);
                 e[1] += a * (sample[1] - e[1]);
+                let dv = [(e[0] - before[0]) / dt, (e[1] - before[1]) / dt];
+                let acc = self.accel_ned_mps2.get_or_insert([0.0, 0.0]);
+                acc[0] += a * (dv[0] - acc[0]);
+                acc[1] += a * (dv[1] - acc[1]);
                 self.samples = self.samples.saturating_add(1);
                 self.last_update_ns = Some(s.t_ns);
             } else if dt > 0.5 {
@@ -229,6 +236,15 @@ impl PadMotion {
                 let m = self.config.max_yaw_rate_radps;
                 r.to_radians().clamp(-m, m)
             }
+            _ => 0.0,
+        }
+    }
+
+    /// How fast the pad's velocity is changing at `t_ns` (a rover braking, accelerating or
+    /// turning), m/s²: 0 until warm and once stale.
+    pub fn acceleration_mps2(&self, t_ns: u64) -> f64 {
+        match (self.speed_mps(t_ns), self.accel_ned_mps2) {
+            (Some(_), Some(a)) => a[0].hypot(a[1]),
             _ => 0.0,
         }
     }

@@ -63,7 +63,7 @@ impl Default for SanityLimits {
             min_side_px: 12.0,
             max_area_fraction: 0.95,
             max_side_ratio: 2.5,
-            allow_partial: false,
+            allow_partial: true,
             frame_margin_px: 2.0,
         }
     }
@@ -311,8 +311,15 @@ mod tests {
             geometry(&stretched),
             Err(Degenerate::SideRatio { .. })
         ));
+        // Partly out of the frame: accepted by default, a miss when partial pads are not.
+        let partial = similarity(1.0, 0.0, 600.0, 240.0);
+        assert!(geometry(&partial).is_ok());
+        let whole_only = SanityLimits {
+            allow_partial: false,
+            ..SanityLimits::default()
+        };
         assert_eq!(
-            geometry(&similarity(1.0, 0.0, 600.0, 240.0)),
+            pad_geometry(&partial, &context(50), &whole_only),
             Err(Degenerate::OutOfFrame)
         );
         let few = pad_geometry(

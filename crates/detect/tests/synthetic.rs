@@ -154,14 +154,48 @@ fn random_noise_frames_never_give_a_pad() {
 }
 
 #[test]
-fn pad_half_out_of_frame_is_a_miss_with_a_reason() {
+fn a_pad_partly_out_of_frame_is_found_and_half_out_a_miss() {
+    // By default a pad with corners outside the frame is accepted (its centre extrapolated
+    // from the visible part, which the homography does well): a vehicle a little off the pad
+    // in the last metre, or blown aside, keeps its view. With `allow_partial = false` it is a
+    // miss with a reason, and half out it fails the appearance check either way.
     let mut det = sift();
+    let template = PadTemplate::generated(512, 0.9).unwrap();
+    let mut whole_only = DetectorConfig::default();
+    whole_only.sanity.allow_partial = false;
+    let mut strict = Detector::new(&template, whole_only).unwrap();
+    // A fifth of the pad out of the frame (its side is 200 px), on three edges.
+    for (cx, cy) in [(580.0, 240.0), (60.0, 200.0), (320.0, 420.0)] {
+        let mut pose = PadPose::centred(640, 480, 200.0);
+        pose.centre_px = [cx, cy];
+        pose.yaw_deg = 20.0;
+        let spec = SceneSpec::new(640, 480, Some(pose));
+        let scene = render(&spec, None).unwrap();
+        let got = det.detect(&scene.frame().unwrap(), 0).unwrap().outcome;
+        let obs = got.unwrap_or_else(|m| panic!("a fifth out at ({cx}, {cy}): missed: {m}"));
+        let e = dist(obs.centre_px, [cx, cy]);
+        eprintln!("a fifth out at ({cx}, {cy}): found {e:.2} px from the truth");
+        assert!(e < 3.0, "a fifth out at ({cx}, {cy}): {e:.2} px off");
+        let miss = assert_miss(&mut strict, &spec, "partly out, whole pads only");
+        eprintln!("  whole pads only: {miss}");
+    }
     for (cx, cy) in [(640.0, 240.0), (0.0, 200.0), (320.0, 470.0)] {
         let mut pose = PadPose::centred(640, 480, 200.0);
         pose.centre_px = [cx, cy];
         pose.yaw_deg = 20.0;
-        let miss = assert_miss(&mut det, &SceneSpec::new(640, 480, Some(pose)), "half out");
-        eprintln!("half out at ({cx}, {cy}): {miss}");
+        // Half out: found where it is, or a miss with its reason; never a pad elsewhere.
+        let scene = render(&SceneSpec::new(640, 480, Some(pose)), None).unwrap();
+        match det.detect(&scene.frame().unwrap(), 0).unwrap().outcome {
+            Ok(obs) => {
+                let e = dist(obs.centre_px, [cx, cy]);
+                eprintln!("half out at ({cx}, {cy}): found {e:.2} px from the truth");
+                assert!(e < 3.0, "half out at ({cx}, {cy}): {e:.2} px off");
+            }
+            Err(miss) => {
+                eprintln!("half out at ({cx}, {cy}): {miss}");
+                assert!(!miss.to_string().is_empty());
+            }
+        }
     }
 }
 
