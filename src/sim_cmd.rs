@@ -214,8 +214,11 @@ pub struct CampaignStats {
     pub time_s_mean: f64,
     pub time_s_std: f64,
     /// Speed over the pad at the first contact (what the land detector had to take; a
-    /// moving deck's), m/s: NaN when none was measured.
+    /// moving deck's), m/s: NaN when none was measured. In the printed table and the CSV;
+    /// not (yet) in `--json`, whose keys are those of the wheel's `campaign_stats`.
+    #[serde(skip)]
     pub touchdown_speed_over_pad_mps_mean: f64,
+    #[serde(skip)]
     pub touchdown_speed_over_pad_mps_std: f64,
     pub wall_s: f64,
     pub csv: String,
