@@ -163,13 +163,7 @@ impl PadMotion {
     /// The feed-forward at `t_ns` in the FCU's NED frame (north, east), m/s, limited to
     /// `max_mps`; zero until the estimate is warm, and after it went stale.
     pub fn feedforward_ned(&self, t_ns: u64) -> [f64; 2] {
-        let fresh = self
-            .last_update_ns
-            .is_some_and(|t| t_ns.saturating_sub(t) as f64 * 1e-9 <= self.config.hold_s);
-        let Some(e) = self
-            .estimate_ned_mps
-            .filter(|_| self.config.enabled && fresh && self.samples >= self.config.warmup_frames)
-        else {
+        let Some(e) = self.usable_estimate(t_ns) else {
             return [0.0, 0.0];
         };
         let n = e[0].hypot(e[1]);
@@ -224,15 +218,8 @@ impl PadMotion {
     /// The pad's yaw rate to feed forward at `t_ns`, rad/s (clockwise seen from above, as
     /// NED yaw), limited to `max_yaw_rate_radps`; zero until warm and once stale.
     pub fn yaw_rate_feedforward_radps(&self, t_ns: u64) -> f64 {
-        let fresh = self
-            .last_yaw_update_ns
-            .is_some_and(|t| t_ns.saturating_sub(t) as f64 * 1e-9 <= self.config.hold_s);
         match self.yaw_rate_dps {
-            Some(r)
-                if self.config.enabled
-                    && fresh
-                    && self.yaw_samples >= self.config.warmup_frames =>
-            {
+            Some(r) if self.usable(self.last_yaw_update_ns, self.yaw_samples, t_ns) => {
                 let m = self.config.max_yaw_rate_radps;
                 r.to_radians().clamp(-m, m)
             }
@@ -252,12 +239,21 @@ impl PadMotion {
     /// The pad's speed over the ground at `t_ns`, m/s, not limited: None until the estimate
     /// is warm and once it went stale.
     pub fn speed_mps(&self, t_ns: u64) -> Option<f64> {
-        let fresh = self
-            .last_update_ns
-            .is_some_and(|t| t_ns.saturating_sub(t) as f64 * 1e-9 <= self.config.hold_s);
+        self.usable_estimate(t_ns).map(|e| e[0].hypot(e[1]))
+    }
+
+    /// The velocity estimate when it may be used at `t_ns`.
+    fn usable_estimate(&self, t_ns: u64) -> Option<[f64; 2]> {
         self.estimate_ned_mps
-            .filter(|_| self.config.enabled && fresh && self.samples >= self.config.warmup_frames)
-            .map(|e| e[0].hypot(e[1]))
+            .filter(|_| self.usable(self.last_update_ns, self.samples, t_ns))
+    }
+
+    /// An estimate updated last at `updated_ns` from `samples` measurements may be used at
+    /// `t_ns`: enabled, warm (`warmup_frames`) and not stale (`hold_s`).
+    fn usable(&self, updated_ns: Option<u64>, samples: u32, t_ns: u64) -> bool {
+        let fresh =
+            updated_ns.is_some_and(|t| t_ns.saturating_sub(t) as f64 * 1e-9 <= self.config.hold_s);
+        self.config.enabled && fresh && samples >= self.config.warmup_frames
     }
 
     /// The estimate in the FCU's NED frame, m/s (None before the first).
