@@ -358,8 +358,8 @@ impl<'a> Growth<'a> {
 
 /// A SIGKILLed `touchdown sim` leaves a log that reads up to about a second before the kill.
 ///
-/// The run is a long one (the pad never in view, a 10-minute timeout) so that it is still
-/// flying when killed; big chunks leave the flush timer (`flush_interval_s` = 0.5 s) as the
+/// The run is a long one (the pad never in view, a 10-minute timeout, and no search: engaged
+/// without a lock it would search and abort after 18 s) so that it is still flying when killed; big chunks leave the flush timer (`flush_interval_s` = 0.5 s) as the
 /// only thing that puts data on disk. Lockstep runs faster than real time, at a pace that
 /// depends on the machine's load, so the pace is measured on this very run, from the file:
 /// copies of the growing file taken right after a flush, ≈ 1.5 s apart (A and B), give the
@@ -380,6 +380,7 @@ fn a_killed_sim_leaves_a_log_readable_up_to_about_a_second_before_the_kill() {
         format!(
             "[camera]\nwidth_px = {WIDTH}\nheight_px = {HEIGHT}\n\n[scenario]\n\
              start_height_m = [3.0, 3.0]\nstart_offset_m = [40.0, 40.0]\ntimeout_s = 600.0\n\n\
+             [control.failsafe]\nacquire_timeout_s = 3600.0\n\n\
              [log.record]\nflush_interval_s = 0.5\nchunk_size_bytes = 67108864\n"
         ),
     )
@@ -772,7 +773,7 @@ fn a_terminated_sim_finishes_its_log() {
     std::fs::write(
         &config,
         "[camera]\nwidth_px = 320\nheight_px = 240\n[scenario]\nstart_offset_m = [40.0, 40.0]\n\
-         timeout_s = 600.0\n",
+         timeout_s = 600.0\n[control.failsafe]\nacquire_timeout_s = 3600.0\n",
     )
     .unwrap();
     let log = dir.path().join("terminated.mcap");
