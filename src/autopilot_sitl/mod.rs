@@ -588,7 +588,12 @@ pub fn run(loaded: &LoadedConfig, options: &Options) -> Result<Summary> {
                 }
             };
             next_frame_ns += frame_period_ns;
-            let pad = episode.pad_at(rel_s(t_ns));
+            // A moving pad starts moving when the vehicle holds at the start, as a lockstep
+            // episode's starts with it there: the pilot flies to the start from a pad at rest.
+            let pad_t_s = start.map_or(0.0, |s| {
+                t_ns.saturating_sub(s.holding_since_ns) as f64 * 1e-9
+            });
+            let pad = episode.pad_at(pad_t_s);
             let view = episode::view_at(
                 &camera,
                 &pose.position_ned_m,
@@ -828,11 +833,13 @@ pub fn run(loaded: &LoadedConfig, options: &Options) -> Result<Summary> {
     }
     // The pilot's thread ends with the run (its waits notice the disarm or time out).
     drop(pilot_thread);
+    // On the pad's clock (a moving pad starts with the hold at the start), as the frames were.
+    let pad_origin_ns = start.map_or(t0_ns, |s| s.holding_since_ns);
     let scored = |p: &Pose| ScoredPose {
-        t_ns: p.t_ns.saturating_sub(t0_ns),
+        t_ns: p.t_ns.saturating_sub(pad_origin_ns),
         position_ned_m: p.position_ned_m,
         yaw_rad: p.yaw_rad,
-        velocity_ned_mps: None,
+        velocity_ned_mps: Some(p.velocity_ned_mps),
     };
     let end = end_pose.as_ref().map_or(
         ScoredPose {

@@ -497,7 +497,7 @@ pub fn simulate(
 }
 
 /// The campaign table's columns.
-const FLOAT_COLUMNS: [&str; 8] = [
+const FLOAT_COLUMNS: [&str; 9] = [
     "time_s",
     "error_x_m",
     "error_y_m",
@@ -506,6 +506,7 @@ const FLOAT_COLUMNS: [&str; 8] = [
     "centroid_rmse_px",
     "detection_rmse_px",
     "detection_rate",
+    "touchdown_speed_over_pad_mps",
 ];
 
 fn table<'py>(py: Python<'py>, rows: &[EpisodeRow]) -> PyResult<Bound<'py, PyDict>> {
@@ -527,7 +528,7 @@ fn table<'py>(py: Python<'py>, rows: &[EpisodeRow]) -> PyResult<Bound<'py, PyDic
         reasons.append(reason.clone())?;
     }
     d.set_item("reason", reasons)?;
-    let getters: [fn(&EpisodeRow) -> f64; 8] = [
+    let getters: [fn(&EpisodeRow) -> f64; 9] = [
         |s| s.time_s,
         |s| s.error_x_m,
         |s| s.error_y_m,
@@ -536,6 +537,7 @@ fn table<'py>(py: Python<'py>, rows: &[EpisodeRow]) -> PyResult<Bound<'py, PyDic
         |s| s.centroid_rmse_px,
         |s| s.detection_rmse_px,
         |s| s.detection_rate,
+        |s| s.touchdown_speed_over_pad_mps,
     ];
     for (name, f) in FLOAT_COLUMNS.iter().zip(getters) {
         d.set_item(*name, PyArray1::from_vec(py, floats(f)))?;
@@ -553,7 +555,9 @@ pub const MAX_CAMPAIGN_EPISODES: usize = 10_000_000;
 /// threads (default: all cores) and returns the campaign table: column name → numpy array
 /// (``reason``: list of str), one row per episode in seed order, ready for
 /// ``pandas.DataFrame(table)``. Columns: seed, landed, reason, time_s, error_x_m, error_y_m,
-/// error_m, heading_error_deg, centroid_rmse_px, detection_rmse_px, detection_rate, frames.
+/// error_m, heading_error_deg, centroid_rmse_px, detection_rmse_px, detection_rate,
+/// touchdown_speed_over_pad_mps (the horizontal speed over the pad's deck at the first contact;
+/// NaN when not landed), frames.
 ///
 /// Each episode equals ``simulate(config, seed, **overrides).summary``. An episode that fails
 /// to run is a row with reason ``error: …`` and NaN numbers, as ``touchdown campaign`` records

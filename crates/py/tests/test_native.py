@@ -522,7 +522,7 @@ def test_ctrl_c_interrupts_a_campaign():
 
 COLUMNS = ["seed", "landed", "reason", "time_s", "error_x_m", "error_y_m", "error_m",
            "heading_error_deg", "centroid_rmse_px", "detection_rmse_px", "detection_rate",
-           "frames"]
+           "touchdown_speed_over_pad_mps", "frames"]
 
 
 def _same(a, b):

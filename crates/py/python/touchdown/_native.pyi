@@ -110,7 +110,7 @@ class SimResult:
         """The episode's summary (``seed``, ``landed``, ``reason``, ``time_s``,
         ``error_x_m``, ``error_y_m``, ``error_m``, ``heading_error_deg``,
         ``centroid_rmse_px``, ``detection_rmse_px``, ``detection_rate``, ``frames``,
-        ``frames_hash``, ``phases``, ``wall_s``, ``frame_ms``, ``fcu_events``, ``log``);
+        ``touchdown_speed_over_pad_mps``, ``frames_hash``, ``phases``, ``wall_s``, ``frame_ms``, ``fcu_events``, ``log``);
         non-finite numbers are None."""
     @property
     def series(self) -> Dict[str, Union[npt.NDArray[Any], List[str]]]:
@@ -140,7 +140,8 @@ def campaign(episodes: int, seed: int = 1, overrides: Optional[Mapping[str, Any]
     """``episodes`` landings with seeds ``seed``, ``seed + 1``, … on ``workers`` threads →
     columns seed (int64), landed (bool), reason (list of str), time_s, error_x_m, error_y_m,
     error_m, heading_error_deg, centroid_rmse_px, detection_rmse_px, detection_rate
-    (float64), frames (int64). At most 10,000,000 episodes (ValueError beyond: the table is
+    (float64), touchdown_speed_over_pad_mps (float64: the horizontal speed over the pad's
+    deck at the first contact, NaN when not landed), frames (int64). At most 10,000,000 episodes (ValueError beyond: the table is
     held in memory; ``touchdown campaign`` streams to a CSV for more). Releases the GIL;
     Ctrl-C raises KeyboardInterrupt within a frame."""
 

@@ -569,7 +569,7 @@ def table_ii(logs: Logs):
 
 _SUMMARY_COLUMNS = ("seed", "landed", "reason", "time_s", "error_x_m", "error_y_m", "error_m",
                     "heading_error_deg", "centroid_rmse_px", "detection_rmse_px",
-                    "detection_rate", "frames")
+                    "detection_rate", "touchdown_speed_over_pad_mps", "frames")
 
 
 def _campaign_columns(table: Any) -> Dict[str, List[Any]]:

@@ -25,11 +25,12 @@ __all__ = ["run_campaign", "run_study", "ray_runner", "TABLE_COLUMNS"]
 #: The columns of a campaign table, as :func:`touchdown.campaign` returns them.
 TABLE_COLUMNS = ("seed", "landed", "reason", "time_s", "error_x_m", "error_y_m", "error_m",
                  "heading_error_deg", "centroid_rmse_px", "detection_rmse_px",
-                 "detection_rate", "frames")
+                 "detection_rate", "touchdown_speed_over_pad_mps", "frames")
 
 _INT_COLUMNS = ("seed", "frames")
 _FLOAT_COLUMNS = ("time_s", "error_x_m", "error_y_m", "error_m", "heading_error_deg",
-                  "centroid_rmse_px", "detection_rmse_px", "detection_rate")
+                  "centroid_rmse_px", "detection_rmse_px", "detection_rate",
+                  "touchdown_speed_over_pad_mps")
 
 
 def _ray():
