@@ -208,6 +208,10 @@ fn table() -> Vec<(String, Range)> {
         "control.phases.final_max_pad_accel_mps2",
         R::above(0.0, 100.0),
     );
+    add(
+        "control.phases.final_max_speed_over_pad_mps",
+        R::above(0.0, 20.0),
+    );
     add("control.phases.final_descent_mps", R::above(0.0, 3.0));
     add("control.phases.contact_height_m", R::closed(0.0, 2.0));
     add("control.phases.final_hold_gain_per_s", R::closed(0.0, 10.0));
@@ -252,6 +256,10 @@ fn table() -> Vec<(String, Range)> {
     add("control.feedforward.max_mps", R::closed(0.0, 12.0));
     add("control.feedforward.hold_s", R::above(0.0, 600.0));
     add("control.feedforward.too_fast_abort_s", R::above(0.0, 600.0));
+    add("control.wind.fcu_time_constant_s", R::above(0.0, 10.0));
+    add("control.wind.filter_time_constant_s", R::above(0.0, 60.0));
+    add("control.wind.max_mps", R::closed(0.0, 12.0));
+    add("control.wind.hold_below_height_m", R::closed(0.0, 100.0));
     add(
         "control.feedforward.max_yaw_rate_radps",
         R::closed(0.0, 6.0),

@@ -134,6 +134,9 @@ pub struct PhaseConfig {
     /// The final descent waits at the final height while the pad's velocity changes faster
     /// than this (a braking or accelerating rover), m/s².
     pub final_max_pad_accel_mps2: f64,
+    /// ... and while the vehicle moves over the pad faster than this (a gust carrying it
+    /// across), m/s.
+    pub final_max_speed_over_pad_mps: f64,
     pub final_action: FinalAction,
     /// Final with `descend`: vertical speed, m/s.
     pub final_descent_mps: f64,
@@ -157,10 +160,11 @@ impl Default for PhaseConfig {
             final_max_heading_error_deg: 2.0,
             final_align_timeout_s: 8.0,
             final_max_pad_accel_mps2: 0.15,
+            final_max_speed_over_pad_mps: 0.15,
             final_action: FinalAction::Descend,
             final_descent_mps: 0.7,
             contact_height_m: 0.05,
-            final_hold_gain_per_s: 1.0,
+            final_hold_gain_per_s: 2.0,
         }
     }
 }
@@ -257,6 +261,8 @@ pub struct ControlConfig {
     pub height_check: HeightCheckConfig,
     /// The pad's velocity in the FCU's frame fed forward into every velocity command.
     pub feedforward: crate::motion::FeedforwardConfig,
+    /// Gusts the FCU's velocity loop has not rejected, added to the command.
+    pub wind: crate::wind::WindCompensationConfig,
 }
 
 /// The paper's gains (kp, kd, ki; limit): x 0.005, 0.0008, 0.00005, ±0.75 m/s;
@@ -380,6 +386,10 @@ impl ControlConfig {
             "phases.final_max_pad_accel_mps2",
             p.final_max_pad_accel_mps2,
         )?;
+        positive(
+            "phases.final_max_speed_over_pad_mps",
+            p.final_max_speed_over_pad_mps,
+        )?;
         positive("phases.final_descent_mps", p.final_descent_mps)?;
         non_negative("phases.contact_height_m", p.contact_height_m)?;
         non_negative("phases.final_hold_gain_per_s", p.final_hold_gain_per_s)?;
@@ -417,6 +427,10 @@ impl ControlConfig {
         positive("feedforward.hold_s", ff.hold_s)?;
         non_negative("feedforward.max_yaw_rate_radps", ff.max_yaw_rate_radps)?;
         positive("feedforward.too_fast_abort_s", ff.too_fast_abort_s)?;
+        let w = &self.wind;
+        positive("wind.fcu_time_constant_s", w.fcu_time_constant_s)?;
+        positive("wind.filter_time_constant_s", w.filter_time_constant_s)?;
+        non_negative("wind.max_mps", w.max_mps)?;
         let h = &self.height_check;
         non_negative("height_check.tolerance_m", h.tolerance_m)?;
         non_negative("height_check.tolerance_fraction", h.tolerance_fraction)?;
@@ -452,6 +466,7 @@ impl Default for ControlConfig {
             failsafe: FailsafeConfig::default(),
             height_check: HeightCheckConfig::default(),
             feedforward: crate::motion::FeedforwardConfig::default(),
+            wind: crate::wind::WindCompensationConfig::default(),
         }
     }
 }

@@ -9,9 +9,12 @@ use serde::{Deserialize, Serialize};
 
 use crate::config::{AbortAction, AltitudeSource, ControlConfig, DescentMode, FinalAction};
 use crate::error::ControlError;
-use crate::mapping::{centre_setpoint_px, image_to_body, level_image_point, vision_height_m};
+use crate::mapping::{
+    body_to_ned, centre_setpoint_px, image_to_body, level_image_point, vision_height_m,
+};
 use crate::motion::{MotionSample, PadMotion};
 use crate::pid::Pid;
+use crate::wind::WindCompensation;
 
 /// Everything one step looks at.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -65,6 +68,10 @@ pub struct Diagnostics {
     /// `failsafe.ground_claim_max_height_m` (and no rangefinder agreed): the claim was ignored.
     #[serde(default)]
     pub ground_claim_ignored: bool,
+    /// Added to this step's command for what the FCU's velocity loop has not rejected of the
+    /// wind (body forward, right), m/s.
+    #[serde(default)]
+    pub wind_compensation_mps: Option<[f64; 2]>,
 }
 
 /// One step's result.
@@ -125,6 +132,8 @@ pub struct Controller {
     too_fast_since_ns: Option<u64>,
     /// Since when Idle has been engaged (offboard, armed, flying) without a lock.
     engaged_since_ns: Option<u64>,
+    /// What the FCU's velocity loop has not rejected of the wind.
+    wind: WindCompensation,
 }
 
 type Step = (Command, Option<(Phase, String)>);
@@ -152,6 +161,7 @@ impl Controller {
         }
         Ok(Self {
             motion: PadMotion::new(config.feedforward),
+            wind: WindCompensation::new(config.wind),
             pid_x: Pid::new(config.pid_x),
             pid_y: Pid::new(config.pid_y),
             pid_yaw: Pid::new(config.pid_yaw),
@@ -302,6 +312,21 @@ impl Controller {
             self.motion.update_yaw(t, theta, tel.yaw_rad);
         }
         self.feedforward_mps = self.motion.feedforward_body(t, tel.yaw_rad);
+        if let Some(vb) = tel.velocity_body_mps {
+            let height = self.height_estimate_m;
+            self.wind
+                .measure(t, vb, tel.roll_rad, tel.pitch_rad, tel.yaw_rad, height);
+            // Touching down: the descent stalls on the ground. A compensation still asking
+            // for speed there would tilt the vehicle against the ground's friction and keep
+            // the FCU's land detector from confirming the landing.
+            let stalled = self.phase == Phase::Final
+                && height.is_some_and(|h| h < self.config.wind.hold_below_height_m)
+                && self.last_vz_mps >= 0.2
+                && vb[2] < 0.3 * self.last_vz_mps;
+            if stalled {
+                self.wind.reset();
+            }
+        }
         let mut diagnostics = Diagnostics {
             feedforward_mps: Some(self.feedforward_mps),
             pad_velocity_ned_mps: Some(self.motion.feedforward_ned(t)),
@@ -332,7 +357,7 @@ impl Controller {
             .unwrap_or_else(|| {
                 self.phase_step(t, &tel, &input.track, view, frames_stale, &mut diagnostics)
             });
-        let command = self.clamp(command);
+        let command = self.clamp(self.with_wind_compensation(command, &tel, &mut diagnostics));
         self.last_vz_mps = match command {
             Command::Velocity(v) => v.vz_mps,
             _ => 0.0,
@@ -343,6 +368,11 @@ impl Controller {
             (Some(e), Command::None) if e.to != Phase::Yielded => self.entry_command(e.to),
             (_, c) => c,
         };
+        match command {
+            Command::Velocity(v) => self.wind.commanded(t, [v.vx_mps, v.vy_mps], tel.yaw_rad),
+            // The FCU flies something else (or nothing of ours): the model has nothing to follow.
+            _ => self.wind.reset(),
+        }
         ControlOutput {
             t_ns: t,
             command,
@@ -350,6 +380,51 @@ impl Controller {
             event,
             diagnostics,
         }
+    }
+
+    /// A command plus what the FCU's loop has not rejected of the wind, in every phase that
+    /// flies toward the pad (not Idle: the pilot's vehicle until the pad is locked).
+    fn with_wind_compensation(
+        &self,
+        command: Command,
+        tel: &Telemetry,
+        diagnostics: &mut Diagnostics,
+    ) -> Command {
+        let Command::Velocity(v) = command else {
+            return command;
+        };
+        if !matches!(
+            self.phase,
+            Phase::Acquire
+                | Phase::Align
+                | Phase::Descend
+                | Phase::Final
+                | Phase::Hold
+                | Phase::Search
+        ) || tel.landed == LandedState::OnGround
+        {
+            return command;
+        }
+        let [cx, cy] = self.wind.compensation_body(tel.yaw_rad);
+        diagnostics.wind_compensation_mps = Some([cx, cy]);
+        Command::Velocity(VelocityCommand {
+            vx_mps: v.vx_mps + cx,
+            vy_mps: v.vy_mps + cy,
+            ..v
+        })
+    }
+
+    /// The vehicle's horizontal speed relative to the pad (the FCU's velocity minus the
+    /// pad's estimated velocity), m/s; None without the FCU's velocity.
+    fn speed_over_pad_mps(&self, t: u64, tel: &Telemetry) -> Option<f64> {
+        let v = tel.velocity_body_mps?;
+        let r = body_to_ned(tel.roll_rad, tel.pitch_rad, tel.yaw_rad);
+        let v_ned = [
+            r[0][0] * v[0] + r[0][1] * v[1] + r[0][2] * v[2],
+            r[1][0] * v[0] + r[1][1] * v[1] + r[1][2] * v[2],
+        ];
+        let pad = self.motion.feedforward_ned(t);
+        Some((v_ned[0] - pad[0]).hypot(v_ned[1] - pad[1])).filter(|s| s.is_finite())
     }
 
     /// A pad faster than the vehicle may follow (`feedforward.max_mps`) for
@@ -551,9 +626,15 @@ impl Controller {
                             // final height until its motion is steady.
                             let steady =
                                 self.motion.acceleration_mps2(t) <= p.final_max_pad_accel_mps2;
+                            // Nor while a gust carries the vehicle across the pad: centred
+                            // now, it would be past it by the touchdown.
+                            let settled = self
+                                .speed_over_pad_mps(t, tel)
+                                .is_none_or(|v| v <= p.final_max_speed_over_pad_mps);
                             if e <= p.final_max_centre_error_px
                                 && eh <= p.final_max_heading_error_deg
                                 && steady
+                                && settled
                             {
                                 let reason = format!(
                                     "below the final height ({h:.2} m) within {e:.1} px and {eh:.1}°"
@@ -727,9 +808,14 @@ impl Controller {
     /// to check.
     fn may_commit_blind(&self, t: u64, tel: &Telemetry) -> bool {
         // Where it should be is only known while its motion is steady (see the final height).
-        let steady =
-            self.motion.acceleration_mps2(t) <= self.config.phases.final_max_pad_accel_mps2;
+        let p = &self.config.phases;
+        let steady = self.motion.acceleration_mps2(t) <= p.final_max_pad_accel_mps2;
+        // A vehicle a gust carries across the pad would land past it.
+        let settled = self
+            .speed_over_pad_mps(t, tel)
+            .is_none_or(|v| v <= p.final_max_speed_over_pad_mps);
         steady
+            && settled
             && self
                 .blind_hold(t, tel)
                 .is_none_or(|(_, off_m)| off_m <= self.config.failsafe.blind_commit_max_offset_m)

@@ -12,6 +12,7 @@ mod error;
 pub mod mapping;
 pub mod motion;
 pub mod pid;
+pub mod wind;
 
 pub use config::{
     AbortAction, AltitudeSource, ControlConfig, DescentConfig, DescentMode, FailsafeConfig,
@@ -21,3 +22,4 @@ pub use controller::{CommandLimits, ControlInput, ControlOutput, Controller, Dia
 pub use error::ControlError;
 pub use motion::{FeedforwardConfig, MotionSample, PadMotion};
 pub use pid::{Pid, PidConfig};
+pub use wind::{WindCompensation, WindCompensationConfig};

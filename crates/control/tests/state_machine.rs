@@ -417,3 +417,64 @@ fn the_blind_final_holds_over_the_pad_and_climbs_when_carried_off_it() {
         "{reason}"
     );
 }
+
+/// One step at 10 Hz in `phase` with the pad centred, the FCU's body velocity `velocity`.
+fn step_with_velocity(
+    c: &mut Controller,
+    t: u64,
+    height_m: f64,
+    velocity: [f64; 3],
+) -> control::ControlOutput {
+    let mut tel = telemetry(Fcu::Flying, height_m, t);
+    tel.velocity_body_mps = Some(velocity);
+    tel.position_ned_m = Some([0.0, 0.0, -height_m]);
+    c.step(&ControlInput {
+        t_ns: t,
+        track: track(Pad::Centred, t),
+        last_frame_t_ns: Some(t),
+        observed_centre_px: None,
+        observed_theta_deg: None,
+        telemetry: tel,
+    })
+}
+
+#[test]
+fn the_final_descent_waits_while_a_gust_carries_the_vehicle_across_the_pad() {
+    let mut c = Controller::new(ControlConfig::default(), CameraModel::default(), 0.9).unwrap();
+    c.force_phase(Phase::Descend, T0, Some(0.55));
+    // Centred below the final height, but moving over the pad at 0.4 m/s: it waits.
+    let out = step_with_velocity(&mut c, T0 + S / 10, 0.55, [0.4, 0.0, 0.0]);
+    assert_eq!(out.phase, Phase::Descend, "{:?}", out.event);
+    // Still over the pad: the final begins.
+    let out = step_with_velocity(&mut c, T0 + 2 * S / 10, 0.55, [0.05, 0.0, 0.0]);
+    assert_eq!(out.phase, Phase::Final, "{:?}", out.event);
+    assert_eq!(kind(&out.command), Cmd::Down);
+}
+
+#[test]
+fn the_wind_compensation_asks_for_what_the_fcu_does_not_fly_and_stops_at_touchdown() {
+    let mut c = Controller::new(ControlConfig::default(), CameraModel::default(), 0.9).unwrap();
+    c.force_phase(Phase::Align, T0, Some(2.0));
+    // Commanded to hover over the pad, the FCU is pushed south at 0.3 m/s for 2 s.
+    let mut last = None;
+    for k in 1..=20 {
+        let out = step_with_velocity(&mut c, T0 + k * S / 10, 2.0, [-0.3, 0.0, 0.0]);
+        last = Some(out);
+    }
+    let out = last.unwrap();
+    let Command::Velocity(v) = out.command else {
+        panic!("{:?}", out.command)
+    };
+    let w = out.diagnostics.wind_compensation_mps.unwrap();
+    assert!(w[0] > 0.2 && w[1].abs() < 0.01, "{w:?}");
+    assert!(v.vx_mps > 0.2, "the command leans into the push: {v:?}");
+    // In the final, touching down (the descent stalls below 0.2 m): nothing is added.
+    c.force_phase(Phase::Final, T0 + 3 * S, Some(0.15));
+    let t = T0 + 3 * S + S / 10;
+    let _ = step_with_velocity(&mut c, t, 0.15, [0.0, 0.0, 0.6]);
+    let out = step_with_velocity(&mut c, t + S / 10, 0.15, [0.0, 0.0, 0.02]);
+    let Command::Velocity(v) = out.command else {
+        panic!("{:?}", out.command)
+    };
+    assert!(v.vx_mps.abs() < 0.05, "still leaning on the ground: {v:?}");
+}
