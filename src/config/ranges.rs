@@ -256,6 +256,10 @@ fn table() -> Vec<(String, Range)> {
     add("control.feedforward.max_mps", R::closed(0.0, 12.0));
     add("control.feedforward.hold_s", R::above(0.0, 600.0));
     add("control.feedforward.too_fast_abort_s", R::above(0.0, 600.0));
+    add(
+        "control.feedforward.too_fast_gap_rate_mps",
+        R::closed(0.0, 20.0),
+    );
     add("control.wind.fcu_time_constant_s", R::above(0.0, 10.0));
     add("control.wind.filter_time_constant_s", R::above(0.0, 60.0));
     add("control.wind.max_mps", R::closed(0.0, 12.0));

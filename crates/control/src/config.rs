@@ -427,6 +427,10 @@ impl ControlConfig {
         positive("feedforward.hold_s", ff.hold_s)?;
         non_negative("feedforward.max_yaw_rate_radps", ff.max_yaw_rate_radps)?;
         positive("feedforward.too_fast_abort_s", ff.too_fast_abort_s)?;
+        non_negative(
+            "feedforward.too_fast_gap_rate_mps",
+            ff.too_fast_gap_rate_mps,
+        )?;
         let w = &self.wind;
         positive("wind.fcu_time_constant_s", w.fcu_time_constant_s)?;
         positive("wind.filter_time_constant_s", w.filter_time_constant_s)?;

@@ -436,10 +436,13 @@ impl Controller {
             self.phase,
             Phase::Acquire | Phase::Align | Phase::Descend | Phase::Hold | Phase::Search
         );
+        let falling_behind = self
+            .motion
+            .falling_behind(t, self.config.descent.zero_speed_centre_error_px);
         let speed = self
             .motion
             .speed_mps(t)
-            .filter(|s| *s > ff.max_mps && chasing);
+            .filter(|s| *s > ff.max_mps && chasing && falling_behind);
         let Some(speed) = speed else {
             self.too_fast_since_ns = None;
             return None;
@@ -450,7 +453,7 @@ impl Controller {
             (
                 Phase::Aborted,
                 format!(
-                    "the pad moves at {speed:.1} m/s, faster than this vehicle follows (control.feedforward.max_mps = {:.1} m/s) for {for_s:.1} s",
+                    "the pad moves at {speed:.1} m/s, faster than this vehicle follows (control.feedforward.max_mps = {:.1} m/s): falling behind it for {for_s:.1} s",
                     ff.max_mps
                 ),
             )

@@ -32,9 +32,15 @@ pub struct FeedforwardConfig {
     pub hold_s: f64,
     /// Largest yaw rate of the pad's deck fed forward, rad/s.
     pub max_yaw_rate_radps: f64,
-    /// A pad estimated faster than `max_mps` for this long cannot be followed: the landing
-    /// is aborted with that reason rather than touching down behind it, s.
+    /// A pad estimated faster than `max_mps` for this long, while the vehicle falls behind
+    /// it (below), cannot be followed: the landing is aborted with that reason rather than
+    /// touching down behind it, s.
     pub too_fast_abort_s: f64,
+    /// Falling behind: the distance to the pad grows faster than this, m/s, or the pad is
+    /// held only further off than `descent.zero_speed_centre_error_px` (where the descent
+    /// stops). A pad that merely seems fast (the FCU's velocity estimate is off, and the
+    /// servo makes up the rest) is followed and landed on.
+    pub too_fast_gap_rate_mps: f64,
 }
 
 impl Default for FeedforwardConfig {
@@ -48,6 +54,7 @@ impl Default for FeedforwardConfig {
             hold_s: 3.0,
             max_yaw_rate_radps: 0.3,
             too_fast_abort_s: 1.5,
+            too_fast_gap_rate_mps: 0.1,
         }
     }
 }
@@ -85,6 +92,10 @@ pub struct PadMotion {
     last_yaw_update_ns: Option<u64>,
     /// The rate of change of the velocity estimate, low-passed, (north, east) m/s².
     accel_ned_mps2: Option<[f64; 2]>,
+    /// The rate at which the horizontal distance to the pad grows, low-passed, m/s.
+    gap_rate_mps: Option<f64>,
+    /// The last measurement's centre error, px.
+    centre_error_px: f64,
 }
 
 impl PadMotion {
@@ -147,11 +158,17 @@ impl PadMotion {
                 let acc = self.accel_ned_mps2.get_or_insert([0.0, 0.0]);
                 acc[0] += a * (dv[0] - acc[0]);
                 acc[1] += a * (dv[1] - acc[1]);
+                let gap_sample =
+                    (rel_ned[0].hypot(rel_ned[1]) - rel_prev[0].hypot(rel_prev[1])) / dt;
+                let gap = self.gap_rate_mps.get_or_insert(gap_sample);
+                *gap += a * (gap_sample - *gap);
+                self.centre_error_px = s.centre_error_px[0].hypot(s.centre_error_px[1]);
                 self.samples = self.samples.saturating_add(1);
                 self.last_update_ns = Some(s.t_ns);
             } else if dt > 0.5 {
                 // Too far apart to difference: start again from here.
                 self.estimate_ned_mps = None;
+                self.gap_rate_mps = None;
                 self.samples = 0;
             }
         }
@@ -240,6 +257,17 @@ impl PadMotion {
     /// is warm and once it went stale.
     pub fn speed_mps(&self, t_ns: u64) -> Option<f64> {
         self.usable_estimate(t_ns).map(|e| e[0].hypot(e[1]))
+    }
+
+    /// Whether the vehicle is falling behind the pad at `t_ns`: the distance to it growing
+    /// faster than `too_fast_gap_rate_mps`, or the last centre error above
+    /// `stop_error_px`. False until the estimate is warm and once it went stale.
+    pub fn falling_behind(&self, t_ns: u64, stop_error_px: f64) -> bool {
+        self.usable_estimate(t_ns).is_some()
+            && (self
+                .gap_rate_mps
+                .is_some_and(|r| r > self.config.too_fast_gap_rate_mps)
+                || self.centre_error_px > stop_error_px)
     }
 
     /// The velocity estimate when it may be used at `t_ns`.
@@ -354,5 +382,46 @@ mod tests {
             },
         );
         assert_eq!(m.estimate_ned_mps(), before, "a NaN changes nothing");
+    }
+
+    /// A pad that only seems fast (the FCU believes it flies 1.7 m/s while keeping 0.4 m
+    /// behind a 1.1 m/s pad) is being followed; one that pulls away, or is held only far off
+    /// in the image, is not.
+    #[test]
+    fn falling_behind_is_the_gap_growing_not_the_speed() {
+        let camera = CameraModel::default();
+        let f = camera.focal_px();
+        let h = 2.0;
+        // The pad 0.4 m ahead (body forward = image −y), gap growing at `gap_rate` m/s.
+        let run = |gap_rate: f64, v_fcu: f64| {
+            let mut m = PadMotion::new(FeedforwardConfig::default());
+            for k in 0..30u64 {
+                let gap_m = 0.4 + gap_rate * k as f64 * 0.1;
+                m.update(
+                    &camera,
+                    &MotionSample {
+                        t_ns: k * 100_000_000,
+                        centre_error_px: [0.0, -gap_m * f / h],
+                        height_m: h,
+                        roll_rad: 0.0,
+                        pitch_rad: 0.0,
+                        yaw_rad: 0.0,
+                        velocity_body_mps: [v_fcu, 0.0, 0.0],
+                    },
+                );
+            }
+            m
+        };
+        let t = 2_900_000_000;
+        let seems_fast = run(0.0, 1.7);
+        assert!(seems_fast.speed_mps(t).is_some_and(|s| s > 1.5));
+        assert!(!seems_fast.falling_behind(t, 90.0));
+        let pulling_away = run(0.5, 1.5);
+        assert!(pulling_away.speed_mps(t).is_some_and(|s| s > 1.9));
+        assert!(pulling_away.falling_behind(t, 1e9));
+        // Held still but 0.4 m off at 2 m: further than a descent continues at.
+        assert!(seems_fast.falling_behind(t, 0.3 * f / h));
+        // Stale: nothing is claimed.
+        assert!(!pulling_away.falling_behind(t + 4_000_000_000, 1e9));
     }
 }
