@@ -5,9 +5,9 @@ usage: .venv/bin/python scripts/fidelity_report.py [DIR] [--png docs/fidelity-de
 
 Prints a Markdown table (one row per variant: landed, touchdown error mean and worst, heading
 error, time from engagement to touchdown and its ratio to the built-in vehicle's on the same
-seeds) and a per-seed table, and draws height over time from engagement for every run (truth
-from each run's MCAP log, read with the touchdown wheel). Runs without a summary count as not
-landed.
+seeds, the speed over the pad at the first contact) and a per-seed table, and draws height
+over time from engagement for every run (truth from each run's MCAP log, read with the
+touchdown wheel). Runs without a summary count as not landed.
 """
 import argparse
 import json
@@ -47,8 +47,8 @@ def mean(xs):
 def table(runs):
     base = runs.get("builtin", {})
     rows = ["| platform | landed | error mean (cm) | error worst (cm) | heading error mean (°) "
-            "| time mean (s) | time / built-in |",
-            "|---|---|---|---|---|---|---|"]
+            "| time mean (s) | time / built-in | speed over the pad at contact, mean (m/s) |",
+            "|---|---|---|---|---|---|---|---|"]
     for variant, label in VARIANTS:
         seeds = runs.get(variant)
         if not seeds:
@@ -57,13 +57,17 @@ def table(runs):
         errors = [d["error_m"] * 100 for d in ok.values()]
         headings = [abs(d["heading_error_deg"]) for d in ok.values()]
         times = [d["time_s"] for d in ok.values()]
+        # Older summaries (before it was scored) have no speed over the pad.
+        over_pad = [d["touchdown_speed_over_pad_mps"] for d in ok.values()
+                    if isinstance(d.get("touchdown_speed_over_pad_mps"), (int, float))]
         both = [s for s in ok if base.get(s) and base[s]["landed"]]
         ratio = (sum(ok[s]["time_s"] for s in both) / sum(base[s]["time_s"] for s in both)
                  if both and variant != "builtin" else math.nan)
         rows.append(
             f"| {label} | {len(ok)}/{len(seeds)} | {mean(errors):.1f} | "
             f"{max(errors) if errors else math.nan:.1f} | {mean(headings):.1f} | "
-            f"{mean(times):.1f} | {'—' if math.isnan(ratio) else f'{ratio:.2f}'} |")
+            f"{mean(times):.1f} | {'—' if math.isnan(ratio) else f'{ratio:.2f}'} | "
+            f"{f'{mean(over_pad):.2f}' if over_pad else '—'} |")
     return "\n".join(rows)
 
 
