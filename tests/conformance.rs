@@ -92,16 +92,19 @@ const TARGET_ERROR: Tol = Tol::Rel {
 /// within the tolerance of this run's PX4 or of that range. Filled in from
 ///   TOUCHDOWN_CONFORMANCE_PX4_RUNS=3 cargo test --release --test conformance -- --nocapture
 /// (its "real PX4 over 3 runs" table), 14 PX4 runs in all on 2026-12-22 with PX4 SITL from
-/// /work/shared/px4-sitl. PX4 SIH's position estimate (EKF2 on SIH's noisy GPS and baro)
+/// /work/shared/px4-sitl, and 4 more on 2026-12-23 (one a CI run in which PX4's yaw crept
+/// 5.5° in the climb and its sideways rise took 1.47 s, outside the tolerances alone). PX4 SIH's position estimate (EKF2 on SIH's noisy GPS and baro)
 /// wanders by up to a metre and its landing detection waits for the estimate to settle,
 /// which is most of this spread.
 const PX4_RANGE: &[(&str, f64, f64)] = &[
     ("4 takeoff: height at AUTO.LOITER (m)", 1.71, 1.96),
     ("5a climb: height gained (m)", 3.19, 3.60),
     ("5a climb: speed, last 2 s (m/s)", 1.00, 1.17),
+    ("5a climb: yaw change (°)", -3.05, 5.54),
     ("5b forward: distance (m)", 2.42, 3.19),
     ("5b forward: height change (m)", -0.43, 0.26),
     ("5c sideways: distance (m)", 0.89, 2.55),
+    ("5c sideways: time to 80 % of final speed (s)", 1.01, 1.47),
     ("5c sideways: speed, last 2 s (m/s)", 0.67, 0.82),
     (
         "5c sideways: velocity direction, last 2 s (° from heading)",
