@@ -271,7 +271,10 @@ fn killed_mid_descent(autopilot: &str, seed: u32, config: &Path, dir: &Path) -> 
     s.wait_log("holding at the start", HOLD_TIMEOUT);
     let mut d = daemon(config, dir, &format!("daemon-{autopilot}-killed"));
     d.wait_log("→ Descend", Duration::from_secs(90));
-    std::thread::sleep(Duration::from_secs(2));
+    // Early in the descent: ArduPilot flies the last velocity setpoint for 3 s before GUIDED
+    // stops and holds, and killed 2 s in (about 2 m up, descending 0.6 m/s) it once reached
+    // the ground within those 3 s.
+    std::thread::sleep(Duration::from_millis(500));
     d.kill();
     let sim_log = s.stderr.clone();
     let (_, out) = s.wait(FLIGHT_TIMEOUT);
