@@ -436,13 +436,11 @@ impl Controller {
             self.phase,
             Phase::Acquire | Phase::Align | Phase::Descend | Phase::Hold | Phase::Search
         );
-        let falling_behind = self
-            .motion
-            .falling_behind(t, self.config.descent.zero_speed_centre_error_px);
+        let stop_error_px = self.config.descent.zero_speed_centre_error_px;
         let speed = self
             .motion
             .speed_mps(t)
-            .filter(|s| *s > ff.max_mps && chasing && falling_behind);
+            .filter(|s| *s > ff.max_mps && chasing && self.motion.falling_behind(t, stop_error_px));
         let Some(speed) = speed else {
             self.too_fast_since_ns = None;
             return None;
