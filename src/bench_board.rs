@@ -141,7 +141,7 @@ pub fn run(config: &Config, template: &PadTemplate, frames: usize) -> Result<Boa
         let mut ours = Pipeline::new(&sized, template)?;
         let mut baseline = Pipeline::new(&whole, template)?;
         let period_ns = (1e9 / sized.camera.rate_hz).round() as u64;
-        let fx_px = sized.camera.focal_px();
+        let fx_px = sized.camera.focal_x_px();
         let input = |i: usize, size_px: Option<f64>| FrameInput {
             t_ns: (i as u64 + 1) * period_ns,
             sequence: i as u64,

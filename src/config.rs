@@ -189,6 +189,9 @@ impl Config {
     pub fn validate(&self) -> Result<()> {
         let value = toml::Value::try_from(self).context("the config does not serialise")?;
         ranges::check(&value)?;
+        self.camera
+            .validate()
+            .map_err(|e| anyhow::anyhow!("camera.{e}"))?;
         // The crates name their keys within their own section: name the full key.
         self.detector.validate().map_err(|e| match e {
             detect::DetectError::Config(m) => anyhow::anyhow!("detector.{m}"),

@@ -646,9 +646,8 @@ pub fn landing_target(
     telemetry: &Telemetry,
 ) -> Option<LandingTarget> {
     let camera = &config.camera;
-    let f = camera.focal_px();
-    let [cx, cy] = camera.principal_point_px();
-    let (tx, ty) = ((track.centre_px[0] - cx) / f, (track.centre_px[1] - cy) / f);
+    // The track is in the ideal image: its ray is the pinhole's.
+    let [tx, ty, _] = camera.ray_of_ideal_px(track.centre_px);
     let height = control::mapping::vision_height_m(camera, config.pad.side_m, track.width_px)?;
     let distance = height * (1.0 + tx * tx + ty * ty).sqrt();
     let attitude = [telemetry.roll_rad, telemetry.pitch_rad, telemetry.yaw_rad];
@@ -662,8 +661,8 @@ pub fn landing_target(
         angle_x_rad: tx.atan() as f32,
         angle_y_rad: ty.atan() as f32,
         distance_m: distance as f32,
-        size_x_rad: (track.width_px / f).atan() as f32,
-        size_y_rad: (track.height_px / f).atan() as f32,
+        size_x_rad: (track.width_px / camera.focal_x_px()).atan() as f32,
+        size_y_rad: (track.height_px / camera.focal_y_px()).atan() as f32,
         position_ned_m,
     })
 }
@@ -1003,7 +1002,7 @@ mod tests {
     #[test]
     fn landing_target_angles_follow_the_image_axes() {
         let config = Config::default();
-        let f = config.camera.focal_px();
+        let f = config.camera.focal_x_px();
         let [cx, cy] = config.camera.principal_point_px();
         // The pad 90 px wide: f · 0.9 m / 90 px ≈ 2.06 m below.
         let centred =

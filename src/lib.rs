@@ -7,6 +7,7 @@ pub mod bench;
 pub mod bench_board;
 #[cfg(feature = "sim")]
 pub mod bench_log;
+pub mod calibrate_cmd;
 pub mod camera_cmd;
 pub mod camera_v4l2;
 pub mod config;

@@ -45,6 +45,17 @@ enum Command {
     /// detector (pad.side_m in the config, --pad-size-m on the command line). Flat and matte
     /// is best: gloss reflects the sky into the camera.
     Pad(PadArgs),
+    /// Calibrate a camera from views of a chessboard: intrinsics and lens distortion, written
+    /// as the [camera] section of a config.
+    ///
+    /// Give image files (or quoted patterns like 'calib/*.jpg'), or --device for a live
+    /// camera. Reports the RMS reprojection error overall and per view, the views rejected
+    /// and why (board not found, blurred), and how much of the image the views cover. Print a
+    /// board (OpenCV's 9x6 pattern.png, or any with different counts along its sides), hold
+    /// it flat, and fill the whole image with it over 10–20 views, tilted and near the
+    /// corners. With --json the last line is one JSON object. Exits 2 on an error (images of
+    /// different sizes, too few boards found: each named).
+    Calibrate(CalibrateArgs),
     /// Measure whether this machine keeps up: each benchmark beside a baseline run in the
     /// same process.
     ///
@@ -195,6 +206,36 @@ struct PadArgs {
     /// White margin around the pad, pixels (cut or leave it; it is not part of the pad).
     #[arg(long, default_value_t = 0)]
     margin_px: u32,
+}
+
+#[derive(Args, Debug)]
+struct CalibrateArgs {
+    /// Inner corners of the board, COLUMNSxROWS (where four squares meet), like 9x6.
+    #[arg(long)]
+    board: touchdown::calibrate_cmd::BoardSize,
+    /// Side of one square, m (sets the scale of the views' poses, not the intrinsics).
+    #[arg(long)]
+    square_m: f64,
+    /// Images of the board (files or quoted patterns).
+    images: Vec<String>,
+    /// Calibrate from a live camera instead (/dev/video0; needs the video-file feature).
+    #[arg(long, conflicts_with = "images")]
+    device: Option<String>,
+    /// With --device: views to collect.
+    #[arg(long, default_value_t = 20)]
+    views: usize,
+    /// With --device: save the accepted views here as PNGs.
+    #[arg(long)]
+    save: Option<PathBuf>,
+    /// Reject views whose edges are wider than this, px (10–90 % rise; OpenCV advises < 3).
+    #[arg(long, default_value_t = 4.0)]
+    max_edge_px: f64,
+    /// Write the [camera] section to this file as well as printing it.
+    #[arg(long)]
+    out: Option<PathBuf>,
+    /// End with the result as one JSON object.
+    #[arg(long)]
+    json: bool,
 }
 
 #[derive(Args, Debug)]
@@ -485,6 +526,47 @@ fn main() -> std::process::ExitCode {
     }
 }
 
+fn run_calibrate(args: CalibrateArgs) -> Result<std::process::ExitCode> {
+    use touchdown::calibrate_cmd as cal;
+    let options = cal::CalibrateOptions {
+        board: args.board,
+        square_m: args.square_m,
+        max_edge_px: args.max_edge_px,
+    };
+    let calibration = match &args.device {
+        #[cfg(feature = "video-file")]
+        Some(device) => cal::calibrate_device(
+            device,
+            args.views,
+            args.save.as_deref(),
+            &options,
+            &mut std::io::stderr(),
+        )?,
+        #[cfg(not(feature = "video-file"))]
+        Some(_) => bail!("--device needs a build with the video-file feature (OpenCV's videoio)"),
+        None => {
+            if args.images.is_empty() {
+                bail!("give images of the chessboard, or --device for a live camera");
+            }
+            cal::calibrate_files(&cal::expand_inputs(&args.images)?, &options)?
+        }
+    };
+    let section = calibration.camera_toml();
+    if let Some(path) = &args.out {
+        std::fs::write(path, &section)
+            .with_context(|| format!("cannot write {}", path.display()))?;
+    }
+    let stdout = std::io::stdout();
+    let mut out = stdout.lock();
+    calibration.write_report(&mut out)?;
+    writeln!(out)?;
+    write!(out, "{section}")?;
+    if args.json {
+        writeln!(out, "{}", calibration.json())?;
+    }
+    Ok(std::process::ExitCode::SUCCESS)
+}
+
 fn run(command: Command) -> Result<std::process::ExitCode> {
     match command {
         Command::Detect(args) => run_detect(args),
@@ -504,6 +586,7 @@ fn run(command: Command) -> Result<std::process::ExitCode> {
             );
             Ok(std::process::ExitCode::SUCCESS)
         }
+        Command::Calibrate(args) => run_calibrate(args),
         Command::Bench(args) => run_bench(args),
         #[cfg(feature = "sim")]
         Command::Sim(args) => run_sim(args),
@@ -804,7 +887,8 @@ fn run_detect(args: DetectArgs) -> Result<std::process::ExitCode> {
         bail!("give either image files or --demo");
     }
     let template = loaded.config.pad.load_template(&loaded.base_dir())?;
-    let mut detector = Detector::new(&template, loaded.config.detector.clone())?;
+    let mut detector = Detector::new(&template, loaded.config.detector.clone())?
+        .with_lens(&loaded.config.camera)?;
     if let Some(dir) = &args.save {
         std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
     }

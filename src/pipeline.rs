@@ -54,7 +54,8 @@ impl Pipeline {
     /// Builds the three stages from a config.
     pub fn new(config: &Config, template: &PadTemplate) -> Result<Self> {
         Ok(Self {
-            detector: Detector::new(template, config.detector.clone())?,
+            detector: Detector::new(template, config.detector.clone())?
+                .with_lens(&config.camera)?,
             tracker: PadTracker::new(config.tracker.clone())?,
             controller: Controller::new(config.control.clone(), config.camera, config.pad.side_m)?,
             last_track: None,

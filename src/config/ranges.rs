@@ -112,6 +112,11 @@ fn table() -> Vec<(String, Range)> {
     add("camera.width_px", R::closed(16.0, 16384.0));
     add("camera.height_px", R::closed(16.0, 16384.0));
     add("camera.hfov_rad", R::open(0.0, 3.1));
+    add("camera.fx_px", R::above(0.0, 1e6));
+    add("camera.fy_px", R::above(0.0, 1e6));
+    add("camera.cx_px", R::closed(-1.0, 16384.0));
+    add("camera.cy_px", R::closed(-1.0, 16384.0));
+    add("camera.distortion", R::closed(-100.0, 100.0));
     add("camera.rate_hz", R::above(0.0, 1000.0));
     add("camera.mount_yaw_deg", R::closed(-360.0, 360.0));
     add("camera.mount_offset_m", R::closed(-2.0, 2.0));

@@ -10,7 +10,8 @@ use serde::{Deserialize, Serialize};
 use crate::config::{AbortAction, AltitudeSource, ControlConfig, DescentMode, FinalAction};
 use crate::error::ControlError;
 use crate::mapping::{
-    body_to_ned, centre_setpoint_px, image_to_body, level_image_point, vision_height_m,
+    body_to_ned, centre_setpoint_px, image_offset_to_body_m, image_to_body, level_image_point,
+    vision_height_m,
 };
 use crate::motion::{MotionSample, PadMotion};
 use crate::pid::Pid;
@@ -153,7 +154,10 @@ impl Controller {
                 "pad side {pad_side_m} m must be positive"
             )));
         }
-        if !(camera.focal_px().is_finite() && camera.focal_px() > 0.0) {
+        camera
+            .validate()
+            .map_err(|e| ControlError::Config(format!("camera.{e}")))?;
+        if !(camera.focal_x_px().is_finite() && camera.focal_x_px() > 0.0) {
             return Err(ControlError::Config(format!(
                 "camera hfov {} rad gives no usable focal length",
                 camera.hfov_rad
@@ -273,8 +277,7 @@ impl Controller {
         if let (Some(v), Some(h)) = (view.filter(|v| !v.coasting), self.height_estimate_m) {
             let sp = centre_setpoint_px(&self.camera, Some(h));
             let err = [v.centre_px[0] - sp[0], v.centre_px[1] - sp[1]];
-            let f = self.camera.focal_px();
-            pad_offset_body_m = Some(image_to_body(&self.camera, err).map(|x| x * h / f));
+            pad_offset_body_m = Some(image_offset_to_body_m(&self.camera, err, h));
         }
         // The pad's place on the ground in the FCU's frame, for the blind final.
         if let (Some(off), Some(p)) = (pad_offset_body_m, tel.position_ned_m) {

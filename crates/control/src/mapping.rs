@@ -48,14 +48,11 @@ pub fn level_image_point(
     {
         return None;
     }
-    let f = camera.focal_px();
-    let [cx, cy] = camera.principal_point_px();
-    let ray_cam = [(p_px[0] - cx) / f, (p_px[1] - cy) / f, 1.0];
+    let ray_cam = camera.ray_of_ideal_px(p_px);
     let r_bc = camera.camera_to_body();
     let ray_level = mul(&body_to_level(roll_rad, pitch_rad), mul(&r_bc, ray_cam));
     let ray_cam_level = mul(&transpose(&r_bc), ray_level);
-    let z = ray_cam_level[2];
-    (z > 1e-6).then(|| [cx + f * ray_cam_level[0] / z, cy + f * ray_cam_level[1] / z])
+    (ray_cam_level[2] > 1e-6).then(|| camera.ideal_px_of_ray(ray_cam_level))
 }
 
 /// A vector along the image axes (x right, y down) expressed in the body frame
@@ -63,6 +60,22 @@ pub fn level_image_point(
 pub fn image_to_body(camera: &CameraModel, v_img: [f64; 2]) -> [f64; 2] {
     let b = mul(&camera.camera_to_body(), [v_img[0], v_img[1], 0.0]);
     [b[0], b[1]]
+}
+
+/// An offset in the ideal image (x right, y down, px) seen from `height_m`, as metres on the
+/// ground along the body axes (forward, right).
+pub fn image_offset_to_body_m(
+    camera: &CameraModel,
+    offset_px: [f64; 2],
+    height_m: f64,
+) -> [f64; 2] {
+    image_to_body(
+        camera,
+        [
+            offset_px[0] * height_m / camera.focal_x_px(),
+            offset_px[1] * height_m / camera.focal_y_px(),
+        ],
+    )
 }
 
 /// A body-frame (forward, right) vector expressed along the image axes.
@@ -91,9 +104,7 @@ pub fn ground_point_ned(
     camera_ned_m: [f64; 3],
     height_m: f64,
 ) -> Option<[f64; 3]> {
-    let f = camera.focal_px();
-    let [cx, cy] = camera.principal_point_px();
-    let ray_cam = [(p_px[0] - cx) / f, (p_px[1] - cy) / f, 1.0];
+    let ray_cam = camera.ray_of_ideal_px(p_px);
     let [roll, pitch, yaw] = attitude_rad;
     let ray_ned = mul(
         &body_to_ned(roll, pitch, yaw),
@@ -117,11 +128,11 @@ pub fn camera_position_ned(
     std::array::from_fn(|i| body_ned_m[i] + offset[i])
 }
 
-/// Height above the pad from its apparent size: h ≈ f · side / w. None when the width is
-/// not a usable number of pixels.
+/// Height above the pad from its apparent size: h ≈ f · side / w (f the mean of fx and fy:
+/// the pad's sides lie at any heading). None when the width is not a usable number of pixels.
 pub fn vision_height_m(camera: &CameraModel, pad_side_m: f64, width_px: f64) -> Option<f64> {
     (width_px.is_finite() && width_px > 1.0 && pad_side_m > 0.0)
-        .then(|| camera.focal_px() * pad_side_m / width_px)
+        .then(|| camera.focal_mean_px() * pad_side_m / width_px)
 }
 
 /// The image point the pad's centre should sit at so that the vehicle's centre (not the
@@ -134,8 +145,10 @@ pub fn centre_setpoint_px(camera: &CameraModel, height_m: Option<f64>) -> PointP
         Some(h) if fwd != 0.0 || right != 0.0 => {
             // With the vehicle centred over the pad, the pad lies at −offset from the camera.
             let d = body_to_image(camera, [-fwd, -right]);
-            let f = camera.focal_px();
-            [cx + f * d[0] / h, cy + f * d[1] / h]
+            [
+                cx + camera.focal_x_px() * d[0] / h,
+                cy + camera.focal_y_px() * d[1] / h,
+            ]
         }
         _ => [cx, cy],
     }
@@ -175,7 +188,7 @@ mod tests {
     fn ground_points_follow_the_pixel_and_the_heading() {
         let cam = CameraModel::default();
         let c = cam.principal_point_px();
-        let f = cam.focal_px();
+        let f = cam.focal_x_px();
         let at = |p: PointPx, yaw_deg: f64| {
             ground_point_ned(
                 &cam,
@@ -211,7 +224,7 @@ mod tests {
     fn roll_right_moves_the_ground_right_in_the_image() {
         let cam = CameraModel::default();
         let c = cam.principal_point_px();
-        let f = cam.focal_px();
+        let f = cam.focal_x_px();
         // Rolled 10° right, the point straight below shows right of centre by f·tan(10°);
         // levelling it brings it back to the centre.
         let seen = [c[0] + f * 10f64.to_radians().tan(), c[1]];
@@ -228,7 +241,7 @@ mod tests {
     #[test]
     fn vision_height_from_width() {
         let cam = CameraModel::default();
-        let f = cam.focal_px();
+        let f = cam.focal_x_px();
         assert!((f - 205.5).abs() < 0.1, "paper camera fx {f}");
         let w = f * 0.9 / 3.5;
         assert!((vision_height_m(&cam, 0.9, w).unwrap_or(0.0) - 3.5).abs() < 1e-9);
@@ -248,7 +261,7 @@ mod tests {
         let c = cam.principal_point_px();
         assert!((sp[0] - c[0]).abs() < 1e-9);
         assert!(
-            (sp[1] - (c[1] + cam.focal_px() * 0.2 / 2.0)).abs() < 1e-9,
+            (sp[1] - (c[1] + cam.focal_x_px() * 0.2 / 2.0)).abs() < 1e-9,
             "{sp:?}"
         );
         assert_eq!(centre_setpoint_px(&cam, None), c);

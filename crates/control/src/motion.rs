@@ -14,7 +14,7 @@
 
 use serde::{Deserialize, Serialize};
 
-use crate::mapping::{body_to_ned, image_to_body};
+use crate::mapping::{body_to_ned, image_offset_to_body_m};
 use msgs::CameraModel;
 
 /// `[control.feedforward]`.
@@ -128,9 +128,8 @@ impl PadMotion {
         {
             return;
         }
-        let f = camera.focal_px();
         // The pad relative to the vehicle, m, levelled body axes, then the FCU's NED.
-        let rel_body = image_to_body(camera, s.centre_error_px).map(|v| v * s.height_m / f);
+        let rel_body = image_offset_to_body_m(camera, s.centre_error_px, s.height_m);
         let (sy, cy) = s.yaw_rad.sin_cos();
         let rel_ned = [
             cy * rel_body[0] - sy * rel_body[1],
@@ -299,7 +298,7 @@ mod tests {
     #[test]
     fn the_estimate_is_the_fcu_error_over_a_static_pad() {
         let camera = CameraModel::default();
-        let f = camera.focal_px();
+        let f = camera.focal_x_px();
         let mut m = PadMotion::new(FeedforwardConfig::default());
         let (yaw, h) = (0.7_f64, 2.0);
         let v_true = [0.2, -0.1];
@@ -390,7 +389,7 @@ mod tests {
     #[test]
     fn falling_behind_is_the_gap_growing_not_the_speed() {
         let camera = CameraModel::default();
-        let f = camera.focal_px();
+        let f = camera.focal_x_px();
         let h = 2.0;
         // The pad 0.4 m ahead (body forward = image −y), gap growing at `gap_rate` m/s.
         let run = |gap_rate: f64, v_fcu: f64| {

@@ -72,7 +72,7 @@ fn observe(
     if p.h < 0.05 {
         return None;
     }
-    let f = cam.focal_px();
+    let f = cam.focal_x_px();
     let [cx, cy] = cam.principal_point_px();
     let (fs, fc) = pad_yaw.sin_cos();
     let fwd = [fc, fs];

@@ -1,4 +1,4 @@
-use msgs::{PadObservation, PixelFormat, PointPx};
+use msgs::{CameraModel, PadObservation, PixelFormat, PointPx};
 use opencv::calib3d;
 use opencv::core::{self, DMatch, KeyPoint, Mat, Point2f, Ptr, Rect, Vector};
 use opencv::features2d::{self, BFMatcher, Feature2D};
@@ -480,6 +480,11 @@ pub struct Detector {
     src: Vector<Point2f>,
     dst: Vector<Point2f>,
     inlier_mask: Mat,
+    /// The camera, when its lens distorts (see [`Detector::with_lens`]).
+    lens: Option<CameraModel>,
+    /// Rectifying maps of the appearance check through the lens.
+    map_x: Mat,
+    map_y: Mat,
 }
 
 impl std::fmt::Debug for Detector {
@@ -545,7 +550,27 @@ impl Detector {
             src: Vector::new(),
             dst: Vector::new(),
             inlier_mask: Mat::default(),
+            lens: None,
+            map_x: Mat::default(),
+            map_y: Mat::default(),
         })
+    }
+
+    /// Detects in frames from `camera`. With a distorting lens the keypoints are undistorted
+    /// (not the image: that would cost a remap of every frame) before the homography, so
+    /// corners, centre, size and angle come out in the ideal image, where the controller's
+    /// rays are; ROI hints are read in the ideal image too. A pinhole camera changes nothing.
+    pub fn with_lens(mut self, camera: &CameraModel) -> Result<Self, DetectError> {
+        camera
+            .validate()
+            .map_err(|e| DetectError::Config(format!("camera.{e}")))?;
+        self.lens = camera.is_distorted().then_some(*camera);
+        Ok(self)
+    }
+
+    /// The camera whose lens the detector undistorts, if any.
+    pub fn lens(&self) -> Option<&CameraModel> {
+        self.lens.as_ref()
     }
 
     pub fn config(&self) -> &DetectorConfig {
@@ -597,8 +622,18 @@ impl Detector {
             }
         };
         let full = Region::full(frame);
+        if let Some(lens) = &self.lens
+            && (full.width, full.height) != (lens.width_px, lens.height_px)
+        {
+            return Err(DetectError::Config(format!(
+                "camera: a {}x{} frame from a {}x{} camera whose lens distorts: the \
+                 calibration belongs to that size only",
+                full.width, full.height, lens.width_px, lens.height_px
+            )));
+        }
         let window = hint
             .filter(|_| self.config.roi.enabled)
+            .map(|h| self.hint_in_image(h))
             .and_then(|h| self.window(h, full));
         let result = match window {
             Some((region, scale)) => {
@@ -622,6 +657,25 @@ impl Detector {
             self.gray = buffer;
         }
         Ok(result)
+    }
+
+    /// A hint in the ideal image moved into the camera's image: its centre through the lens,
+    /// its size scaled as the lens scales there.
+    fn hint_in_image(&self, hint: RoiHint) -> RoiHint {
+        let Some(lens) = &self.lens else {
+            return hint;
+        };
+        let [x, y] = hint.centre_px;
+        let half = 0.5 * hint.size_px;
+        let a = lens.distort_px([x - half, y]);
+        let b = lens.distort_px([x + half, y]);
+        let c = lens.distort_px([x, y - half]);
+        let d = lens.distort_px([x, y + half]);
+        let size = 0.5 * ((b[0] - a[0]).hypot(b[1] - a[1]) + (d[0] - c[0]).hypot(d[1] - c[1]));
+        RoiHint {
+            centre_px: lens.distort_px(hint.centre_px),
+            size_px: if size.is_finite() { size } else { hint.size_px },
+        }
     }
 
     /// The window for a hint and the factor to reduce it by, or None when it would not save
@@ -775,10 +829,18 @@ impl Detector {
                 .get(best.train_idx as usize)
                 .cv("reading a frame keypoint")?;
             let tp = t.pt();
-            self.src.push(Point2f::new(tp.x + k, tp.y + k));
             let p = f.pt();
-            self.dst
-                .push(Point2f::new((p.x + k) * sx + ox, (p.y + k) * sy + oy));
+            let image = Point2f::new((p.x + k) * sx + ox, (p.y + k) * sy + oy);
+            let point = match &self.lens {
+                None => image,
+                Some(lens) => match lens.undistort_px([image.x as f64, image.y as f64]) {
+                    Some([x, y]) => Point2f::new(x as f32, y as f32),
+                    // Validated lenses undistort the whole image; drop anything else.
+                    None => continue,
+                },
+            };
+            self.src.push(Point2f::new(tp.x + k, tp.y + k));
+            self.dst.push(point);
         }
         let matches = self.src.len() as u32;
         result.matches = matches;
@@ -815,6 +877,7 @@ impl Detector {
             frame_px: [full.width as f64, full.height as f64],
             symmetry_deg: self.config.symmetry_deg,
             inliers,
+            lens: self.lens,
         };
         let geometry = pad_geometry(&hm, &context, &self.config.sanity);
         let geometry = match geometry {
@@ -854,18 +917,56 @@ impl Detector {
     /// Normalised cross-correlation between the thumbnail and the frame rectified through `h`.
     fn correlation(&mut self, gray: &Mat, h: &Homography) -> Result<f64, DetectError> {
         let m = mul3(h, &self.thumbnail_to_template);
-        let m_mat = Mat::from_slice_2d(&m).cv("building the rectifying warp")?;
         let size = self.thumbnail.size().cv("reading the thumbnail size")?;
-        imgproc::warp_perspective(
-            gray,
-            &mut self.patch,
-            &m_mat,
-            size,
-            imgproc::INTER_LINEAR | imgproc::WARP_INVERSE_MAP,
-            core::BORDER_REPLICATE,
-            core::Scalar::all(0.0),
-        )
-        .cv("rectifying the pad")?;
+        if let Some(lens) = &self.lens {
+            // Thumbnail → ideal image is the homography; the lens bends it from there.
+            let (w, hh) = (size.width, size.height);
+            let mut xs = Vec::with_capacity((w * hh) as usize);
+            let mut ys = Vec::with_capacity((w * hh) as usize);
+            for v in 0..hh {
+                for u in 0..w {
+                    let (u, v) = (u as f64, v as f64);
+                    let z = m[2][0] * u + m[2][1] * v + m[2][2];
+                    let ideal = [
+                        (m[0][0] * u + m[0][1] * v + m[0][2]) / z,
+                        (m[1][0] * u + m[1][1] * v + m[1][2]) / z,
+                    ];
+                    let [x, y] = lens.distort_px(ideal);
+                    xs.push(x as f32);
+                    ys.push(y as f32);
+                }
+            }
+            self.map_x = Mat::new_rows_cols_with_data(hh, w, &xs)
+                .cv("building the rectifying map")?
+                .try_clone()
+                .cv("building the rectifying map")?;
+            self.map_y = Mat::new_rows_cols_with_data(hh, w, &ys)
+                .cv("building the rectifying map")?
+                .try_clone()
+                .cv("building the rectifying map")?;
+            imgproc::remap(
+                gray,
+                &mut self.patch,
+                &self.map_x,
+                &self.map_y,
+                imgproc::INTER_LINEAR,
+                core::BORDER_REPLICATE,
+                core::Scalar::all(0.0),
+            )
+            .cv("rectifying the pad through the lens")?;
+        } else {
+            let m_mat = Mat::from_slice_2d(&m).cv("building the rectifying warp")?;
+            imgproc::warp_perspective(
+                gray,
+                &mut self.patch,
+                &m_mat,
+                size,
+                imgproc::INTER_LINEAR | imgproc::WARP_INVERSE_MAP,
+                core::BORDER_REPLICATE,
+                core::Scalar::all(0.0),
+            )
+            .cv("rectifying the pad")?;
+        }
         imgproc::match_template_def(
             &self.patch,
             &self.thumbnail,

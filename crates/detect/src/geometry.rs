@@ -140,6 +140,9 @@ pub struct GeometryContext {
     pub symmetry_deg: f64,
     /// RANSAC inliers behind the homography.
     pub inliers: u32,
+    /// The camera when its lens distorts: the homography is then in the ideal image, and
+    /// whether a corner is in the frame is asked through the lens.
+    pub lens: Option<msgs::CameraModel>,
 }
 
 /// Maps the template through `h` and checks that the result is a plausible view of the pad.
@@ -206,7 +209,8 @@ pub fn pad_geometry(
     }
     if !limits.allow_partial {
         let m = limits.frame_margin_px;
-        let outside = corners.iter().any(|c| {
+        let outside = corners.iter().any(|&c| {
+            let c = context.lens.map_or(c, |lens| lens.distort_px(c));
             c[0] < -0.5 - m
                 || c[1] < -0.5 - m
                 || c[0] > frame_w_px - 0.5 + m
@@ -253,6 +257,7 @@ mod tests {
             frame_px: [FRAME.0, FRAME.1],
             symmetry_deg: 90.0,
             inliers,
+            lens: None,
         }
     }
 

@@ -418,9 +418,8 @@ pub(crate) fn scene(
     });
 
     let mut frustum = entity(t_ns, frames::CAMERA, "camera_frustum", true);
-    let focal_px = camera.focal_px();
-    let half_x = FRUSTUM_DEPTH_M * camera.width_px as f64 / 2.0 / focal_px;
-    let half_y = FRUSTUM_DEPTH_M * camera.height_px as f64 / 2.0 / focal_px;
+    let half_x = FRUSTUM_DEPTH_M * camera.width_px as f64 / 2.0 / camera.focal_x_px();
+    let half_y = FRUSTUM_DEPTH_M * camera.height_px as f64 / 2.0 / camera.focal_y_px();
     let corners = [
         (-half_x, -half_y),
         (half_x, -half_y),

@@ -92,14 +92,15 @@ pub fn body_to_ned_from_euler(roll_rad: f64, pitch_rad: f64, yaw_rad: f64) -> Ma
 /// Where the pad is in the image, exactly, for one view.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct GroundTruth {
-    /// The pad's corners in template order (TL, TR, BR, BL) projected into the image, pixel
-    /// centre convention; may lie outside the frame. Meaningless for a corner behind the
+    /// The pad's corners in template order (TL, TR, BR, BL) projected into the ideal image
+    /// (the pinhole with the camera's intrinsics, no distortion: where the detector reports
+    /// them), pixel centre convention; may lie outside the frame. Meaningless for a corner behind the
     /// camera (then `in_view` is false).
     pub corners_px: [PointPx; 4],
     /// The pad centre projected.
     pub centre_px: PointPx,
-    /// All four corners are in front of the camera and inside the image (edges at −0.5 and
-    /// size − 0.5).
+    /// All four corners are in front of the camera and inside the camera's image (through
+    /// the lens; edges at −0.5 and size − 0.5).
     pub in_view: bool,
     /// Mean length of the top and bottom edges, px (as the detector computes it).
     pub width_px: f64,
@@ -171,14 +172,17 @@ pub fn pad_corners_ned_m(centre_ned_m: [f64; 2], yaw_rad: f64, side_m: f64) -> [
     [at(1.0, -1.0), at(1.0, 1.0), at(-1.0, 1.0), at(-1.0, -1.0)]
 }
 
-/// A pinhole camera at one pose: projects NED points to pixels.
+/// A camera at one pose: projects NED points to ideal-image pixels, and through the lens.
 #[derive(Debug, Clone, Copy)]
 pub(crate) struct Projector {
     /// NED → camera rotation.
     ned_to_camera: Mat3,
     position_ned_m: [f64; 3],
-    focal_px: f64,
-    principal_px: PointPx,
+    camera: CameraModel,
+    /// Normalised radius of the ideal image's farthest point that the lens still shows
+    /// (infinite for a pinhole): beyond it the distortion polynomial folds back into the
+    /// image, so an ideal point there is out of view, not where the polynomial puts it.
+    max_ideal_radius: f64,
 }
 
 impl Projector {
@@ -187,21 +191,56 @@ impl Projector {
         Self {
             ned_to_camera: transpose(&camera_to_ned),
             position_ned_m,
-            focal_px: camera.focal_px(),
-            principal_px: camera.principal_point_px(),
+            camera: *camera,
+            max_ideal_radius: max_ideal_radius(camera),
         }
     }
 
-    /// The pixel of a NED point and whether it is in front of the camera.
+    /// The ideal-image pixel of a NED point and whether it is in front of the camera.
     pub(crate) fn project(&self, p_ned_m: [f64; 3]) -> (PointPx, bool) {
         let d = std::array::from_fn(|i| p_ned_m[i] - self.position_ned_m[i]);
         let c = mat_vec(&self.ned_to_camera, d);
-        let px = [
-            self.focal_px * c[0] / c[2] + self.principal_px[0],
-            self.focal_px * c[1] / c[2] + self.principal_px[1],
-        ];
-        (px, c[2] > 0.0)
+        (self.camera.ideal_px_of_ray(c), c[2] > 0.0)
     }
+
+    /// Where a NED point appears in the camera's own (distorted) image, or None when the lens
+    /// does not show it (behind the camera, or beyond the ideal image the lens covers).
+    pub(crate) fn project_image(&self, p_ned_m: [f64; 3]) -> Option<PointPx> {
+        let d = std::array::from_fn(|i| p_ned_m[i] - self.position_ned_m[i]);
+        let c = mat_vec(&self.ned_to_camera, d);
+        if c[2] <= 0.0 {
+            return None;
+        }
+        let (x, y) = (c[0] / c[2], c[1] / c[2]);
+        if x.hypot(y) > self.max_ideal_radius {
+            return None;
+        }
+        Some(self.camera.distort_px(self.camera.ideal_px_of_ray(c)))
+    }
+}
+
+/// The largest normalised radius of an ideal point the lens shows: that of the image corner
+/// farthest out once undistorted, with 10 % to spare (the fold, where the polynomial turns
+/// back, lies farther out still for a valid camera). Infinite for a pinhole.
+pub(crate) fn max_ideal_radius(camera: &CameraModel) -> f64 {
+    if !camera.is_distorted() {
+        return f64::INFINITY;
+    }
+    let (w, h) = (camera.width_px as f64, camera.height_px as f64);
+    [
+        [-0.5, -0.5],
+        [w - 0.5, -0.5],
+        [w - 0.5, h - 0.5],
+        [-0.5, h - 0.5],
+    ]
+    .iter()
+    .filter_map(|&p| {
+        let r = camera.ray_of_ideal_px(p);
+        camera.undistort_normalised([r[0], r[1]])
+    })
+    .map(|p| p[0].hypot(p[1]))
+    .fold(0.0, f64::max)
+        * 1.1
 }
 
 fn dist(a: PointPx, b: PointPx) -> f64 {
@@ -216,7 +255,12 @@ pub(crate) fn ground_truth(camera: &CameraModel, pad_side_m: f64, view: &View) -
     let (w, h) = (camera.width_px as f64, camera.height_px as f64);
     let corners_px = corners_ned.map(|c| {
         let (px, in_front) = projector.project([c[0], c[1], 0.0]);
-        let inside = (-0.5..=w - 0.5).contains(&px[0]) && (-0.5..=h - 0.5).contains(&px[1]);
+        // In view is in the camera's own image: through the lens.
+        let inside = projector
+            .project_image([c[0], c[1], 0.0])
+            .is_some_and(|image| {
+                (-0.5..=w - 0.5).contains(&image[0]) && (-0.5..=h - 0.5).contains(&image[1])
+            });
         in_view &= in_front && inside;
         px
     });
@@ -269,7 +313,7 @@ mod tests {
         assert!(tl[0] < tr[0] && tl[1] < bl[1] && br[0] > bl[0] && br[1] > tr[1]);
         let c = camera.principal_point_px();
         assert!((gt.centre_px[0] - c[0]).abs() < 1e-9 && (gt.centre_px[1] - c[1]).abs() < 1e-9);
-        let expected = camera.focal_px() * 1.0 / 2.0;
+        let expected = camera.focal_x_px() * 1.0 / 2.0;
         assert!((gt.width_px - expected).abs() < 1e-9 && (gt.height_px - expected).abs() < 1e-9);
         assert!(gt.in_view && gt.theta_deg.abs() < 1e-9);
     }

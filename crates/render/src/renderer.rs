@@ -1,7 +1,7 @@
 //! The renderer: per-frame homography from the image to the ground, per-pixel texture
 //! lookups, then the sensor model.
 
-use msgs::CameraModel;
+use msgs::{CameraModel, PointPx};
 
 use crate::RenderError;
 use crate::config::RenderConfig;
@@ -160,6 +160,61 @@ struct Scene {
     vignetting_per_px2: f32,
     /// 0, 1, 2, ... as f32: the column coordinates, so the geometry pass vectorises.
     columns: Vec<f32>,
+    /// For a distorted lens, the ideal pixel behind every image pixel; None for a pinhole.
+    lens: Option<std::sync::Arc<LensMap>>,
+}
+
+/// The ideal-image pixel behind each pixel of a distorted camera image, and the Jacobian of
+/// that map (ideal px per image px), row-major per pixel: the renderer follows the ideal
+/// pixel's ray and measures its footprint through the Jacobian, so the lens is rendered
+/// exactly, not by resampling a pinhole render.
+#[derive(Debug)]
+struct LensMap {
+    ideal_x: Vec<f32>,
+    ideal_y: Vec<f32>,
+    /// ∂ideal_x/∂x, ∂ideal_x/∂y, ∂ideal_y/∂x, ∂ideal_y/∂y.
+    jacobian: [Vec<f32>; 4],
+}
+
+impl LensMap {
+    /// The map of `camera` (validated: every pixel undistorts), None for a pinhole.
+    fn build(camera: &CameraModel) -> Result<Option<Self>, RenderError> {
+        if !camera.is_distorted() {
+            return Ok(None);
+        }
+        let (w, h) = (camera.width_px as usize, camera.height_px as usize);
+        let n = w * h;
+        let mut map = Self {
+            ideal_x: Vec::with_capacity(n),
+            ideal_y: Vec::with_capacity(n),
+            jacobian: std::array::from_fn(|_| Vec::with_capacity(n)),
+        };
+        let (fx, fy) = (camera.focal_x_px(), camera.focal_y_px());
+        for y in 0..h {
+            for x in 0..w {
+                let p = [x as f64, y as f64];
+                let ray = camera.ray_of_ideal_px(p);
+                let ideal = camera
+                    .undistort_normalised([ray[0], ray[1]])
+                    .ok_or_else(|| RenderError::Camera {
+                        field: "distortion",
+                        reason: format!("does not invert at pixel ({x}, {y})"),
+                    })?;
+                let px = camera.ideal_px_of_ray([ideal[0], ideal[1], 1.0]);
+                // The inverse of the lens's Jacobian (normalised units) is ∂ideal/∂image;
+                // in pixels each entry scales by its row's focal over its column's.
+                let (_, j) = camera.distort_normalised(ideal);
+                let det = j[0][0] * j[1][1] - j[0][1] * j[1][0];
+                map.ideal_x.push(px[0] as f32);
+                map.ideal_y.push(px[1] as f32);
+                map.jacobian[0].push((j[1][1] / det) as f32);
+                map.jacobian[1].push((-j[0][1] / det * fx / fy) as f32);
+                map.jacobian[2].push((-j[1][0] / det * fy / fx) as f32);
+                map.jacobian[3].push((j[0][0] / det) as f32);
+            }
+        }
+        Ok(Some(map))
+    }
 }
 
 /// A software camera over a textured ground plane with the landing pad on it.
@@ -222,7 +277,10 @@ fn validate_camera(camera: &CameraModel) -> Result<(), RenderError> {
             format!("must be finite, got {}", camera.mount_yaw_deg),
         );
     }
-    Ok(())
+    camera.validate().map_err(|e| RenderError::Camera {
+        field: e.field,
+        reason: e.reason,
+    })
 }
 
 impl Renderer {
@@ -288,6 +346,7 @@ impl Renderer {
                 column_falloff,
                 vignetting_per_px2,
                 columns: (0..width).map(|x| x as f32).collect(),
+                lens: LensMap::build(&camera)?.map(std::sync::Arc::new),
             },
             rows: vec![RowBuffers::new(width)],
             accumulator: Vec::new(),
@@ -568,6 +627,13 @@ impl RowBuffers {
     }
 }
 
+/// The lens map of a pinhole: never read (the `LENS = false` geometry takes empty slices).
+static NO_LENS: LensMap = LensMap {
+    ideal_x: Vec::new(),
+    ideal_y: Vec::new(),
+    jacobian: [Vec::new(), Vec::new(), Vec::new(), Vec::new()],
+};
+
 /// Cheap log2 for positive normal floats: exponent plus a quadratic in the mantissa (error
 /// < 0.005, plenty for choosing a mip level, and no libm call per pixel).
 #[inline(always)]
@@ -582,17 +648,23 @@ impl Scene {
     /// Works out the image → ground homography and the texture mappings of one pose.
     fn setup(&self, view: &View) -> FrameSetup {
         let camera = &self.camera;
-        let f = camera.focal_px();
+        let (fx, fy) = (camera.focal_x_px(), camera.focal_y_px());
         let [cx, cy] = camera.principal_point_px();
         let camera_to_ned: Mat3 = mat_mul(&view.body_to_ned, &camera.camera_to_body());
-        // Ray of pixel (x, y): M · K⁻¹ · (x, y, 1), with K⁻¹ = [[1/f, 0, −cx/f], [0, 1/f,
-        // −cy/f], [0, 0, 1]]; its down component is 1 at the principal point of a level camera.
+        // Ray of ideal pixel (x, y): M · K⁻¹ · (x, y, 1), with K⁻¹ = [[1/fx, 0, −cx/fx],
+        // [0, 1/fy, −cy/fy], [0, 0, 1]]; its down component is 1 at the principal point of a
+        // level camera.
         let m = camera_to_ned;
         let a: Mat3 = std::array::from_fn(|i| {
             [
-                m[i][0] / f,
-                m[i][1] / f,
-                m[i][2] - (m[i][0] * cx + m[i][1] * cy) / f,
+                m[i][0] / fx,
+                m[i][1] / fy,
+                if fx == fy {
+                    // As before calibrated intrinsics, so pinhole renders stay bit for bit.
+                    m[i][2] - (m[i][0] * cx + m[i][1] * cy) / fx
+                } else {
+                    m[i][2] - m[i][0] * cx / fx - m[i][1] * cy / fy
+                },
             ]
         });
         let [pn, pe, pd] = view.camera_position_ned_m;
@@ -657,14 +729,33 @@ impl Scene {
         let corners = pad_corners_ned_m(view.pad_centre_ned_m, view.pad_yaw_rad, self.pad_side_m);
         let mut lo = [f64::INFINITY; 2];
         let mut hi = [f64::NEG_INFINITY; 2];
-        for c in corners {
-            let (px, in_front) = projector.project([c[0], c[1], 0.0]);
-            if !in_front || !px.iter().all(|v| v.is_finite()) {
-                return ((0, h), (0, w));
-            }
+        let mut extend = |px: PointPx| {
             for k in 0..2 {
                 lo[k] = lo[k].min(px[k]);
                 hi[k] = hi[k].max(px[k]);
+            }
+        };
+        if self.lens.is_some() {
+            // A lens bends the edges: bound points along them, in the camera's image.
+            const PER_EDGE: usize = 16;
+            for (i, a) in corners.iter().enumerate() {
+                let b = corners[(i + 1) % 4];
+                for k in 0..PER_EDGE {
+                    let t = k as f64 / PER_EDGE as f64;
+                    let p = [a[0] + t * (b[0] - a[0]), a[1] + t * (b[1] - a[1]), 0.0];
+                    match projector.project_image(p) {
+                        Some(px) if px.iter().all(|v| v.is_finite()) => extend(px),
+                        _ => return ((0, h), (0, w)),
+                    }
+                }
+            }
+        } else {
+            for c in corners {
+                let (px, in_front) = projector.project([c[0], c[1], 0.0]);
+                if !in_front || !px.iter().all(|v| v.is_finite()) {
+                    return ((0, h), (0, w));
+                }
+                extend(px);
             }
         }
         // Coverage reaches about one pixel beyond the edge; 3 px is a safe margin.
@@ -695,9 +786,15 @@ impl Scene {
         } else {
             0..0
         };
-        self.geometry::<false>(s, y, 0..pad_span.start, rows);
-        self.geometry::<true>(s, y, pad_span.clone(), rows);
-        self.geometry::<false>(s, y, pad_span.end..n, rows);
+        if let Some(lens) = &self.lens {
+            self.geometry::<false, true>(s, y, 0..pad_span.start, rows, lens);
+            self.geometry::<true, true>(s, y, pad_span.clone(), rows, lens);
+            self.geometry::<false, true>(s, y, pad_span.end..n, rows, lens);
+        } else {
+            self.geometry::<false, false>(s, y, 0..pad_span.start, rows, &NO_LENS);
+            self.geometry::<true, false>(s, y, pad_span.clone(), rows, &NO_LENS);
+            self.geometry::<false, false>(s, y, pad_span.end..n, rows, &NO_LENS);
+        }
 
         // Pass 2: the ground where the pad does not cover it all, in runs of one level.
         let radiance = &mut rows.radiance[..n];
@@ -741,16 +838,29 @@ impl Scene {
     /// Pass 1 over `columns` of row `y`: ground point, footprint, mip levels and texture
     /// coordinates, branch-free so that it vectorises. With `PAD` also the pad's coordinates
     /// and coverage; without, the pad is taken to be absent (coverage 0) and its arrays are
-    /// not written.
+    /// not written. With `LENS` each pixel looks along its ideal pixel's ray in `lens`, and
+    /// its footprint goes through the lens's Jacobian.
     #[inline(always)]
-    fn geometry<const PAD: bool>(
+    fn geometry<const PAD: bool, const LENS: bool>(
         &self,
         s: &FrameSetup,
         y: usize,
         columns: std::ops::Range<usize>,
         rows: &mut RowBuffers,
+        lens: &LensMap,
     ) {
         let r = columns.start.min(columns.end)..columns.end.min(rows.radiance.len());
+        let row_start = y * rows.radiance.len();
+        let lens_range = if LENS {
+            row_start + r.start..row_start + r.end
+        } else {
+            0..0
+        };
+        let (ideal_x, ideal_y) = (
+            &lens.ideal_x[lens_range.clone()],
+            &lens.ideal_y[lens_range.clone()],
+        );
+        let [j00, j01, j10, j11] = [0, 1, 2, 3].map(|k| &lens.jacobian[k][lens_range.clone()]);
         let yf = y as f32;
         let (hn, he, hw) = (s.hn, s.he, s.hw);
         let base_n = hn[1] * yf + hn[2];
@@ -770,19 +880,44 @@ impl Scene {
         let pad_key = &mut rows.pad_key[r.clone()][..n];
         let pad_frac = &mut rows.pad_frac[r][..n];
         for x in 0..n {
-            let xf = columns[x];
-            let w_raw = base_w + hw[0] * xf;
+            let (w_raw, n_raw, e_raw) = if LENS {
+                let (xf, yf) = (ideal_x[x], ideal_y[x]);
+                (
+                    hw[0] * xf + hw[1] * yf + hw[2],
+                    hn[0] * xf + hn[1] * yf + hn[2],
+                    he[0] * xf + he[1] * yf + he[2],
+                )
+            } else {
+                let xf = columns[x];
+                (
+                    base_w + hw[0] * xf,
+                    base_n + hn[0] * xf,
+                    base_e + he[0] * xf,
+                )
+            };
             let is_hit = w_raw > MIN_RAY_DOWN;
             // Sky pixels get a harmless denominator; their results are discarded.
             let w = if is_hit { w_raw } else { 1.0 };
             let iw = 1.0 / w;
-            let gn = (base_n + hn[0] * xf) * iw;
-            let ge = (base_e + he[0] * xf) * iw;
-            // Jacobian of the ground point w.r.t. the pixel (quotient rule on the homography).
+            let gn = n_raw * iw;
+            let ge = e_raw * iw;
+            // Jacobian of the ground point w.r.t. the (ideal) pixel: the quotient rule on the
+            // homography.
             let gn_x = (hn[0] - gn * hw[0]) * iw;
             let ge_x = (he[0] - ge * hw[0]) * iw;
             let gn_y = (hn[1] - gn * hw[1]) * iw;
             let ge_y = (he[1] - ge * hw[1]) * iw;
+            // Through the lens: ∂ground/∂image = ∂ground/∂ideal · ∂ideal/∂image.
+            let (gn_x, ge_x, gn_y, ge_y) = if LENS {
+                (
+                    gn_x * j00[x] + gn_y * j10[x],
+                    ge_x * j00[x] + ge_y * j10[x],
+                    gn_x * j01[x] + gn_y * j11[x],
+                    ge_x * j01[x] + ge_y * j11[x],
+                )
+            } else {
+                (gn_x, ge_x, gn_y, ge_y)
+            };
             // Isotropic footprint: the longer of the pixel's two ground-space edges, m.
             let fx2 = gn_x * gn_x + ge_x * ge_x;
             let fy2 = gn_y * gn_y + ge_y * ge_y;

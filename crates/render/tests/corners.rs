@@ -339,7 +339,7 @@ fn in_view_is_false_out_of_frame_or_behind() {
     view.pad_centre_ned_m = [20.0, 0.0];
     assert!(!renderer.ground_truth(&view).in_view);
     // Half out of the frame: the centre in view, a corner outside.
-    let f = renderer.camera().focal_px();
+    let f = renderer.camera().focal_x_px();
     let half_width_m = 2.0 * 319.5 / f;
     view.pad_centre_ned_m = [0.0, half_width_m];
     let truth = renderer.ground_truth(&view);

@@ -53,7 +53,7 @@ fn theta_is_pad_yaw_minus_vehicle_yaw() {
         );
         assert!((-45.0..45.0).contains(&gt.theta_deg));
         // Straight above the centre and level: a square of f · s / h, centred.
-        let side = r.camera().focal_px() * SIDE_M / 2.5;
+        let side = r.camera().focal_x_px() * SIDE_M / 2.5;
         assert!((gt.width_px - side).abs() < 1e-9 && (gt.height_px - side).abs() < 1e-9);
         let c = r.camera().principal_point_px();
         assert!(dist(gt.centre_px, c) < 1e-9);
