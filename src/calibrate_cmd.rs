@@ -85,6 +85,13 @@ pub struct UsedView {
     pub edge_px: f64,
 }
 
+/// Corners closer than this to the image's edge mean a board that may be cut off, px.
+const EDGE_MARGIN_PX: f32 = 6.0;
+/// A view whose reprojection error is this many times the median (and above
+/// `OUTLIER_MIN_PX`) was found wrongly: it is dropped and the rest calibrated again.
+const OUTLIER_RATIO: f64 = 3.0;
+const OUTLIER_MIN_PX: f64 = 1.0;
+
 /// Side of the coverage grid: columns (rows follow the image's aspect).
 const COVERAGE_COLUMNS: usize = 8;
 
@@ -166,6 +173,19 @@ fn find_board(
         return Ok(Err(format!(
             "no {} chessboard found (count the inner corners: where four squares meet)",
             options.board
+        )));
+    }
+    // A board cut off by the image's edge is sometimes "found" with its last row of corners
+    // moved along the cut: such a view has errors of pixels, not tenths.
+    let (w, h) = (gray.cols() as f32, gray.rows() as f32);
+    let edge = corners
+        .iter()
+        .map(|p| p.x.min(p.y).min(w - 1.0 - p.x).min(h - 1.0 - p.y))
+        .fold(f32::INFINITY, f32::min);
+    if edge < EDGE_MARGIN_PX {
+        return Ok(Err(format!(
+            "the board runs off the image (a corner {edge:.0} px from the edge): keep it whole \
+             in view"
         )));
     }
     imgproc::corner_sub_pix(
@@ -268,55 +288,46 @@ impl Views {
                 })
             })
             .collect();
-        let objects: Vector<Vector<Point3f>> =
-            (0..self.corners.len()).map(|_| board.clone()).collect();
-        let mut camera_matrix = Mat::default();
-        let mut dist = Mat::default();
-        let mut rvecs = Vector::<Mat>::new();
-        let mut tvecs = Vector::<Mat>::new();
-        let (mut sd_intrinsic, mut sd_extrinsic, mut per_view) =
-            (Mat::default(), Mat::default(), Mat::default());
-        let rms_px = calib3d::calibrate_camera_extended(
-            &objects,
-            &self.corners,
-            size,
-            &mut camera_matrix,
-            &mut dist,
-            &mut rvecs,
-            &mut tvecs,
-            &mut sd_intrinsic,
-            &mut sd_extrinsic,
-            &mut per_view,
-            0,
-            TermCriteria::new(core::TermCriteria_EPS + core::TermCriteria_COUNT, 100, 1e-9)
-                .context("building the solver's stopping rule")?,
-        )
-        .context("calibrating the camera")?;
-        let k = |r: i32, c: i32| -> Result<f64> {
-            Ok(*camera_matrix
-                .at_2d::<f64>(r, c)
-                .context("reading the camera matrix")?)
+        let (camera_matrix, distortion, rms_px) = loop {
+            let (camera_matrix, distortion, rms_px, per_view) = solve(&board, &self.corners, size)?;
+            for (view, e) in self.used.iter_mut().zip(&per_view) {
+                view.rms_px = *e;
+            }
+            let mut sorted = per_view.clone();
+            sorted.sort_by(f64::total_cmp);
+            let median = sorted[sorted.len() / 2];
+            let limit = (OUTLIER_RATIO * median).max(OUTLIER_MIN_PX);
+            let worst = per_view
+                .iter()
+                .enumerate()
+                .max_by(|a, b| a.1.total_cmp(b.1))
+                .map(|(i, e)| (i, *e));
+            match worst {
+                Some((i, e)) if e > limit && self.used.len() > MIN_VIEWS => {
+                    let view = self.used.remove(i);
+                    self.corners.remove(i).context("dropping a view")?;
+                    self.rejected.push(RejectedView {
+                        file: view.file,
+                        reason: format!(
+                            "reprojection error {e:.2} px, {:.0}× the views' median: the board \
+                             was found wrongly",
+                            e / median
+                        ),
+                    });
+                }
+                _ => break (camera_matrix, distortion, rms_px),
+            }
         };
-        let mut distortion = [0.0; 5];
-        for (i, d) in distortion.iter_mut().enumerate() {
-            *d = *dist
-                .at::<f64>(i as i32)
-                .context("reading the distortion coefficients")?;
-        }
-        for (i, view) in self.used.iter_mut().enumerate() {
-            view.rms_px = *per_view
-                .at::<f64>(i as i32)
-                .context("reading the per-view errors")?;
-        }
+        let k = |r: usize, c: usize| camera_matrix[r][c];
         let (width_px, height_px) = (size.width as u32, size.height as u32);
         let (coverage, coverage_map) = coverage(&self.corners, width_px, height_px);
         let calibration = Calibration {
             width_px,
             height_px,
-            fx: k(0, 0)?,
-            fy: k(1, 1)?,
-            cx: k(0, 2)?,
-            cy: k(1, 2)?,
+            fx: k(0, 0),
+            fy: k(1, 1),
+            cx: k(0, 2),
+            cy: k(1, 2),
             distortion,
             rms_px,
             views_used: self.used.len(),
@@ -340,6 +351,62 @@ impl Views {
             })?;
         Ok(calibration)
     }
+}
+
+/// One calibration of `views` (each `board` seen once): the camera matrix, the distortion,
+/// the overall RMS and each view's RMS reprojection error, px.
+#[allow(clippy::type_complexity)]
+fn solve(
+    board: &Vector<Point3f>,
+    views: &Vector<Vector<Point2f>>,
+    size: Size,
+) -> Result<([[f64; 3]; 3], [f64; 5], f64, Vec<f64>)> {
+    let objects: Vector<Vector<Point3f>> = (0..views.len()).map(|_| board.clone()).collect();
+    let mut camera_matrix = Mat::default();
+    let mut dist = Mat::default();
+    let mut rvecs = Vector::<Mat>::new();
+    let mut tvecs = Vector::<Mat>::new();
+    let (mut sd_intrinsic, mut sd_extrinsic, mut per_view) =
+        (Mat::default(), Mat::default(), Mat::default());
+    let rms_px = calib3d::calibrate_camera_extended(
+        &objects,
+        views,
+        size,
+        &mut camera_matrix,
+        &mut dist,
+        &mut rvecs,
+        &mut tvecs,
+        &mut sd_intrinsic,
+        &mut sd_extrinsic,
+        &mut per_view,
+        0,
+        TermCriteria::new(core::TermCriteria_EPS + core::TermCriteria_COUNT, 100, 1e-9)
+            .context("building the solver's stopping rule")?,
+    )
+    .context("calibrating the camera")?;
+    let mut k = [[0.0; 3]; 3];
+    for (r, row) in k.iter_mut().enumerate() {
+        for (c, v) in row.iter_mut().enumerate() {
+            *v = *camera_matrix
+                .at_2d::<f64>(r as i32, c as i32)
+                .context("reading the camera matrix")?;
+        }
+    }
+    let mut distortion = [0.0; 5];
+    for (i, d) in distortion.iter_mut().enumerate() {
+        *d = *dist
+            .at::<f64>(i as i32)
+            .context("reading the distortion coefficients")?;
+    }
+    let errors = (0..views.len())
+        .map(|i| {
+            per_view
+                .at::<f64>(i as i32)
+                .copied()
+                .context("reading the per-view errors")
+        })
+        .collect::<Result<Vec<f64>>>()?;
+    Ok((k, distortion, rms_px, errors))
 }
 
 /// Which cells of a grid over the image hold a board corner: the fraction, and the map.
