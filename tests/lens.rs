@@ -159,7 +159,7 @@ fn chessboard_texture(side_px: u32) -> (GrayImage, f64) {
     let mut pixels = vec![235u8; (side_px * side_px) as usize];
     for y in y0..y0 + h {
         for x in x0..x0 + w {
-            if ((x - x0) / square_px + (y - y0) / square_px) % 2 == 0 {
+            if ((x - x0) / square_px + (y - y0) / square_px).is_multiple_of(2) {
                 pixels[(y * side_px + x) as usize] = 25;
             }
         }
