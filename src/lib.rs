@@ -17,6 +17,10 @@ pub mod detect_cmd;
 pub mod episode;
 #[cfg(feature = "sim")]
 pub mod faults;
+#[cfg(feature = "sim")]
+pub mod hard_cmd;
+#[cfg(feature = "sim")]
+pub mod hard_set;
 pub mod pad_cmd;
 pub mod pipeline;
 pub mod replay;

@@ -56,6 +56,15 @@ enum Command {
     /// corners. With --json the last line is one JSON object. Exits 2 on an error (images of
     /// different sizes, too few boards found: each named).
     Calibrate(CalibrateArgs),
+    /// Measure the detector on the hard set: 640 × 480 scenes with wide-angle distortion,
+    /// motion blur, occlusion, camera tilt, harsh light, a small pad and heavy JPEG, and
+    /// scenes without the pad (bare, and look-alike targets) where it must find nothing.
+    ///
+    /// Prints per condition the share found within max(3 px, 2 % of the side), the median
+    /// error, the wrong detections and the time per frame; --verbose lists each miss with its
+    /// seed. Scenes are reproducible from their seeds (1..=--seeds).
+    #[cfg(feature = "sim")]
+    HardSet(HardSetArgs),
     /// Measure whether this machine keeps up: each benchmark beside a baseline run in the
     /// same process.
     ///
@@ -206,6 +215,25 @@ struct PadArgs {
     /// White margin around the pad, pixels (cut or leave it; it is not part of the pad).
     #[arg(long, default_value_t = 0)]
     margin_px: u32,
+}
+
+#[derive(Args, Debug)]
+struct HardSetArgs {
+    /// Config file (TOML) whose [detector] to measure; the built-in default without it.
+    #[arg(long)]
+    config: Option<PathBuf>,
+    /// Scenes per condition.
+    #[arg(long, default_value_t = 20)]
+    seeds: u64,
+    /// List every miss with its seed and reason.
+    #[arg(long)]
+    verbose: bool,
+    /// Write each missed scene here as a PNG (CONDITION-seedN.png).
+    #[arg(long)]
+    save_misses: Option<PathBuf>,
+    /// End with the report as one JSON object.
+    #[arg(long)]
+    json: bool,
 }
 
 #[derive(Args, Debug)]
@@ -526,6 +554,52 @@ fn main() -> std::process::ExitCode {
     }
 }
 
+#[cfg(feature = "sim")]
+fn run_hard_set(args: HardSetArgs) -> Result<std::process::ExitCode> {
+    let loaded = Config::load(args.config.as_deref())?;
+    let template = loaded.config.pad.load_template(&loaded.base_dir())?;
+    if let Some(dir) = &args.save_misses {
+        std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
+    }
+    let mut save_error = None;
+    let mut done = 0u64;
+    let total = args.seeds * touchdown::hard_set::Condition::ALL.len() as u64;
+    let report = touchdown::hard_cmd::run(
+        &template,
+        &loaded.config.detector,
+        args.seeds,
+        None,
+        |case, ok| {
+            done += 1;
+            if done.is_multiple_of(10) || done == total {
+                eprint!("\rhard set: {done}/{total} scenes");
+            }
+            if let (Some(dir), false) = (&args.save_misses, ok) {
+                let path = dir.join(format!("{}-seed{}.png", case.condition.name(), case.seed));
+                let saved = detect::scene::scene_mat(&case.scene)
+                    .map_err(anyhow::Error::from)
+                    .and_then(|m| {
+                        opencv::imgcodecs::imwrite_def(&path, &m).map_err(anyhow::Error::from)
+                    });
+                if let Err(e) = saved {
+                    save_error.get_or_insert(format!("cannot write {}: {e:#}", path.display()));
+                }
+            }
+        },
+    )?;
+    eprintln!();
+    if let Some(e) = save_error {
+        eprintln!("warning: {e}");
+    }
+    let stdout = std::io::stdout();
+    let mut out = stdout.lock();
+    touchdown::hard_cmd::print_report(&mut out, &report, args.verbose)?;
+    if args.json {
+        writeln!(out, "{}", serde_json::to_string(&report)?)?;
+    }
+    Ok(std::process::ExitCode::SUCCESS)
+}
+
 fn run_calibrate(args: CalibrateArgs) -> Result<std::process::ExitCode> {
     use touchdown::calibrate_cmd as cal;
     let options = cal::CalibrateOptions {
@@ -587,6 +661,8 @@ fn run(command: Command) -> Result<std::process::ExitCode> {
             Ok(std::process::ExitCode::SUCCESS)
         }
         Command::Calibrate(args) => run_calibrate(args),
+        #[cfg(feature = "sim")]
+        Command::HardSet(args) => run_hard_set(args),
         Command::Bench(args) => run_bench(args),
         #[cfg(feature = "sim")]
         Command::Sim(args) => run_sim(args),

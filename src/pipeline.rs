@@ -100,6 +100,10 @@ impl Pipeline {
         let (observation, miss) = if committed {
             (None, None)
         } else {
+            // The attitude lets a miss at a steep tilt be searched again levelled.
+            let tel = &input.telemetry;
+            self.detector
+                .set_attitude(tel.link_ok.then_some([tel.roll_rad, tel.pitch_rad]));
             match self.detector.detect_with_hint(frame, t_ns, hint) {
                 Ok(d) => match d.outcome {
                     Ok(o) => (Some(o), None),

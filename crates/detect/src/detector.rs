@@ -213,6 +213,16 @@ pub struct DetectorConfig {
     /// Catches what geometry cannot: a mirrored print, a homography fitted to look-alike
     /// features.
     pub min_correlation: f64,
+    /// A frame whose gray levels span less than this (1st to 99th percentile) is searched a
+    /// second time, contrast-stretched, when the first search misses: a very dark or washed
+    /// out frame has too little contrast for the features' thresholds. 0: never.
+    pub retry_low_contrast_range: f64,
+    /// When the camera is tilted more than this from the vertical and the first search
+    /// misses, the frame is searched a second time as a level camera would see it (the
+    /// vehicle's attitude, [`Detector::set_attitude`], rotates the view): features do not
+    /// survive strong perspective, and the sanity checks then judge a pad seen square-on.
+    /// 90: never.
+    pub retry_level_min_tilt_deg: f64,
     pub roi: RoiConfig,
     pub sift: SiftParams,
     pub orb: OrbParams,
@@ -232,6 +242,8 @@ impl Default for DetectorConfig {
             symmetry_deg: 90.0,
             sanity: SanityLimits::default(),
             min_correlation: 0.5,
+            retry_low_contrast_range: 100.0,
+            retry_level_min_tilt_deg: 15.0,
             roi: RoiConfig::default(),
             sift: SiftParams::default(),
             orb: OrbParams::default(),
@@ -270,6 +282,12 @@ impl DetectorConfig {
         }
         if !(-1.0..=1.0).contains(&self.min_correlation) {
             return bad("min_correlation must be within -1..=1");
+        }
+        if !(0.0..=255.0).contains(&self.retry_low_contrast_range) {
+            return bad("retry_low_contrast_range must be within 0..=255 gray levels");
+        }
+        if !(0.0..=90.0).contains(&self.retry_level_min_tilt_deg) {
+            return bad("retry_level_min_tilt_deg must be within 0..=90 degrees");
         }
         if self.sanity.min_inliers < 4 {
             return bad("sanity.min_inliers must be at least 4 (a homography needs 4 points)");
@@ -482,6 +500,13 @@ pub struct Detector {
     inlier_mask: Mat,
     /// The camera, when its lens distorts (see [`Detector::with_lens`]).
     lens: Option<CameraModel>,
+    /// The camera, when given (for the level retry).
+    camera: Option<CameraModel>,
+    /// The vehicle's roll and pitch for the next frames, rad.
+    attitude_rad: Option<[f64; 2]>,
+    /// The retries' images.
+    stretched: Mat,
+    levelled: Mat,
     /// Rectifying maps of the appearance check through the lens.
     map_x: Mat,
     map_y: Mat,
@@ -551,6 +576,10 @@ impl Detector {
             dst: Vector::new(),
             inlier_mask: Mat::default(),
             lens: None,
+            camera: None,
+            attitude_rad: None,
+            stretched: Mat::default(),
+            levelled: Mat::default(),
             map_x: Mat::default(),
             map_y: Mat::default(),
         })
@@ -565,7 +594,15 @@ impl Detector {
             .validate()
             .map_err(|e| DetectError::Config(format!("camera.{e}")))?;
         self.lens = camera.is_distorted().then_some(*camera);
+        self.camera = Some(*camera);
         Ok(self)
+    }
+
+    /// The vehicle's roll and pitch at the frames to come, rad (None: unknown), for the level
+    /// retry ([`DetectorConfig::retry_level_min_tilt_deg`]); needs the camera
+    /// ([`Detector::with_lens`]).
+    pub fn set_attitude(&mut self, attitude_rad: Option<[f64; 2]>) {
+        self.attitude_rad = attitude_rad.filter(|a| a.iter().all(|v| v.is_finite()));
     }
 
     /// The camera whose lens the detector undistorts, if any.
@@ -653,10 +690,226 @@ impl Detector {
             }
             None => self.search(gray, full, full, t_ns, 1)?,
         };
+        let result = if result.outcome.is_err() {
+            self.retry(gray, full, t_ns)?.unwrap_or(result)
+        } else {
+            result
+        };
         if let Some(buffer) = converted {
             self.gray = buffer;
         }
         Ok(result)
+    }
+
+    /// The second search after a miss: contrast-stretched when the frame is flat, then as a
+    /// level camera would see it when the camera is tilted. None when neither applies or
+    /// neither finds the pad (the first miss then stands).
+    fn retry(
+        &mut self,
+        gray: &Mat,
+        full: Region,
+        t_ns: u64,
+    ) -> Result<Option<Detection>, DetectError> {
+        let mut image = gray;
+        let range = self.config.retry_low_contrast_range;
+        let mut stretched = false;
+        if range > 0.0 {
+            let (lo, hi) = percentiles(gray)?;
+            if f64::from(hi) - f64::from(lo) < range && hi > lo {
+                let gain = 255.0 / (f64::from(hi) - f64::from(lo));
+                let mut out = std::mem::take(&mut self.stretched);
+                gray.convert_to(&mut out, core::CV_8U, gain, -gain * f64::from(lo))
+                    .cv("stretching the frame's contrast")?;
+                self.stretched = out;
+                let found = self.search(&self.stretched.clone(), full, full, t_ns, 1)?;
+                if found.outcome.is_ok() {
+                    return Ok(Some(found));
+                }
+                stretched = true;
+            }
+        }
+        if stretched {
+            image = &self.stretched;
+            let copy = image.clone();
+            return self.retry_level(&copy, full, t_ns);
+        }
+        self.retry_level(image, full, t_ns)
+    }
+
+    /// Searches the frame warped to a level camera's view (see
+    /// [`DetectorConfig::retry_level_min_tilt_deg`]).
+    fn retry_level(
+        &mut self,
+        gray: &Mat,
+        full: Region,
+        t_ns: u64,
+    ) -> Result<Option<Detection>, DetectError> {
+        let (Some(camera), Some([roll, pitch])) = (self.camera, self.attitude_rad) else {
+            return Ok(None);
+        };
+        let tilt_deg = (roll.cos() * pitch.cos())
+            .clamp(-1.0, 1.0)
+            .acos()
+            .to_degrees();
+        if tilt_deg < self.config.retry_level_min_tilt_deg || tilt_deg > 80.0 {
+            return Ok(None);
+        }
+        // Camera → level-camera rotation: into the body, level it, back to camera axes.
+        let c2b = camera.camera_to_body();
+        let (sr, cr) = roll.sin_cos();
+        let (sp, cp) = pitch.sin_cos();
+        let level: Homography = [
+            [cp, sp * sr, sp * cr],
+            [0.0, cr, -sr],
+            [-sp, cp * sr, cp * cr],
+        ];
+        let b2c: Homography = std::array::from_fn(|i| std::array::from_fn(|j| c2b[j][i]));
+        let r = mul3(&b2c, &mul3(&level, &c2b));
+        let [cx, cy] = camera.principal_point_px();
+        let (fx, fy) = (camera.focal_x_px(), camera.focal_y_px());
+        let k: Homography = [[fx, 0.0, cx], [0.0, fy, cy], [0.0, 0.0, 1.0]];
+        let k_inv: Homography = [
+            [1.0 / fx, 0.0, -cx / fx],
+            [0.0, 1.0 / fy, -cy / fy],
+            [0.0, 0.0, 1.0],
+        ];
+        // Ideal pixel → level ideal pixel, and back.
+        let to_level = mul3(&k, &mul3(&r, &k_inv));
+        let rt: Homography = std::array::from_fn(|i| std::array::from_fn(|j| r[j][i]));
+        let from_level = mul3(&k, &mul3(&rt, &k_inv));
+        // The level view of the frame's border sets the canvas; at most twice the frame's
+        // pixels, scaled down beyond that.
+        let (w, h) = (full.width as f64, full.height as f64);
+        let (mut lo, mut hi) = ([f64::INFINITY; 2], [f64::NEG_INFINITY; 2]);
+        for i in 0..=16 {
+            let t = i as f64 / 16.0;
+            for p in [
+                [t * (w - 1.0), 0.0],
+                [t * (w - 1.0), h - 1.0],
+                [0.0, t * (h - 1.0)],
+                [w - 1.0, t * (h - 1.0)],
+            ] {
+                let ideal = match &self.lens {
+                    Some(lens) => match lens.undistort_px(p) {
+                        Some(q) => q,
+                        None => continue,
+                    },
+                    None => p,
+                };
+                let z = to_level[2][0] * ideal[0] + to_level[2][1] * ideal[1] + to_level[2][2];
+                if z <= 0.05 {
+                    continue; // above the level horizon: not ground
+                }
+                if let Some(q) = crate::geometry::apply(&to_level, ideal) {
+                    for a in 0..2 {
+                        lo[a] = lo[a].min(q[a]);
+                        hi[a] = hi[a].max(q[a]);
+                    }
+                }
+            }
+        }
+        let (bw, bh) = (hi[0] - lo[0], hi[1] - lo[1]);
+        if !(bw.is_finite() && bh.is_finite() && bw > 16.0 && bh > 16.0) {
+            return Ok(None);
+        }
+        let scale = (2.0 * w * h / (bw * bh)).sqrt().min(1.0);
+        let (cw, ch) = ((bw * scale).ceil() as i32, (bh * scale).ceil() as i32);
+        // Canvas pixel → level ideal pixel → frame ideal pixel.
+        let canvas_to_level: Homography = [
+            [1.0 / scale, 0.0, lo[0]],
+            [0.0, 1.0 / scale, lo[1]],
+            [0.0, 0.0, 1.0],
+        ];
+        let canvas_to_ideal = mul3(&from_level, &canvas_to_level);
+        let n = (cw * ch) as usize;
+        let (mut xs, mut ys) = (Vec::with_capacity(n), Vec::with_capacity(n));
+        for v in 0..ch {
+            for u in 0..cw {
+                let (u, v) = (u as f64, v as f64);
+                let m = &canvas_to_ideal;
+                let z = m[2][0] * u + m[2][1] * v + m[2][2];
+                let (x, y) = if z > 1e-9 {
+                    let p = [
+                        (m[0][0] * u + m[0][1] * v + m[0][2]) / z,
+                        (m[1][0] * u + m[1][1] * v + m[1][2]) / z,
+                    ];
+                    let d = self.lens.as_ref().map_or(p, |lens| lens.distort_px(p));
+                    (d[0] as f32, d[1] as f32)
+                } else {
+                    (-1.0, -1.0)
+                };
+                xs.push(x);
+                ys.push(y);
+            }
+        }
+        self.map_x = Mat::new_rows_cols_with_data(ch, cw, &xs)
+            .cv("building the levelling map")?
+            .try_clone()
+            .cv("building the levelling map")?;
+        self.map_y = Mat::new_rows_cols_with_data(ch, cw, &ys)
+            .cv("building the levelling map")?
+            .try_clone()
+            .cv("building the levelling map")?;
+        let mut levelled = std::mem::take(&mut self.levelled);
+        imgproc::remap(
+            gray,
+            &mut levelled,
+            &self.map_x,
+            &self.map_y,
+            imgproc::INTER_LINEAR,
+            core::BORDER_CONSTANT,
+            core::Scalar::all(0.0),
+        )
+        .cv("levelling the frame")?;
+        // The canvas is already ideal: search it as a pinhole frame of its own size.
+        let lens = self.lens.take();
+        let canvas = Region {
+            x: 0,
+            y: 0,
+            width: cw as u32,
+            height: ch as u32,
+        };
+        let found = self.search(&levelled, canvas, canvas, t_ns, 1);
+        self.lens = lens;
+        self.levelled = levelled;
+        let mut found = found?;
+        let Some(h_canvas) = found.homography else {
+            return Ok(None);
+        };
+        // Into the frame's ideal image: the checks were passed square-on; only the values are
+        // computed here.
+        let h_ideal = mul3(&canvas_to_ideal, &h_canvas);
+        let context = GeometryContext {
+            template_px: [self.template_w_px, self.template_h_px],
+            frame_px: [w, h],
+            symmetry_deg: self.config.symmetry_deg,
+            inliers: 0,
+            lens: None,
+        };
+        let permissive = SanityLimits {
+            min_inliers: 0,
+            min_side_px: 0.0,
+            max_area_fraction: f64::INFINITY,
+            max_side_ratio: f64::INFINITY,
+            allow_partial: true,
+            frame_margin_px: 0.0,
+        };
+        let Ok(g) = pad_geometry(&h_ideal, &context, &permissive) else {
+            return Ok(None);
+        };
+        let inliers = found.outcome.as_ref().map_or(0, |o| o.inliers);
+        found.outcome = Ok(PadObservation {
+            t_ns,
+            centre_px: g.centre_px,
+            corners_px: g.corners_px,
+            width_px: g.width_px,
+            height_px: g.height_px,
+            theta_deg: g.theta_deg,
+            inliers,
+        });
+        found.homography = Some(h_ideal);
+        found.region = full;
+        Ok(Some(found))
     }
 
     /// A hint in the ideal image moved into the camera's image: its centre through the lens,
@@ -981,6 +1234,31 @@ impl Detector {
         // A flat patch gives NaN (0/0): it does not look like the pad.
         Ok(if c.is_finite() { c } else { -1.0 })
     }
+}
+
+/// The 1st and 99th percentiles of a gray image's levels.
+fn percentiles(gray: &Mat) -> Result<(u8, u8), DetectError> {
+    let mut histogram = [0u64; 256];
+    for r in 0..gray.rows() {
+        let row = gray.at_row::<u8>(r).cv("reading the frame")?;
+        // Every fourth pixel is plenty for a histogram.
+        for &v in row.iter().step_by(4) {
+            histogram[v as usize] += 1;
+        }
+    }
+    let total: u64 = histogram.iter().sum();
+    let level = |fraction: f64| {
+        let target = (fraction * total as f64) as u64;
+        let mut seen = 0;
+        for (v, &n) in histogram.iter().enumerate() {
+            seen += n;
+            if seen > target {
+                return v as u8;
+            }
+        }
+        255
+    };
+    Ok((level(0.01), level(0.99)))
 }
 
 /// Side of the appearance thumbnail, px. Small enough to cost little, large enough to hold
