@@ -386,3 +386,86 @@ fn pad_reports_the_size_it_wrote_margin_included() {
     assert!(!out.status.success());
     assert!(stderr(&out).contains("--margin-px"), "{}", stderr(&out));
 }
+
+#[test]
+fn calibrate_refuses_what_it_cannot_use_with_exit_2() {
+    let dir = tempfile::tempdir().unwrap();
+    let none = touchdown(&["calibrate", "--board", "9x6", "--square-m", "0.025"]);
+    assert_eq!(none.status.code(), Some(2));
+    assert!(
+        stderr(&none).contains("give images of the chessboard"),
+        "{}",
+        stderr(&none)
+    );
+    let pattern = format!("{}/*.jpg", dir.path().display());
+    let empty = touchdown(&[
+        "calibrate",
+        "--board",
+        "9x6",
+        "--square-m",
+        "0.025",
+        &pattern,
+    ]);
+    assert_eq!(empty.status.code(), Some(2));
+    assert!(
+        stderr(&empty).contains("matches no files"),
+        "{}",
+        stderr(&empty)
+    );
+    let square = touchdown(&[
+        "calibrate",
+        "--board",
+        "7x7",
+        "--square-m",
+        "0.025",
+        &pattern,
+    ]);
+    assert_eq!(square.status.code(), Some(2));
+    assert!(stderr(&square).contains("ambiguous"), "{}", stderr(&square));
+    // Grass with no board: the file named with its reason.
+    let (path, _) = write_scene(dir.path(), "grass.png", None);
+    let grass = touchdown(&[
+        "calibrate",
+        "--board",
+        "9x6",
+        "--square-m",
+        "0.025",
+        path.to_str().unwrap(),
+    ]);
+    assert_eq!(grass.status.code(), Some(2));
+    assert!(
+        stderr(&grass).contains("grass.png: no 9x6 chessboard found"),
+        "{}",
+        stderr(&grass)
+    );
+}
+
+#[test]
+fn hard_set_json_has_every_condition() {
+    let out = touchdown(&["hard-set", "--seeds", "1", "--json"]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    let report: Value = serde_json::from_str(stdout.lines().last().unwrap()).unwrap();
+    let names: Vec<&str> = report["conditions"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|c| c["condition"].as_str().unwrap())
+        .collect();
+    assert_eq!(
+        names,
+        [
+            "easy",
+            "distortion",
+            "motion_blur",
+            "occlusion",
+            "tilt",
+            "lighting",
+            "small_pad",
+            "jpeg",
+            "no_pad",
+            "look_alike"
+        ]
+    );
+    assert_eq!(report["false_positives"].as_u64(), Some(0));
+}
