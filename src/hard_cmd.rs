@@ -69,7 +69,10 @@ pub fn run(
                 .with_context(|| format!("building hard case {} seed {seed}", condition.name()))?;
             let detector = match &case.lens {
                 Some(lens) => {
-                    lensed.get_or_insert(Detector::new(template, config.clone())?.with_lens(lens)?)
+                    if lensed.is_none() {
+                        lensed = Some(Detector::new(template, config.clone())?.with_lens(lens)?);
+                    }
+                    lensed.as_mut().context("the lens detector")?
                 }
                 None => &mut plain,
             };

@@ -171,7 +171,7 @@ fn spec(seed: u64, pad: Option<PadPose>) -> SceneSpec {
 /// Builds the case of `condition` for `seed`.
 pub fn hard_case(condition: Condition, seed: u64) -> Result<HardCase> {
     let mut rng = SplitMix64::new(seed.wrapping_mul(0x2545_F491_4F6C_DD1D) ^ condition as u64);
-    let scene_seed = seed * 16 + condition as u64;
+    let scene_seed = seed.wrapping_mul(16).wrapping_add(condition as u64);
     let mut detail = String::new();
     let mut lens = None;
     let mut attitude_rad = None;

@@ -563,7 +563,9 @@ fn run_hard_set(args: HardSetArgs) -> Result<std::process::ExitCode> {
     }
     let mut save_error = None;
     let mut done = 0u64;
-    let total = args.seeds * touchdown::hard_set::Condition::ALL.len() as u64;
+    let total = args
+        .seeds
+        .saturating_mul(touchdown::hard_set::Condition::ALL.len() as u64);
     let report = touchdown::hard_cmd::run(
         &template,
         &loaded.config.detector,

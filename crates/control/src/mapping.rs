@@ -69,6 +69,11 @@ pub fn image_offset_to_body_m(
     offset_px: [f64; 2],
     height_m: f64,
 ) -> [f64; 2] {
+    let (fx, fy) = (camera.focal_x_px(), camera.focal_y_px());
+    if fx == fy {
+        // Rotate, then scale: as before calibrated intrinsics, bit for bit.
+        return image_to_body(camera, offset_px).map(|v| v * height_m / fx);
+    }
     image_to_body(
         camera,
         [

@@ -502,6 +502,8 @@ pub struct Detector {
     lens: Option<CameraModel>,
     /// The camera, when given (for the level retry).
     camera: Option<CameraModel>,
+    /// The lens's [`CameraModel::max_ideal_radius`] (infinite without one).
+    max_ideal_radius: f64,
     /// The vehicle's roll and pitch for the next frames, rad.
     attitude_rad: Option<[f64; 2]>,
     /// The retries' images.
@@ -577,6 +579,7 @@ impl Detector {
             inlier_mask: Mat::default(),
             lens: None,
             camera: None,
+            max_ideal_radius: f64::INFINITY,
             attitude_rad: None,
             stretched: Mat::default(),
             levelled: Mat::default(),
@@ -592,9 +595,10 @@ impl Detector {
     pub fn with_lens(mut self, camera: &CameraModel) -> Result<Self, DetectError> {
         camera
             .validate()
-            .map_err(|e| DetectError::Config(format!("camera.{e}")))?;
+            .map_err(|e| DetectError::Camera(format!("camera.{e}")))?;
         self.lens = camera.is_distorted().then_some(*camera);
         self.camera = Some(*camera);
+        self.max_ideal_radius = camera.max_ideal_radius();
         Ok(self)
     }
 
@@ -662,9 +666,12 @@ impl Detector {
         if let Some(lens) = &self.lens
             && (full.width, full.height) != (lens.width_px, lens.height_px)
         {
-            return Err(DetectError::Config(format!(
-                "camera: a {}x{} frame from a {}x{} camera whose lens distorts: the \
-                 calibration belongs to that size only",
+            if let Some(buffer) = converted {
+                self.gray = buffer;
+            }
+            return Err(DetectError::InvalidFrame(format!(
+                "{}x{} from a {}x{} camera whose lens distorts: its calibration holds for that \
+                 size only",
                 full.width, full.height, lens.width_px, lens.height_px
             )));
         }
@@ -690,8 +697,17 @@ impl Detector {
             }
             None => self.search(gray, full, full, t_ns, 1)?,
         };
-        let result = if result.outcome.is_err() {
-            self.retry(gray, full, t_ns)?.unwrap_or(result)
+        // A window that missed without a full-frame fallback stays a window's miss.
+        let may_retry = !result.used_roi || self.config.roi.fallback_full_frame;
+        let result = if result.outcome.is_err() && may_retry {
+            match self.retry(gray, full, t_ns)? {
+                Some(found) => Detection {
+                    used_roi: result.used_roi,
+                    fell_back: result.used_roi,
+                    ..found
+                },
+                None => result,
+            }
         } else {
             result
         };
@@ -833,8 +849,13 @@ impl Detector {
                         (m[0][0] * u + m[0][1] * v + m[0][2]) / z,
                         (m[1][0] * u + m[1][1] * v + m[1][2]) / z,
                     ];
-                    let d = self.lens.as_ref().map_or(p, |lens| lens.distort_px(p));
-                    (d[0] as f32, d[1] as f32)
+                    match &self.lens {
+                        None => (p[0] as f32, p[1] as f32),
+                        Some(lens) => match lens.image_px_of_ideal(p, self.max_ideal_radius) {
+                            Some(d) => (d[0] as f32, d[1] as f32),
+                            None => (-1.0, -1.0),
+                        },
+                    }
                 } else {
                     (-1.0, -1.0)
                 };
@@ -918,15 +939,27 @@ impl Detector {
         let Some(lens) = &self.lens else {
             return hint;
         };
+        let r = self.max_ideal_radius;
         let [x, y] = hint.centre_px;
         let half = 0.5 * hint.size_px;
-        let a = lens.distort_px([x - half, y]);
-        let b = lens.distort_px([x + half, y]);
-        let c = lens.distort_px([x, y - half]);
-        let d = lens.distort_px([x, y + half]);
+        let points = [
+            [x - half, y],
+            [x + half, y],
+            [x, y - half],
+            [x, y + half],
+            hint.centre_px,
+        ]
+        .map(|p| lens.image_px_of_ideal(p, r));
+        // Beyond what the lens shows the hint means nothing in the image: search it all.
+        let [Some(a), Some(b), Some(c), Some(d), Some(centre_px)] = points else {
+            return RoiHint {
+                centre_px: [f64::NAN, f64::NAN],
+                size_px: hint.size_px,
+            };
+        };
         let size = 0.5 * ((b[0] - a[0]).hypot(b[1] - a[1]) + (d[0] - c[0]).hypot(d[1] - c[1]));
         RoiHint {
-            centre_px: lens.distort_px(hint.centre_px),
+            centre_px,
             size_px: if size.is_finite() { size } else { hint.size_px },
         }
     }
@@ -1130,7 +1163,7 @@ impl Detector {
             frame_px: [full.width as f64, full.height as f64],
             symmetry_deg: self.config.symmetry_deg,
             inliers,
-            lens: self.lens,
+            lens: self.lens.map(|l| (l, self.max_ideal_radius)),
         };
         let geometry = pad_geometry(&hm, &context, &self.config.sanity);
         let geometry = match geometry {
@@ -1184,7 +1217,10 @@ impl Detector {
                         (m[0][0] * u + m[0][1] * v + m[0][2]) / z,
                         (m[1][0] * u + m[1][1] * v + m[1][2]) / z,
                     ];
-                    let [x, y] = lens.distort_px(ideal);
+                    // Beyond the lens's view: outside the frame (the border is replicated).
+                    let [x, y] = lens
+                        .image_px_of_ideal(ideal, self.max_ideal_radius)
+                        .unwrap_or([-1.0, -1.0]);
                     xs.push(x as f32);
                     ys.push(y as f32);
                 }

@@ -13,6 +13,9 @@ pub enum DetectError {
     /// A configuration value is out of range.
     #[error("detector config: {0}")]
     Config(String),
+    /// The camera model cannot be used (a lens that does not invert, intrinsics in halves).
+    #[error("{0}")]
+    Camera(String),
     /// OpenCV reported an error while doing `context`.
     #[error("OpenCV failed while {context}: {source}")]
     OpenCv {

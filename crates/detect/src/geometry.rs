@@ -140,9 +140,10 @@ pub struct GeometryContext {
     pub symmetry_deg: f64,
     /// RANSAC inliers behind the homography.
     pub inliers: u32,
-    /// The camera when its lens distorts: the homography is then in the ideal image, and
-    /// whether a corner is in the frame is asked through the lens.
-    pub lens: Option<msgs::CameraModel>,
+    /// The camera when its lens distorts, with its `max_ideal_radius`: the homography is
+    /// then in the ideal image, and whether a corner is in the frame is asked through the
+    /// lens (a corner beyond what the lens shows is outside).
+    pub lens: Option<(msgs::CameraModel, f64)>,
 }
 
 /// Maps the template through `h` and checks that the result is a plausible view of the pad.
@@ -210,7 +211,13 @@ pub fn pad_geometry(
     if !limits.allow_partial {
         let m = limits.frame_margin_px;
         let outside = corners.iter().any(|&c| {
-            let c = context.lens.map_or(c, |lens| lens.distort_px(c));
+            let c = match &context.lens {
+                None => c,
+                Some((lens, radius)) => match lens.image_px_of_ideal(c, *radius) {
+                    Some(image) => image,
+                    None => return true,
+                },
+            };
             c[0] < -0.5 - m
                 || c[1] < -0.5 - m
                 || c[0] > frame_w_px - 0.5 + m

@@ -306,6 +306,37 @@ impl CameraModel {
         self.ideal_px_of_ray([xd, yd, 1.0])
     }
 
+    /// The largest normalised radius of an ideal point the lens shows: that of the image
+    /// corner farthest out once undistorted (infinite for a pinhole). Beyond it the
+    /// distortion polynomial may fold back into the image, so an ideal point there is out of
+    /// view, not where [`CameraModel::distort_px`] would put it.
+    pub fn max_ideal_radius(&self) -> f64 {
+        if !self.is_distorted() {
+            return f64::INFINITY;
+        }
+        let (w, h) = (self.width_px as f64, self.height_px as f64);
+        [
+            [-0.5, -0.5],
+            [w - 0.5, -0.5],
+            [w - 0.5, h - 0.5],
+            [-0.5, h - 0.5],
+        ]
+        .iter()
+        .filter_map(|&p| {
+            let r = self.ray_of_ideal_px(p);
+            self.undistort_normalised([r[0], r[1]])
+        })
+        .map(|p| p[0].hypot(p[1]))
+        .fold(0.0, f64::max)
+    }
+
+    /// Where an ideal-image pixel appears in the camera's image, or None when it lies beyond
+    /// what the lens shows (`max_ideal_radius`, passed in so that callers compute it once).
+    pub fn image_px_of_ideal(&self, ideal: PointPx, max_ideal_radius: f64) -> Option<PointPx> {
+        let ray = self.ray_of_ideal_px(ideal);
+        (ray[0].hypot(ray[1]) <= max_ideal_radius).then(|| self.distort_px(ideal))
+    }
+
     /// The ideal-image pixel of a camera-image pixel (Newton's method on the distortion), or
     /// None where it does not converge (outside the region the model is valid in).
     pub fn undistort_px(&self, distorted: PointPx) -> Option<PointPx> {
@@ -608,6 +639,21 @@ mod tests {
         // Barrel: a corner's ideal pixel lies farther out than the pixel itself.
         let corner = cam.undistort_px([0.0, 0.0]).unwrap();
         assert!(corner[0] < -20.0 && corner[1] < -20.0, "{corner:?}");
+    }
+
+    #[test]
+    fn an_ideal_point_beyond_the_lens_is_out_of_view_not_folded_back() {
+        let cam = wide_angle();
+        let r = cam.max_ideal_radius();
+        // The image corner's ideal point is the farthest the lens shows.
+        let corner = cam.undistort_px([-0.5, -0.5]).unwrap();
+        assert!(cam.image_px_of_ideal(corner, r).is_some());
+        // 1000 px out the polynomial would put the point back near the centre.
+        let far = [cam.principal_point_px()[0] + 1000.0, cam.principal_point_px()[1]];
+        let folded = cam.distort_px(far);
+        assert!((0.0..640.0).contains(&folded[0]), "{folded:?}");
+        assert_eq!(cam.image_px_of_ideal(far, r), None);
+        assert_eq!(CameraModel::default().max_ideal_radius(), f64::INFINITY);
     }
 
     #[test]

@@ -219,28 +219,9 @@ impl Projector {
     }
 }
 
-/// The largest normalised radius of an ideal point the lens shows: that of the image corner
-/// farthest out once undistorted, with 10 % to spare (the fold, where the polynomial turns
-/// back, lies farther out still for a valid camera). Infinite for a pinhole.
+/// See [`CameraModel::max_ideal_radius`].
 pub(crate) fn max_ideal_radius(camera: &CameraModel) -> f64 {
-    if !camera.is_distorted() {
-        return f64::INFINITY;
-    }
-    let (w, h) = (camera.width_px as f64, camera.height_px as f64);
-    [
-        [-0.5, -0.5],
-        [w - 0.5, -0.5],
-        [w - 0.5, h - 0.5],
-        [-0.5, h - 0.5],
-    ]
-    .iter()
-    .filter_map(|&p| {
-        let r = camera.ray_of_ideal_px(p);
-        camera.undistort_normalised([r[0], r[1]])
-    })
-    .map(|p| p[0].hypot(p[1]))
-    .fold(0.0, f64::max)
-        * 1.1
+    camera.max_ideal_radius()
 }
 
 fn dist(a: PointPx, b: PointPx) -> f64 {
