@@ -55,6 +55,10 @@ fn everything() -> toml::Value {
     config.tracker.q_diag = Some(track::PAPER_Q_DIAG);
     config.tracker.r_diag = Some(track::PAPER_R_DIAG);
     config.log.record.image_encoding = record::ImageEncoding::Jpeg { quality: 85 };
+    config.camera.fx_px = Some(400.0);
+    config.camera.fy_px = Some(400.0);
+    config.camera.cx_px = Some(320.0);
+    config.camera.cy_px = Some(240.0);
     #[cfg(feature = "sim")]
     config
         .sitl

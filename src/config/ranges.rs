@@ -128,6 +128,8 @@ fn table() -> Vec<(String, Range)> {
     add("detector.ransac_confidence", R::open(0.0, 1.0));
     add("detector.symmetry_deg", R::above(0.0, 360.0));
     add("detector.min_correlation", R::closed(-1.0, 1.0));
+    add("detector.retry_low_contrast_range", R::closed(0.0, 255.0));
+    add("detector.retry_level_min_tilt_deg", R::closed(0.0, 90.0));
     add("detector.sanity.min_inliers", R::closed(4.0, 10_000.0));
     add("detector.sanity.min_side_px", R::closed(0.0, 16384.0));
     add("detector.sanity.max_area_fraction", R::above(0.0, 1.0));

@@ -243,7 +243,7 @@ impl Default for DetectorConfig {
             sanity: SanityLimits::default(),
             min_correlation: 0.5,
             retry_low_contrast_range: 100.0,
-            retry_level_min_tilt_deg: 15.0,
+            retry_level_min_tilt_deg: 10.0,
             roi: RoiConfig::default(),
             sift: SiftParams::default(),
             orb: OrbParams::default(),

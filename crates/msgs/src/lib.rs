@@ -649,7 +649,10 @@ mod tests {
         let corner = cam.undistort_px([-0.5, -0.5]).unwrap();
         assert!(cam.image_px_of_ideal(corner, r).is_some());
         // 1000 px out the polynomial would put the point back near the centre.
-        let far = [cam.principal_point_px()[0] + 1000.0, cam.principal_point_px()[1]];
+        let far = [
+            cam.principal_point_px()[0] + 1000.0,
+            cam.principal_point_px()[1],
+        ];
         let folded = cam.distort_px(far);
         assert!((0.0..640.0).contains(&folded[0]), "{folded:?}");
         assert_eq!(cam.image_px_of_ideal(far, r), None);
