@@ -156,7 +156,9 @@ pub struct CameraModel {
     #[serde(skip_serializing_if = "Option::is_none")]
     pub cy_px: Option<f64>,
     /// Brown–Conrady lens distortion in OpenCV's order: radial k1, k2, tangential p1, p2,
-    /// radial k3. All zero is the ideal pinhole.
+    /// radial k3. All zero is the ideal pinhole (and is not written out, so a pinhole's
+    /// records read as they did before lenses).
+    #[serde(skip_serializing_if = "is_pinhole")]
     pub distortion: [f64; 5],
     /// Frame rate the pipeline is tuned for, Hz.
     pub rate_hz: f64,
@@ -185,6 +187,10 @@ impl Default for CameraModel {
             mount_offset_m: [0.0, 0.0],
         }
     }
+}
+
+fn is_pinhole(distortion: &[f64; 5]) -> bool {
+    distortion.iter().all(|&k| k == 0.0)
 }
 
 /// Why a camera model cannot be used, naming its key (within `[camera]`).
