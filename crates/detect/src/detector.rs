@@ -726,30 +726,25 @@ impl Detector {
         full: Region,
         t_ns: u64,
     ) -> Result<Option<Detection>, DetectError> {
-        let mut image = gray;
         let range = self.config.retry_low_contrast_range;
-        let mut stretched = false;
         if range > 0.0 {
             let (lo, hi) = percentiles(gray)?;
             if f64::from(hi) - f64::from(lo) < range && hi > lo {
                 let gain = 255.0 / (f64::from(hi) - f64::from(lo));
-                let mut out = std::mem::take(&mut self.stretched);
-                gray.convert_to(&mut out, core::CV_8U, gain, -gain * f64::from(lo))
+                // Taken out of self for the searches (which borrow self), put back after.
+                let mut stretched = std::mem::take(&mut self.stretched);
+                gray.convert_to(&mut stretched, core::CV_8U, gain, -gain * f64::from(lo))
                     .cv("stretching the frame's contrast")?;
-                self.stretched = out;
-                let found = self.search(&self.stretched.clone(), full, full, t_ns, 1)?;
-                if found.outcome.is_ok() {
-                    return Ok(Some(found));
-                }
-                stretched = true;
+                let found = match self.search(&stretched, full, full, t_ns, 1) {
+                    Ok(found) if found.outcome.is_ok() => Ok(Some(found)),
+                    Ok(_) => self.retry_level(&stretched, full, t_ns),
+                    Err(e) => Err(e),
+                };
+                self.stretched = stretched;
+                return found;
             }
         }
-        if stretched {
-            image = &self.stretched;
-            let copy = image.clone();
-            return self.retry_level(&copy, full, t_ns);
-        }
-        self.retry_level(image, full, t_ns)
+        self.retry_level(gray, full, t_ns)
     }
 
     /// Searches the frame warped to a level camera's view (see
@@ -863,14 +858,8 @@ impl Detector {
                 ys.push(y);
             }
         }
-        self.map_x = Mat::new_rows_cols_with_data(ch, cw, &xs)
-            .cv("building the levelling map")?
-            .try_clone()
-            .cv("building the levelling map")?;
-        self.map_y = Mat::new_rows_cols_with_data(ch, cw, &ys)
-            .cv("building the levelling map")?
-            .try_clone()
-            .cv("building the levelling map")?;
+        self.map_x = owned_map(ch, cw, &xs, "building the levelling map")?;
+        self.map_y = owned_map(ch, cw, &ys, "building the levelling map")?;
         let mut levelled = std::mem::take(&mut self.levelled);
         imgproc::remap(
             gray,
@@ -1225,14 +1214,8 @@ impl Detector {
                     ys.push(y as f32);
                 }
             }
-            self.map_x = Mat::new_rows_cols_with_data(hh, w, &xs)
-                .cv("building the rectifying map")?
-                .try_clone()
-                .cv("building the rectifying map")?;
-            self.map_y = Mat::new_rows_cols_with_data(hh, w, &ys)
-                .cv("building the rectifying map")?
-                .try_clone()
-                .cv("building the rectifying map")?;
+            self.map_x = owned_map(hh, w, &xs, "building the rectifying map")?;
+            self.map_y = owned_map(hh, w, &ys, "building the rectifying map")?;
             imgproc::remap(
                 gray,
                 &mut self.patch,
@@ -1270,6 +1253,14 @@ impl Detector {
         // A flat patch gives NaN (0/0): it does not look like the pad.
         Ok(if c.is_finite() { c } else { -1.0 })
     }
+}
+
+/// A `rows` × `cols` remap coordinate map owning a copy of `values`.
+fn owned_map(rows: i32, cols: i32, values: &[f32], what: &'static str) -> Result<Mat, DetectError> {
+    Mat::new_rows_cols_with_data(rows, cols, values)
+        .cv(what)?
+        .try_clone()
+        .cv(what)
 }
 
 /// The 1st and 99th percentiles of a gray image's levels.

@@ -192,7 +192,7 @@ impl Projector {
             ned_to_camera: transpose(&camera_to_ned),
             position_ned_m,
             camera: *camera,
-            max_ideal_radius: max_ideal_radius(camera),
+            max_ideal_radius: camera.max_ideal_radius(),
         }
     }
 
@@ -206,22 +206,11 @@ impl Projector {
     /// Where a NED point appears in the camera's own (distorted) image, or None when the lens
     /// does not show it (behind the camera, or beyond the ideal image the lens covers).
     pub(crate) fn project_image(&self, p_ned_m: [f64; 3]) -> Option<PointPx> {
-        let d = std::array::from_fn(|i| p_ned_m[i] - self.position_ned_m[i]);
-        let c = mat_vec(&self.ned_to_camera, d);
-        if c[2] <= 0.0 {
-            return None;
-        }
-        let (x, y) = (c[0] / c[2], c[1] / c[2]);
-        if x.hypot(y) > self.max_ideal_radius {
-            return None;
-        }
-        Some(self.camera.distort_px(self.camera.ideal_px_of_ray(c)))
+        let (ideal, in_front) = self.project(p_ned_m);
+        in_front
+            .then(|| self.camera.image_px_of_ideal(ideal, self.max_ideal_radius))
+            .flatten()
     }
-}
-
-/// See [`CameraModel::max_ideal_radius`].
-pub(crate) fn max_ideal_radius(camera: &CameraModel) -> f64 {
-    camera.max_ideal_radius()
 }
 
 fn dist(a: PointPx, b: PointPx) -> f64 {
