@@ -22,6 +22,11 @@ pub struct PadConfig {
     pub template: Option<PathBuf>,
     /// Side of the printed pad, metres (outer edge of the black border).
     pub side_m: f64,
+    /// An ArUco or AprilTag marker nested at the pad's centre, found when the camera is too
+    /// close to see the pad whole. With the built-in pad it is drawn in (`touchdown pad`
+    /// prints it); a `template` image must already show it there.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub marker: Option<detect::MarkerSpec>,
 }
 
 impl Default for PadConfig {
@@ -29,6 +34,7 @@ impl Default for PadConfig {
         Self {
             template: None,
             side_m: 0.9,
+            marker: None,
         }
     }
 }
@@ -46,10 +52,21 @@ impl PadConfig {
                 };
                 Ok(PadTemplate::from_file(&path, self.side_m)?)
             }
-            None => Ok(PadTemplate::generated(GENERATED_TEMPLATE_PX, self.side_m)?),
+            None => match &self.marker {
+                None => Ok(PadTemplate::generated(GENERATED_TEMPLATE_PX, self.side_m)?),
+                Some(spec) => Ok(PadTemplate::generated_with_marker(
+                    GENERATED_MARKER_TEMPLATE_PX,
+                    self.side_m,
+                    Some(&detect::MarkerPattern::new(spec)?),
+                )?),
+            },
         }
     }
 }
+
+/// Resolution of the built-in pad with a marker: the marker's cells stay several texels wide
+/// in the simulator's texture when the camera is a few centimetres above them.
+pub const GENERATED_MARKER_TEMPLATE_PX: u32 = 1024;
 
 /// Resolution the built-in pad is rendered at for matching (the detector resizes it to its
 /// `template_px`; this is only the source).
@@ -189,6 +206,12 @@ impl Config {
     pub fn validate(&self) -> Result<()> {
         let value = toml::Value::try_from(self).context("the config does not serialise")?;
         ranges::check(&value)?;
+        if let Some(marker) = &self.pad.marker {
+            marker.validate().map_err(|e| match e {
+                detect::DetectError::Config(m) => anyhow::anyhow!(m),
+                other => anyhow::Error::new(other),
+            })?;
+        }
         self.camera
             .validate()
             .map_err(|e| anyhow::anyhow!("camera.{e}"))?;

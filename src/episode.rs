@@ -679,6 +679,7 @@ fn run_inner(
                     phase: c.phase,
                     event: c.event,
                     diagnostics: c.diagnostics,
+                    marker: None,
                 }
             }
         };

@@ -215,6 +215,9 @@ struct PadArgs {
     /// White margin around the pad, pixels (cut or leave it; it is not part of the pad).
     #[arg(long, default_value_t = 0)]
     margin_px: u32,
+    /// Config file (TOML): its [pad] side and nested [pad.marker], if it has one, are printed.
+    #[arg(long)]
+    config: Option<PathBuf>,
 }
 
 #[derive(Args, Debug)]
@@ -647,7 +650,25 @@ fn run(command: Command) -> Result<std::process::ExitCode> {
     match command {
         Command::Detect(args) => run_detect(args),
         Command::Pad(args) => {
-            let side_px = touchdown::pad_cmd::write_pad(&args.out, args.pixels, args.margin_px)?;
+            let loaded = Config::load(args.config.as_deref())?;
+            let pad = &loaded.config.pad;
+            if pad.template.is_some() {
+                eprintln!(
+                    "note: the config's pad.template is an image of your own pad; this prints \
+                     the built-in pad"
+                );
+            }
+            let marker = pad
+                .marker
+                .as_ref()
+                .map(detect::MarkerPattern::new)
+                .transpose()?;
+            let side_px = touchdown::pad_cmd::write_pad(
+                &args.out,
+                args.pixels,
+                args.margin_px,
+                marker.as_ref(),
+            )?;
             let margin = if args.margin_px > 0 {
                 format!(
                     ": the pad {} px and a white margin of {} px around it",
@@ -657,9 +678,20 @@ fn run(command: Command) -> Result<std::process::ExitCode> {
                 String::new()
             };
             eprintln!(
-                "wrote {} ({side_px} × {side_px} px{margin}). Print it so the black square's outer edge measures pad.side_m (default 0.9 m).",
+                "wrote {} ({side_px} × {side_px} px{margin}). Print it so the black square's outer edge measures {} m (pad.side_m).",
                 args.out.display(),
+                pad.side_m,
             );
+            if let Some(m) = &pad.marker {
+                eprintln!(
+                    "its centre holds marker {} of {} ({} × {} cells), {:.1} cm a side when printed at that size",
+                    m.id,
+                    m.dictionary.name(),
+                    marker.as_ref().map_or(0, |p| p.cells()),
+                    marker.as_ref().map_or(0, |p| p.cells()),
+                    m.side_frac * pad.side_m * 100.0
+                );
+            }
             Ok(std::process::ExitCode::SUCCESS)
         }
         Command::Calibrate(args) => run_calibrate(args),

@@ -1,4 +1,5 @@
-//! `touchdown pad`: the built-in pad as a printable image.
+//! `touchdown pad`: the built-in pad as a printable image, with its nested marker if the
+//! config gives one.
 
 use std::path::Path;
 
@@ -13,7 +14,13 @@ const MAX_IMAGE_SIDE_PX: u32 = 32768;
 
 /// Renders the pad at `pixels` × `pixels` with a white quiet zone of `margin_px` around it and
 /// writes it to `out`. Returns the image's side, px: the pad and both margins.
-pub fn write_pad(out: &Path, pixels: u32, margin_px: u32) -> Result<u32> {
+/// `marker`: the nested marker drawn at the pad's centre, if it has one.
+pub fn write_pad(
+    out: &Path,
+    pixels: u32,
+    margin_px: u32,
+    marker: Option<&detect::MarkerPattern>,
+) -> Result<u32> {
     if !(64..=16384).contains(&pixels) {
         bail!("--pixels {pixels}: choose 64 to 16384");
     }
@@ -23,7 +30,7 @@ pub fn write_pad(out: &Path, pixels: u32, margin_px: u32) -> Result<u32> {
             "--margin-px {margin_px}: the image would be {total_px} px a side; at most {MAX_IMAGE_SIDE_PX}"
         );
     }
-    let pad = detect::pad::render_default_pad(pixels);
+    let pad = detect::pad::render_pad(pixels, marker);
     let total = total_px as i32;
     let mut canvas =
         Mat::new_rows_cols_with_default(total, total, core::CV_8UC1, Scalar::all(255.0))?;

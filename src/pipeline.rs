@@ -4,7 +4,7 @@
 
 use anyhow::Result;
 use control::{ControlInput, ControlOutput, Controller, Diagnostics};
-use detect::{Detector, Frame, PadTemplate, RoiHint};
+use detect::{Detector, Frame, MarkerDetector, PadTemplate, RoiHint};
 use msgs::{Command, PadObservation, Phase, PhaseEvent, Telemetry, TrackState, TrackStatus};
 use serde::{Deserialize, Serialize};
 use track::PadTracker;
@@ -38,12 +38,33 @@ pub struct FrameResult {
     pub phase: Phase,
     pub event: Option<PhaseEvent>,
     pub diagnostics: Diagnostics,
+    /// The nested marker's search, when the pad has one and this frame was searched for it.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub marker: Option<MarkerRecord>,
+}
+
+/// One search for the pad's nested marker, as logged (in the detection record).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
+pub struct MarkerRecord {
+    /// The whole pad as the marker places it (its corners may lie outside the frame).
+    pub observation: Option<PadObservation>,
+    /// The marker's corners TL, TR, BR, BL in the ideal image, px.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub marker_corners_px: Option<[msgs::PointPx; 4]>,
+    /// Why it was not used (a [`detect::MarkerMiss`] code, or the detector's error).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub miss: Option<String>,
+    /// Markers of other ids in view: not the pad's, ignored.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub other_ids: Vec<u32>,
 }
 
 /// The detector, the tracker and the controller, wired together.
 #[derive(Debug)]
 pub struct Pipeline {
     detector: Detector,
+    /// The nested marker's detector and the noise of its measurements.
+    marker: Option<(MarkerDetector, [f64; 5])>,
     tracker: PadTracker,
     controller: Controller,
     last_track: Option<TrackState>,
@@ -53,9 +74,23 @@ pub struct Pipeline {
 impl Pipeline {
     /// Builds the three stages from a config.
     pub fn new(config: &Config, template: &PadTemplate) -> Result<Self> {
+        let marker = match &config.pad.marker {
+            None => None,
+            Some(spec) => {
+                let (w, h) = template.size_px();
+                let detector = MarkerDetector::new(
+                    spec,
+                    &config.camera,
+                    [f64::from(w), f64::from(h)],
+                    config.detector.symmetry_deg,
+                )?;
+                Some((detector, marker_noise(&config.tracker, spec.side_frac)))
+            }
+        };
         Ok(Self {
             detector: Detector::new(template, config.detector.clone())?
                 .with_lens(&config.camera)?,
+            marker,
             tracker: PadTracker::new(config.tracker.clone())?,
             controller: Controller::new(config.control.clone(), config.camera, config.pad.side_m)?,
             last_track: None,
@@ -112,15 +147,24 @@ impl Pipeline {
                 Err(e) => (None, Some(format!("detector error: {e}"))),
             }
         };
-        let track = self.tracker.step(t_ns, observation.as_ref());
+        let marker = self.search_marker(frame, t_ns, observation.as_ref(), committed);
+        let sighting = marker.as_ref().and_then(|m| m.observation);
+        let marker_noise = self.marker.as_ref().map(|(_, r)| *r);
+        let track = self.tracker.step_fused(
+            t_ns,
+            observation.as_ref(),
+            sighting.as_ref().zip(marker_noise),
+        );
         self.last_track = Some(track);
         self.last_frame_t_ns = Some(t_ns);
+        // What this frame saw of the pad: the detector's view, else the marker's.
+        let seen = observation.as_ref().or(sighting.as_ref());
         let out = self.controller.step(&ControlInput {
             t_ns,
             track,
             last_frame_t_ns: Some(t_ns),
-            observed_centre_px: observation.as_ref().map(|o| o.centre_px),
-            observed_theta_deg: observation.as_ref().map(|o| o.theta_deg),
+            observed_centre_px: seen.map(|o| o.centre_px),
+            observed_theta_deg: seen.map(|o| o.theta_deg),
             telemetry: input.telemetry,
         });
         FrameResult {
@@ -134,7 +178,51 @@ impl Pipeline {
             phase: out.phase,
             event: out.event,
             diagnostics: out.diagnostics,
+            marker,
         }
+    }
+
+    /// Searches the frame for the pad's nested marker when it could be seen and used: the
+    /// tracked (or just found) pad makes it at least its `min_side_px`, or the pad was missed
+    /// (perhaps too close to see whole), or the touchdown is committed with the pad out of view.
+    fn search_marker(
+        &mut self,
+        frame: &Frame<'_>,
+        t_ns: u64,
+        observation: Option<&PadObservation>,
+        committed: bool,
+    ) -> Option<MarkerRecord> {
+        let (detector, _) = self.marker.as_mut()?;
+        let spec = *detector.spec();
+        let pad_px = observation
+            .map(|o| o.width_px.min(o.height_px))
+            .or(self.last_track.map(|t| t.width_px.min(t.height_px)));
+        let large_enough = pad_px.is_some_and(|p| p * spec.side_frac >= spec.min_side_px);
+        if !(large_enough || observation.is_none() || committed) {
+            return None;
+        }
+        Some(match detector.detect(frame, t_ns) {
+            Ok(found) => match found.outcome {
+                Ok(s) => MarkerRecord {
+                    observation: Some(s.observation),
+                    marker_corners_px: Some(s.marker_corners_px),
+                    miss: None,
+                    other_ids: found.other_ids,
+                },
+                Err(m) => MarkerRecord {
+                    observation: None,
+                    marker_corners_px: None,
+                    miss: Some(m.code().to_string()),
+                    other_ids: found.other_ids,
+                },
+            },
+            Err(e) => MarkerRecord {
+                observation: None,
+                marker_corners_px: None,
+                miss: Some(format!("marker detector error: {e}")),
+                other_ids: Vec::new(),
+            },
+        })
     }
 
     /// A control step without a new frame (the daemon's tick when frames are late): the
@@ -150,6 +238,15 @@ impl Pipeline {
             telemetry: *telemetry,
         })
     }
+}
+
+/// The noise of the pad measurements a marker of `side_frac` gives: its centre is as sure as
+/// the detector's, but the pad's size and angle are extrapolated from a marker `1/side_frac`
+/// times smaller, so their standard deviations grow by that factor.
+fn marker_noise(tracker: &track::TrackerConfig, side_frac: f64) -> [f64; 5] {
+    let (_, _, r) = tracker.diagonals();
+    let k2 = (1.0 / side_frac).powi(2);
+    [r[0], r[1], r[2] * k2, r[3] * k2, r[4] * k2]
 }
 
 /// The tracker's output before any frame: no estimate.

@@ -87,6 +87,9 @@ pub struct DetectionRecord {
     pub searched: bool,
     pub found: bool,
     pub miss: Option<String>,
+    /// The search for the pad's nested marker, when there was one.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub marker: Option<crate::pipeline::MarkerRecord>,
 }
 
 /// One controller step, as logged.
@@ -397,6 +400,7 @@ pub fn records_of(
             searched: result.searched,
             found: result.observation.is_some(),
             miss: result.miss.clone(),
+            marker: result.marker.clone(),
         },
         result.observation,
         result.track,

@@ -60,6 +60,7 @@ fn everything() -> toml::Value {
     config.camera.cx_px = Some(320.0);
     config.camera.cy_px = Some(240.0);
     config.camera.distortion = [-0.1, 0.01, 0.0, 0.0, 0.0];
+    config.pad.marker = Some(detect::MarkerSpec::default());
     #[cfg(feature = "sim")]
     config
         .sitl

@@ -108,6 +108,9 @@ fn table() -> Vec<(String, Range)> {
     let mut add = |key: &str, r: Range| t.push((key.to_string(), r));
 
     add("pad.side_m", R::closed(0.05, 20.0));
+    add("pad.marker.id", R::closed(0.0, 1023.0));
+    add("pad.marker.side_frac", R::closed(0.04, 0.6));
+    add("pad.marker.min_side_px", R::closed(6.0, 400.0));
 
     add("camera.width_px", R::closed(16.0, 16384.0));
     add("camera.height_px", R::closed(16.0, 16384.0));

@@ -5,13 +5,15 @@
 //! homography. The homography maps the template's corners and centre into the frame
 //! ([`msgs::PadObservation`]), after sanity checks that turn a wrong homography into a
 //! [`Miss`] with its reason instead of a wrong pad. With a [`RoiHint`] from the tracker only a
-//! window around the pad is searched.
+//! window around the pad is searched. A [`MarkerDetector`] finds an ArUco or AprilTag marker
+//! nested in the pad, for when the camera is too close to see the pad whole.
 
 mod detector;
 mod error;
 mod frame;
 pub mod geometry;
 pub mod image_file;
+pub mod marker;
 pub mod pad;
 pub mod scene;
 mod template;
@@ -23,4 +25,8 @@ pub use detector::{
 pub use error::DetectError;
 pub use frame::Frame;
 pub use geometry::{Degenerate, SanityLimits};
+pub use marker::{
+    MarkerDetection, MarkerDetector, MarkerDictionary, MarkerMiss, MarkerPattern, MarkerSighting,
+    MarkerSpec,
+};
 pub use template::PadTemplate;

@@ -5,8 +5,14 @@
 /// Fraction of the side taken by the black border on each edge.
 const BORDER: f64 = 0.1;
 
-/// 1 for white, 0 for black, at pad coordinates `u` (right) and `v` (down), both in [0, 1].
-fn pad_is_white(u: f64, v: f64) -> bool {
+use crate::marker::MarkerPattern;
+
+/// 1 for white, 0 for black, at pad coordinates `u` (right) and `v` (down), both in [0, 1]:
+/// the marker (with its quiet zone) where there is one, the pattern elsewhere.
+fn pad_is_white(u: f64, v: f64, marker: Option<&MarkerPattern>) -> bool {
+    if let Some(white) = marker.and_then(|m| m.is_white(u, v)) {
+        return white;
+    }
     if !(BORDER..=1.0 - BORDER).contains(&u) || !(BORDER..=1.0 - BORDER).contains(&v) {
         return false;
     }
@@ -89,25 +95,31 @@ fn pad_is_white(u: f64, v: f64) -> bool {
 /// Sizes up to [`CACHED_PAD_MAX_PX`] are rendered once per process and copied after: every
 /// simulated episode builds its template and its renderer's pad from it.
 pub fn render_default_pad(side_px: u32) -> Vec<u8> {
+    render_pad(side_px, None)
+}
+
+/// The built-in pad with `marker` nested at its centre (none: the plain pad), rendered and
+/// cached as [`render_default_pad`].
+pub fn render_pad(side_px: u32, marker: Option<&MarkerPattern>) -> Vec<u8> {
     if side_px > CACHED_PAD_MAX_PX {
-        return supersample_default_pad(side_px);
+        return supersample_pad(side_px, marker);
     }
-    static CACHE: std::sync::Mutex<Vec<(u32, std::sync::Arc<[u8]>)>> =
-        std::sync::Mutex::new(Vec::new());
+    type Cached = (u32, Option<MarkerPattern>, std::sync::Arc<[u8]>);
+    static CACHE: std::sync::Mutex<Vec<Cached>> = std::sync::Mutex::new(Vec::new());
     let cached = {
         let cache = CACHE.lock().unwrap_or_else(|p| p.into_inner());
         cache
             .iter()
-            .find(|(n, _)| *n == side_px)
-            .map(|(_, p)| std::sync::Arc::clone(p))
+            .find(|(n, m, _)| *n == side_px && m.as_ref() == marker)
+            .map(|(_, _, p)| std::sync::Arc::clone(p))
     };
     let pixels = cached.unwrap_or_else(|| {
-        let fresh: std::sync::Arc<[u8]> = supersample_default_pad(side_px).into();
+        let fresh: std::sync::Arc<[u8]> = supersample_pad(side_px, marker).into();
         let mut cache = CACHE.lock().unwrap_or_else(|p| p.into_inner());
         if cache.len() >= CACHED_PADS {
             cache.remove(0);
         }
-        cache.push((side_px, std::sync::Arc::clone(&fresh)));
+        cache.push((side_px, marker.cloned(), std::sync::Arc::clone(&fresh)));
         fresh
     });
     pixels.to_vec()
@@ -118,7 +130,7 @@ pub const CACHED_PAD_MAX_PX: u32 = 2048;
 /// Sizes it keeps.
 const CACHED_PADS: usize = 4;
 
-fn supersample_default_pad(side_px: u32) -> Vec<u8> {
+fn supersample_pad(side_px: u32, marker: Option<&MarkerPattern>) -> Vec<u8> {
     let n = side_px as usize;
     let mut out = vec![0u8; n * n];
     if n == 0 {
@@ -134,7 +146,7 @@ fn supersample_default_pad(side_px: u32) -> Vec<u8> {
         for (band, rows) in out.chunks_mut(rows_per_band * n).enumerate() {
             scope.spawn(move || {
                 for (i, out_row) in rows.chunks_exact_mut(n).enumerate() {
-                    supersample_row(band * rows_per_band + i, n, out_row);
+                    supersample_row(band * rows_per_band + i, n, out_row, marker);
                 }
             });
         }
@@ -142,7 +154,7 @@ fn supersample_default_pad(side_px: u32) -> Vec<u8> {
     out
 }
 
-fn supersample_row(row: usize, n: usize, out_row: &mut [u8]) {
+fn supersample_row(row: usize, n: usize, out_row: &mut [u8], marker: Option<&MarkerPattern>) {
     const SS: usize = 4;
     for (col, px) in out_row.iter_mut().enumerate() {
         let mut white = 0usize;
@@ -150,7 +162,7 @@ fn supersample_row(row: usize, n: usize, out_row: &mut [u8]) {
             for sx in 0..SS {
                 let u = (col as f64 + (sx as f64 + 0.5) / SS as f64) / n as f64;
                 let v = (row as f64 + (sy as f64 + 0.5) / SS as f64) / n as f64;
-                white += usize::from(pad_is_white(u, v));
+                white += usize::from(pad_is_white(u, v, marker));
             }
         }
         // Print black as 10 and white as 245: what ink and paper give, and what a camera sees.

@@ -6,7 +6,8 @@ use opencv::imgproc;
 use opencv::prelude::*;
 
 use crate::error::{CvContext, DetectError};
-use crate::pad::render_default_pad;
+use crate::marker::MarkerPattern;
+use crate::pad::render_pad;
 
 /// Largest template side read from a file, px (the detector resizes templates down anyway).
 const MAX_TEMPLATE_SIDE_PX: u32 = 16384;
@@ -23,18 +24,35 @@ pub struct PadTemplate {
 impl PadTemplate {
     /// The built-in pad rendered at `side_px` pixels (the same pattern `touchdown pad` prints).
     pub fn generated(side_px: u32, side_m: f64) -> Result<Self, DetectError> {
+        Self::generated_with_marker(side_px, side_m, None)
+    }
+
+    /// The built-in pad with `marker` nested at its centre, as `touchdown pad` prints it.
+    pub fn generated_with_marker(
+        side_px: u32,
+        side_m: f64,
+        marker: Option<&MarkerPattern>,
+    ) -> Result<Self, DetectError> {
         check_side(side_m, Path::new("<generated>"))?;
         if !(16..=8192).contains(&side_px) {
             return Err(DetectError::Config(format!(
                 "generated pad side {side_px} px is outside 16..=8192"
             )));
         }
-        let pixels = render_default_pad(side_px);
+        let pixels = render_pad(side_px, marker);
         let gray = gray_from_bytes(&pixels, side_px, side_px)?;
+        let source = match marker {
+            None => format!("generated {side_px} px"),
+            Some(m) => format!(
+                "generated {side_px} px with marker {} of {}",
+                m.spec().id,
+                m.spec().dictionary.name()
+            ),
+        };
         Ok(Self {
             gray,
             side_m,
-            source: format!("generated {side_px} px"),
+            source,
         })
     }
 

@@ -198,12 +198,16 @@ impl<const N: usize, const M: usize> KalmanFilter<N, M> {
         Ok(())
     }
 
-    fn innovation(&self, z: &SVector<f64, M>) -> Result<Innovation<N, M>, KalmanError> {
+    fn innovation(
+        &self,
+        z: &SVector<f64, M>,
+        r: &SMatrix<f64, M, M>,
+    ) -> Result<Innovation<N, M>, KalmanError> {
         check_finite(z, "measurement")?;
         let y = z - self.h * self.x;
         check_finite(&y, "innovation")?;
         let hp = mul_sparse_rhs_t(&self.p, &self.h).transpose();
-        let s = symmetrised(&(mul_sparse_rhs_t(&hp, &self.h) + self.r));
+        let s = symmetrised(&(mul_sparse_rhs_t(&hp, &self.h) + r));
         check_finite(&s, "innovation covariance")?;
         let s_chol = Cholesky::new(s).ok_or(KalmanError::NotPositiveDefinite)?;
         // yᵀ S⁻¹ y = |L⁻¹ y|², one triangular solve instead of an inverse.
@@ -222,15 +226,16 @@ impl<const N: usize, const M: usize> KalmanFilter<N, M> {
     ///
     /// Lets a caller gate a measurement before correcting with it.
     pub fn nis(&self, z: &SVector<f64, M>) -> Result<f64, KalmanError> {
-        self.innovation(z).map(|inn| inn.nis)
+        self.innovation(z, &self.r).map(|inn| inn.nis)
     }
 
     /// Measurement update with the Joseph-form covariance
     /// `P = (I − K H) P (I − K H)ᵀ + K R Kᵀ`, which stays symmetric positive semi-definite under
     /// rounding, unlike `P = (I − K H) P`.
     pub fn update(&mut self, z: &SVector<f64, M>) -> Result<UpdateInfo<M>, KalmanError> {
-        let innovation = self.innovation(z)?;
-        self.apply(innovation)
+        let innovation = self.innovation(z, &self.r)?;
+        let r = self.r;
+        self.apply(innovation, &r)
     }
 
     /// Measurement update that a gate may refuse: the innovation is computed once, `accept`
@@ -241,18 +246,36 @@ impl<const N: usize, const M: usize> KalmanFilter<N, M> {
         z: &SVector<f64, M>,
         accept: impl FnOnce(f64) -> bool,
     ) -> Result<Gated<M>, KalmanError> {
-        let innovation = self.innovation(z)?;
+        let r = self.r;
+        self.update_gated_with_noise(z, &r, accept)
+    }
+
+    /// [`Self::update_gated`] for a measurement with noise `r` of its own (another sensor of
+    /// the same quantities), instead of the filter's.
+    pub fn update_gated_with_noise(
+        &mut self,
+        z: &SVector<f64, M>,
+        r: &SMatrix<f64, M, M>,
+        accept: impl FnOnce(f64) -> bool,
+    ) -> Result<Gated<M>, KalmanError> {
+        check_finite(r, "measurement noise")?;
+        let r = symmetrised(r);
+        let innovation = self.innovation(z, &r)?;
         let nis = innovation.nis;
         if !accept(nis) {
             return Ok(Gated::Rejected { nis });
         }
-        Ok(match self.apply(innovation) {
+        Ok(match self.apply(innovation, &r) {
             Ok(info) => Gated::Applied(info),
             Err(error) => Gated::Failed { nis, error },
         })
     }
 
-    fn apply(&mut self, innovation: Innovation<N, M>) -> Result<UpdateInfo<M>, KalmanError> {
+    fn apply(
+        &mut self,
+        innovation: Innovation<N, M>,
+        r: &SMatrix<f64, M, M>,
+    ) -> Result<UpdateInfo<M>, KalmanError> {
         let Innovation { y, hp, s_chol, nis } = innovation;
         // K = P Hᵀ S⁻¹, so Kᵀ = S⁻¹ H P (S and P symmetric): a Cholesky solve, no inverse.
         let k: SMatrix<f64, N, M> = s_chol.solve(&hp).transpose();
@@ -261,7 +284,7 @@ impl<const N: usize, const M: usize> KalmanFilter<N, M> {
         // product is needed: L P = P − K (H P); (L P) Lᵀ = L P − (L P) Hᵀ Kᵀ; so
         // P⁺ = L P + (K R − (L P) Hᵀ) Kᵀ. Valid for any K, not only the optimal one.
         let lp = self.p - mul_sparse_rhs_t(&k, &hp.transpose());
-        let g = mul_sparse_rhs_t(&k, &self.r.transpose()) - mul_sparse_rhs_t(&lp, &self.h);
+        let g = mul_sparse_rhs_t(&k, &r.transpose()) - mul_sparse_rhs_t(&lp, &self.h);
         let p = symmetrised(&(lp + mul_sparse_rhs_t(&g, &k)));
         check_finite(&x, "state after update")?;
         check_finite(&p, "covariance after update")?;

@@ -194,6 +194,31 @@ pub struct TrackerStats {
     pub invalid: u64,
     /// Frames whose timestamp did not advance (Δt ≤ 0), so no prediction was made.
     pub non_advancing_frames: u64,
+    /// Marker sightings used, to correct or to (re-)initialise ([`PadTracker::step_fused`]).
+    #[serde(default)]
+    pub marker_used: u64,
+}
+
+/// A measurement and where it came from.
+#[derive(Debug, Clone, Copy)]
+enum Measured {
+    Pad([f64; MEAS_DIM]),
+    Marker([f64; MEAS_DIM]),
+}
+
+impl Measured {
+    fn vector(&self) -> &[f64; MEAS_DIM] {
+        match self {
+            Measured::Pad(z) | Measured::Marker(z) => z,
+        }
+    }
+}
+
+/// What one gated correction did.
+enum Correction {
+    Applied(f64),
+    Rejected(f64),
+    Failed(Option<f64>),
 }
 
 /// Builds `A = [[I5, Δt·I5], [0, I5]]`.
@@ -291,72 +316,152 @@ impl PadTracker {
     /// not advance means no time passed (no prediction). `observation.t_ns` is not used.
     /// Until the first valid detection the state is Uninitialised and all estimate fields are 0.
     pub fn step(&mut self, t_ns: u64, observation: Option<&PadObservation>) -> TrackState {
+        self.step_fused(t_ns, observation, None)
+    }
+
+    /// [`Self::step`] with a second measurement of the same pad: the one its nested marker
+    /// gives (`marker`, with its noise diagonal: the marker is small, so the pad's size and
+    /// angle it extrapolates are less certain than its centre). Both correct the one estimate,
+    /// the detector's first, each through the gate; either alone keeps the track Locked. The
+    /// frame counts once in the stats, by the better of its two outcomes; `marker_used` counts
+    /// the marker's corrections.
+    pub fn step_fused(
+        &mut self,
+        t_ns: u64,
+        observation: Option<&PadObservation>,
+        marker: Option<(&PadObservation, [f64; MEAS_DIM])>,
+    ) -> TrackState {
         self.stats.frames += 1;
-        let z = match observation {
-            None => {
-                self.stats.missed += 1;
-                None
-            }
-            Some(obs) => {
-                let z = self.valid_measurement(obs);
-                if z.is_none() {
-                    self.stats.invalid += 1;
-                }
-                z
-            }
-        };
-
-        if !self.initialised {
-            return match z {
-                Some(z) => {
-                    self.t_state_ns = t_ns;
-                    self.initialise(&z);
-                    self.output(t_ns, TrackStatus::Locked, None)
-                }
-                None => self.uninitialised_output(t_ns),
-            };
+        let given = observation.is_some() || marker.is_some();
+        let mut measurements: [Option<(Measured, Option<[f64; MEAS_DIM]>)>; 2] = [None, None];
+        if let Some(obs) = observation {
+            measurements[0] = self
+                .valid_measurement(obs)
+                .map(|z| (Measured::Pad(z), None));
         }
-
-        self.time_update(t_ns);
-
-        let Some(z) = z else {
+        if let Some((obs, r)) = marker
+            && r.iter().all(|v| v.is_finite() && *v > 0.0)
+        {
+            measurements[1] = self
+                .valid_measurement(obs)
+                .map(|z| (Measured::Marker(z), Some(r)));
+        }
+        let mut valid = measurements.into_iter().flatten();
+        let Some(first) = valid.next() else {
+            if given {
+                self.stats.invalid += 1;
+            } else {
+                self.stats.missed += 1;
+            }
+            if !self.initialised {
+                return self.uninitialised_output(t_ns);
+            }
+            self.time_update(t_ns);
             return self.output(t_ns, self.coast_status(), None);
         };
+        let second = valid.next();
+
+        // Without a track to correct (the first detection, or after Lost) the first
+        // measurement starts one; the second then corrects it.
+        if !self.initialised {
+            self.t_state_ns = t_ns;
+            return self.start_and_correct(t_ns, first, second);
+        }
+        self.time_update(t_ns);
         if self.coast_status() == TrackStatus::Lost {
-            self.initialise(&z);
-            return self.output(t_ns, TrackStatus::Locked, None);
+            return self.start_and_correct(t_ns, first, second);
         }
 
+        let mut applied_nis = None;
+        let mut rejected: Option<(Measured, f64)> = None;
+        let mut failed_nis = None;
+        for (z, r) in std::iter::once(first).chain(second) {
+            match self.correct(&z, r) {
+                Correction::Applied(nis) => {
+                    applied_nis = Some(nis);
+                    if matches!(z, Measured::Marker(_)) {
+                        self.stats.marker_used += 1;
+                    }
+                }
+                Correction::Rejected(nis) => {
+                    rejected.get_or_insert((z, nis));
+                }
+                Correction::Failed(nis) => failed_nis = failed_nis.or(nis),
+            }
+        }
+        if let Some(nis) = applied_nis {
+            self.consecutive_rejections = 0;
+            self.t_last_accept_ns = self.t_state_ns;
+            self.stats.accepted += 1;
+            return self.output(t_ns, TrackStatus::Locked, Some(nis));
+        }
+        if let Some((z, nis)) = rejected {
+            if self.consecutive_rejections >= self.config.max_gate_rejections {
+                self.initialise(z.vector());
+                self.count_marker_start(&z);
+                self.stats.accepted += 1;
+                return self.output(t_ns, TrackStatus::Locked, Some(nis));
+            }
+            self.consecutive_rejections += 1;
+            self.stats.gated_out += 1;
+            return self.output(t_ns, self.coast_status(), Some(nis));
+        }
+        // The filter refused every measurement (e.g. S not positive definite): coast.
+        self.stats.invalid += 1;
+        self.output(t_ns, self.coast_status(), failed_nis)
+    }
+
+    /// (Re-)initialises at `first` and corrects with `second` if there is one.
+    fn start_and_correct(
+        &mut self,
+        t_ns: u64,
+        first: (Measured, Option<[f64; MEAS_DIM]>),
+        second: Option<(Measured, Option<[f64; MEAS_DIM]>)>,
+    ) -> TrackState {
+        self.initialise(first.0.vector());
+        self.count_marker_start(&first.0);
+        self.stats.accepted += 1;
+        let mut nis = None;
+        if let Some((z, r)) = second
+            && let Correction::Applied(n) = self.correct(&z, r)
+        {
+            nis = Some(n);
+            self.count_marker_start(&z);
+        }
+        self.output(t_ns, TrackStatus::Locked, nis)
+    }
+
+    fn count_marker_start(&mut self, z: &Measured) {
+        if matches!(z, Measured::Marker(_)) {
+            self.stats.marker_used += 1;
+        }
+    }
+
+    /// One gated correction with `z` (noise `r`, or the tracker's own).
+    fn correct(&mut self, z: &Measured, r: Option<[f64; MEAS_DIM]>) -> Correction {
         // Put θ on the branch nearest the estimate, so the innovation is the short way round.
-        let mut z_near = z;
-        let d_theta = z[THETA] - self.filter.state()[THETA];
+        let mut z_near = *z.vector();
+        let d_theta = z_near[THETA] - self.filter.state()[THETA];
         z_near[THETA] += wrap_angle_deg(d_theta, self.config.theta_symmetry_deg) - d_theta;
         let z_near = SVector::from(z_near);
-
-        // One innovation for both the gate and the correction.
         let gate = self.config.gate_nis;
-        let gated = self
-            .filter
-            .update_gated(&z_near, |nis| !(gate > 0.0 && nis > gate));
+        let accept = |nis: f64| !(gate > 0.0 && nis > gate);
+        let gated = match r {
+            None => self.filter.update_gated(&z_near, accept),
+            Some(r) => self.filter.update_gated_with_noise(
+                &z_near,
+                &SMatrix::from_diagonal(&SVector::from(r)),
+                accept,
+            ),
+        };
         match gated {
-            Err(_) => self.refuse(t_ns, None),
-            Ok(Gated::Rejected { nis }) => {
-                if self.consecutive_rejections >= self.config.max_gate_rejections {
-                    self.initialise(&z);
-                    return self.output(t_ns, TrackStatus::Locked, Some(nis));
-                }
-                self.consecutive_rejections += 1;
-                self.stats.gated_out += 1;
-                self.output(t_ns, self.coast_status(), Some(nis))
-            }
+            Err(_) => Correction::Failed(None),
+            Ok(Gated::Rejected { nis }) => Correction::Rejected(nis),
             Ok(Gated::Applied(info)) => {
                 self.wrap_state_theta();
-                self.consecutive_rejections = 0;
-                self.t_last_accept_ns = self.t_state_ns;
-                self.stats.accepted += 1;
-                self.output(t_ns, TrackStatus::Locked, Some(info.nis))
+                Correction::Applied(info.nis)
             }
-            Ok(Gated::Failed { nis, .. }) => self.refuse(t_ns, Some(nis)),
+            Ok(Gated::Failed { nis, .. }) => Correction::Failed(Some(nis)),
         }
     }
 
@@ -394,14 +499,7 @@ impl PadTracker {
         }
         self.t_last_accept_ns = self.t_state_ns;
         self.consecutive_rejections = 0;
-        self.stats.accepted += 1;
         self.stats.initialisations += 1;
-    }
-
-    /// A detection the filter refused (e.g. S not positive definite): counted, then coast.
-    fn refuse(&mut self, t_ns: u64, nis: Option<f64>) -> TrackState {
-        self.stats.invalid += 1;
-        self.output(t_ns, self.coast_status(), nis)
     }
 
     /// Moves θ back into `[-sym/2, sym/2)`; a shift by whole periods leaves P valid.

@@ -644,3 +644,104 @@ fn the_responsive_preset_follows_an_accelerating_pad_with_less_lag() {
     );
     assert!(responsive < 1.0, "responsive {responsive:.2} px");
 }
+
+/// A tracker with the responsive preset (noise matched to the detector) and its gate.
+fn fused_tracker() -> PadTracker {
+    PadTracker::new(TrackerConfig {
+        preset: track::Preset::Responsive,
+        gate_nis: track::CHI2_5DOF_999,
+        ..TrackerConfig::default()
+    })
+    .unwrap()
+}
+
+/// The marker's noise for a marker a tenth of the pad's side (what the pipeline gives).
+const MARKER_R: [f64; 5] = [0.25, 0.25, 100.0, 100.0, 25.0];
+
+#[test]
+fn the_marker_alone_keeps_the_track_locked_and_is_counted() {
+    let mut tracker = fused_tracker();
+    let z = [320.0, 240.0, 400.0, 400.0, 5.0];
+    tracker.step(0, Some(&obs(0, z)));
+    // The pad no longer fits in the frame: only the marker is seen, for three seconds (far
+    // beyond the one-second coast).
+    let mut last = None;
+    for k in 1..=30 {
+        let t = k * FRAME_10HZ_NS;
+        let m = [320.0 + k as f64 * 0.5, 240.0, 420.0, 420.0, 5.0];
+        last = Some(tracker.step_fused(t, None, Some((&obs(t, m), MARKER_R))));
+        assert_eq!(last.unwrap().status, TrackStatus::Locked, "frame {k}");
+    }
+    let s = last.unwrap();
+    assert!((s.centre_px[0] - 335.0).abs() < 2.0, "{s:?}");
+    let stats = *tracker.stats();
+    assert_eq!(stats.marker_used, 30);
+    assert_eq!(stats.accepted, 31);
+    assert_eq!(stats.missed, 0);
+    assert_eq!(
+        stats.frames,
+        stats.accepted + stats.gated_out + stats.missed + stats.invalid
+    );
+}
+
+#[test]
+fn both_measurements_correct_one_estimate_and_the_marker_weighs_less_in_size() {
+    // Same start, then one frame where the detector and the marker disagree on the width.
+    let start = [320.0, 240.0, 200.0, 200.0, 0.0];
+    let run = |marker: Option<[f64; 5]>| {
+        let mut tracker = fused_tracker();
+        tracker.step(0, Some(&obs(0, start)));
+        let t = FRAME_10HZ_NS;
+        let pad = [321.0, 240.0, 202.0, 202.0, 0.0];
+        let m = marker.map(|m| obs(t, m));
+        tracker.step_fused(t, Some(&obs(t, pad)), m.as_ref().map(|m| (m, MARKER_R)))
+    };
+    let pad_only = run(None);
+    let fused = run(Some([322.0, 240.0, 210.0, 210.0, 0.0]));
+    // The centre moves towards the marker's as much as a detector's would (equal noise);
+    // the width hardly at all (the marker's width is a tenth as sure).
+    assert!(
+        fused.centre_px[0] > pad_only.centre_px[0] + 0.1,
+        "{fused:?} {pad_only:?}"
+    );
+    let width_pull = fused.width_px - pad_only.width_px;
+    assert!(width_pull > 0.0 && width_pull < 0.2, "{width_pull}");
+}
+
+#[test]
+fn a_wild_marker_sighting_is_gated_out_and_the_pad_still_corrects() {
+    let mut tracker = fused_tracker();
+    let z = [320.0, 240.0, 200.0, 200.0, 0.0];
+    for k in 0..10 {
+        let t = k * FRAME_10HZ_NS;
+        tracker.step(t, Some(&obs(t, z)));
+    }
+    let t = 10 * FRAME_10HZ_NS;
+    let wild = [500.0, 100.0, 200.0, 200.0, 0.0];
+    let s = tracker.step_fused(t, Some(&obs(t, z)), Some((&obs(t, wild), MARKER_R)));
+    assert_eq!(s.status, TrackStatus::Locked);
+    assert!((s.centre_px[0] - 320.0).abs() < 0.5, "{s:?}");
+    assert_eq!(tracker.stats().marker_used, 0);
+    // A marker noise that is not positive is not used at all.
+    let s = tracker.step_fused(
+        t + FRAME_10HZ_NS,
+        None,
+        Some((&obs(t, z), [0.0, 0.25, 1.0, 1.0, 1.0])),
+    );
+    assert_eq!(s.status, TrackStatus::Coasting);
+    assert_eq!(tracker.stats().invalid, 1);
+}
+
+#[test]
+fn without_a_marker_step_fused_is_step() {
+    let mut a = fused_tracker();
+    let mut b = fused_tracker();
+    let mut target = moving_pad(5);
+    for k in 0..40 {
+        let t = k * FRAME_10HZ_NS;
+        let z = target.measure(ns_to_s(t));
+        let o = (k % 7 != 3).then(|| obs(t, z));
+        assert_eq!(a.step(t, o.as_ref()), b.step_fused(t, o.as_ref(), None));
+    }
+    assert_eq!(a.stats(), b.stats());
+}
