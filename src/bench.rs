@@ -35,7 +35,7 @@ pub struct BenchResult {
 }
 
 /// The benchmarks, in the order they run.
-pub const NAMES: [&str; 11] = [
+pub const NAMES: [&str; 12] = [
     "kf_step",
     "kf_step_structured",
     "control_step",
@@ -45,6 +45,7 @@ pub const NAMES: [&str; 11] = [
     "detect_sift_320",
     "detect_orb_640",
     "detect_roi_640",
+    "detect_marker_640",
     "frame_transport",
     "record_overhead",
 ];
@@ -163,6 +164,7 @@ pub fn run(names: &[String], options: &BenchOptions) -> Result<Vec<BenchResult>>
             }
             "detect_orb_640" => bench_vs_bare(name, DetectorKind::Orb, 640, options.frames, &bar)?,
             "detect_roi_640" => bench_roi(options.frames, &bar)?,
+            "detect_marker_640" => bench_marker(options.frames, &bar)?,
             "frame_transport" => bench_frame_transport(options.frames, &bar)?,
             #[cfg(feature = "sim")]
             "record_overhead" => crate::bench_log::bench_record_overhead(options.frames, &bar)?,
@@ -695,6 +697,76 @@ fn bench_vs_bare(
             err(ours_centre),
             err(bare_centre),
             (m / b - 1.0) * 100.0
+        )),
+    })
+}
+
+/// The nested marker's search against the feature detector's, on one frame of the marked pad
+/// at 320 px (the height at which the pipeline starts looking for the marker is about 160).
+fn bench_marker(frames: usize, bar: &ProgressBar) -> Result<BenchResult> {
+    let spec = detect::MarkerSpec::default();
+    let pattern = detect::MarkerPattern::new(&spec)?;
+    let side = 1024;
+    let pad = detect::pad::render_pad(side, Some(&pattern));
+    let pad_mat = Mat::new_rows_cols_with_data(side as i32, side as i32, &pad)?.try_clone()?;
+    let pose = PadPose {
+        centre_px: [330.0, 250.0],
+        size_px: 320.0,
+        yaw_deg: 23.0,
+        tilt_deg: 5.0,
+        tilt_axis_deg: 20.0,
+    };
+    let mut scene_spec = SceneSpec::new(640, 480, Some(pose));
+    scene_spec.seed = 7;
+    let scene = render(&scene_spec, Some(&pad_mat))?;
+    let frame = scene.frame()?;
+    let truth = scene.centre_px.context("bench scene has a pad")?;
+    let config = DetectorConfig::default();
+    let template = PadTemplate::generated_with_marker(config.template_px, 0.9, Some(&pattern))?;
+    let mut features = Detector::new(&template, config.clone())?;
+    let camera = msgs::CameraModel::default();
+    let (w, h) = template.size_px();
+    let mut marker = detect::MarkerDetector::new(
+        &spec,
+        &camera,
+        [f64::from(w), f64::from(h)],
+        config.symmetry_deg,
+    )?;
+    let (mut marker_centre, mut feature_centre) = (None, None);
+    let (m, b) = interleaved(
+        frames,
+        bar,
+        || {
+            marker_centre = black_box(marker.detect(&frame, 0)?)
+                .outcome
+                .ok()
+                .map(|s| s.observation.centre_px);
+            Ok(())
+        },
+        || {
+            feature_centre = black_box(features.detect(&frame, 0)?)
+                .outcome
+                .ok()
+                .map(|o| o.centre_px);
+            Ok(())
+        },
+    )?;
+    let err = |c: Option<[f64; 2]>| {
+        c.map_or("miss".to_string(), |c| {
+            format!("{:.2} px", (c[0] - truth[0]).hypot(c[1] - truth[1]))
+        })
+    };
+    Ok(BenchResult {
+        name: "detect_marker_640",
+        median_ns: m,
+        baseline: "the feature detector (SIFT, whole frame) on the same frame",
+        baseline_median_ns: b,
+        ratio: m / b,
+        samples: frames,
+        note: Some(format!(
+            "640x480 frame, pad 320 px with a 32 px marker; centre error: marker {}, SIFT {}",
+            err(marker_centre),
+            err(feature_centre)
         )),
     })
 }

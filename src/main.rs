@@ -72,7 +72,8 @@ enum Command {
     /// kf_step_structured: the same model's block-structured filter vs the same baseline.
     /// detect_sift_640, detect_sift_320, detect_orb_640: our detector vs bare OpenCV calls
     /// on the same frame (our overhead). detect_roi_640: searching a window around the
-    /// tracked pad vs the full frame.
+    /// tracked pad vs the full frame. detect_marker_640: the nested marker's search vs the
+    /// feature detector on the same frame.
     Bench(BenchArgs),
     /// Fly one simulated landing with the full pipeline in lockstep (deterministic for a seed).
     ///

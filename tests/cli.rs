@@ -469,3 +469,47 @@ fn hard_set_json_has_every_condition() {
     );
     assert_eq!(report["false_positives"].as_u64(), Some(0));
 }
+
+#[test]
+fn pad_with_a_marker_config_prints_the_marker_the_detector_reads() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("pad.png");
+    let config = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("configs/marker.toml");
+    let out = touchdown(&[
+        "pad",
+        "--config",
+        config.to_str().unwrap(),
+        "--out",
+        path.to_str().unwrap(),
+        "--pixels",
+        "1024",
+    ]);
+    assert!(out.status.success(), "{}", stderr(&out));
+    let err = stderr(&out);
+    assert!(
+        err.contains("marker 0 of 4x4_50") && err.contains("9.0 cm"),
+        "{err}"
+    );
+    // The file, read back, holds the pad's marker where the config says: the marker's
+    // sighting places the pad's corners at the image's.
+    let image =
+        opencv::imgcodecs::imread(path.to_str().unwrap(), opencv::imgcodecs::IMREAD_GRAYSCALE)
+            .unwrap();
+    use opencv::prelude::MatTraitConstManual;
+    let pixels = image.data_bytes().unwrap().to_vec();
+    let frame = detect::Frame::packed(&pixels, 1024, 1024, msgs::PixelFormat::Gray8).unwrap();
+    let spec = detect::MarkerSpec::default();
+    let camera = msgs::CameraModel {
+        width_px: 1024,
+        height_px: 1024,
+        ..Default::default()
+    };
+    let mut marker = detect::MarkerDetector::new(&spec, &camera, [1024.0, 1024.0], 90.0).unwrap();
+    let sighting = marker.detect(&frame, 0).unwrap().outcome.unwrap();
+    let [tl, _, br, _] = sighting.observation.corners_px;
+    assert!(tl[0].abs() < 2.0 && tl[1].abs() < 2.0, "{tl:?}");
+    assert!(
+        (br[0] - 1023.0).abs() < 2.0 && (br[1] - 1023.0).abs() < 2.0,
+        "{br:?}"
+    );
+}
