@@ -1,7 +1,8 @@
 //! `touchdown calibrate`: a camera's intrinsics and Brown–Conrady distortion from views of a
-//! chessboard, written as the `[camera]` section of a config.
+//! chessboard or a ChArUco board, written as the `[camera]` section of a config.
 //!
-//! OpenCV does the work (findChessboardCorners, cornerSubPix, calibrateCamera); this module
+//! OpenCV does the work (findChessboardCorners, cornerSubPix, or for ChArUco detectMarkers and
+//! interpolateCornersCharuco, then calibrateCamera); this module
 //! decides which views to trust and says why the others were left out, reports the error per
 //! view and how much of the image the views cover (a calibration from views in the centre
 //! only extrapolates its distortion to the corners), and checks that the result is a lens the
@@ -10,6 +11,7 @@
 use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result, bail};
+use opencv::aruco;
 use opencv::calib3d;
 use opencv::core::{self, Mat, Point2f, Point3f, Size, TermCriteria, Vector};
 use opencv::imgcodecs;
@@ -57,12 +59,59 @@ impl std::fmt::Display for BoardSize {
     }
 }
 
+/// The calibration target.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+#[serde(tag = "kind", rename_all = "snake_case")]
+pub enum BoardKind {
+    /// A chessboard: [`CalibrateOptions::board`] counts its inner corners, and a view must show
+    /// it whole.
+    Chessboard,
+    /// A ChArUco board (a chessboard with an ArUco marker in each white square, as OpenCV's
+    /// CharucoBoard draws it): `board` counts its squares, and a view may show part of it (the
+    /// markers say which corners are which), so the image's edges and corners are easy to
+    /// cover.
+    Charuco {
+        #[serde(serialize_with = "dictionary_name")]
+        dictionary: detect::MarkerDictionary,
+        /// Side of one marker, m.
+        marker_m: f64,
+    },
+}
+
+fn dictionary_name<S: serde::Serializer>(
+    d: &detect::MarkerDictionary,
+    s: S,
+) -> std::result::Result<S::Ok, S::Error> {
+    s.serialize_str(d.name())
+}
+
+impl BoardKind {
+    /// What it is, for the report: "chessboard", "ChArUco board (4x4_50 markers of 0.03 m)".
+    pub fn describe(&self) -> String {
+        match self {
+            Self::Chessboard => "chessboard".into(),
+            Self::Charuco {
+                dictionary,
+                marker_m,
+            } => format!(
+                "ChArUco board ({} markers of {marker_m} m)",
+                dictionary.name()
+            ),
+        }
+    }
+}
+
+/// Corners a ChArUco view must show to be used.
+const MIN_CHARUCO_CORNERS: usize = 8;
+
 /// What to calibrate from and how strict to be.
 #[derive(Debug, Clone)]
 pub struct CalibrateOptions {
+    /// Inner corners of a chessboard; squares of a ChArUco board.
     pub board: BoardSize,
-    /// Side of one chessboard square, m (only the extrinsics depend on it).
+    /// Side of one square, m (only the extrinsics depend on it).
     pub square_m: f64,
+    pub kind: BoardKind,
     /// Views whose black-to-white edges are wider than this (10–90 % rise, px) are rejected
     /// as blurred. OpenCV's guidance is below about 3 px.
     pub max_edge_px: f64,
@@ -118,12 +167,15 @@ pub struct Calibration {
     pub coverage_map: Vec<String>,
     pub board: BoardSize,
     pub square_m: f64,
+    pub kind: BoardKind,
 }
 
-/// The views found so far: the board's corners in each, for calibrating.
+/// The views found so far: the board's corners in each, and where each is on the board, for
+/// calibrating.
 struct Views {
     size: Option<(Size, String)>,
     corners: Vector<Vector<Point2f>>,
+    objects: Vector<Vector<Point3f>>,
     used: Vec<UsedView>,
     rejected: Vec<RejectedView>,
 }
@@ -156,7 +208,137 @@ pub fn expand_inputs(inputs: &[String]) -> Result<Vec<PathBuf>> {
 
 /// Finds the board in one gray image: its corners refined to sub-pixel, and the width of its
 /// edges; or why the view is no use.
+/// A board found in a view: its corners in the image, the same corners on the board's plane
+/// (m, z = 0), and the width of its edges (px; NaN when not measured).
+struct FoundBoard {
+    corners: Vector<Point2f>,
+    objects: Vector<Point3f>,
+    edge_px: f64,
+}
+
 fn find_board(
+    gray: &Mat,
+    options: &CalibrateOptions,
+) -> Result<std::result::Result<FoundBoard, String>> {
+    match options.kind {
+        BoardKind::Chessboard => {
+            Ok(
+                find_chessboard(gray, options)?.map(|(corners, edge_px)| FoundBoard {
+                    corners,
+                    objects: chessboard_points(options),
+                    edge_px,
+                }),
+            )
+        }
+        BoardKind::Charuco {
+            dictionary,
+            marker_m,
+        } => find_charuco(gray, options, dictionary, marker_m),
+    }
+}
+
+/// A chessboard's inner corners on its own plane, z = 0, in metres: row by row as OpenCV
+/// orders what it finds.
+fn chessboard_points(options: &CalibrateOptions) -> Vector<Point3f> {
+    (0..options.board.rows)
+        .flat_map(|r| {
+            (0..options.board.columns).map(move |c| {
+                Point3f::new(
+                    (c as f64 * options.square_m) as f32,
+                    (r as f64 * options.square_m) as f32,
+                    0.0,
+                )
+            })
+        })
+        .collect()
+}
+
+/// The ChArUco board the options describe.
+fn charuco_board(
+    options: &CalibrateOptions,
+    dictionary: detect::MarkerDictionary,
+    marker_m: f64,
+) -> Result<core::Ptr<aruco::CharucoBoard>> {
+    let markers = dictionary.load()?;
+    aruco::CharucoBoard::create(
+        options.board.columns as i32,
+        options.board.rows as i32,
+        options.square_m as f32,
+        marker_m as f32,
+        &markers,
+    )
+    .context("building the ChArUco board")
+}
+
+fn find_charuco(
+    gray: &Mat,
+    options: &CalibrateOptions,
+    dictionary: detect::MarkerDictionary,
+    marker_m: f64,
+) -> Result<std::result::Result<FoundBoard, String>> {
+    let board = charuco_board(options, dictionary, marker_m)?;
+    let markers = dictionary.load()?;
+    let parameters = aruco::DetectorParameters::create().context("the marker detector")?;
+    let (mut marker_corners, mut rejected) = (
+        Vector::<Vector<Point2f>>::new(),
+        Vector::<Vector<Point2f>>::new(),
+    );
+    let mut ids = Vector::<i32>::new();
+    aruco::detect_markers(
+        gray,
+        &markers,
+        &mut marker_corners,
+        &mut ids,
+        &parameters,
+        &mut rejected,
+    )
+    .context("searching for the board's markers")?;
+    if ids.is_empty() {
+        return Ok(Err(format!(
+            "no {} ChArUco board found (no {} markers)",
+            options.board,
+            dictionary.name()
+        )));
+    }
+    let (mut corners, mut corner_ids) = (Vector::<Point2f>::new(), Vector::<i32>::new());
+    aruco::interpolate_corners_charuco(
+        &marker_corners,
+        &ids,
+        gray,
+        &board,
+        &mut corners,
+        &mut corner_ids,
+        &core::no_array(),
+        &core::no_array(),
+        2,
+    )
+    .context("finding the board's corners between its markers")?;
+    // Corners at the image's very edge may be cut: leave them out (the rest still count).
+    let (w, h) = (gray.cols() as f32, gray.rows() as f32);
+    let all = board.chessboard_corners();
+    let (mut kept, mut objects) = (Vector::<Point2f>::new(), Vector::<Point3f>::new());
+    for (p, id) in corners.iter().zip(corner_ids.iter()) {
+        let inside = p.x.min(p.y).min(w - 1.0 - p.x).min(h - 1.0 - p.y) >= EDGE_MARGIN_PX;
+        if inside && let Ok(on_board) = all.get(id.max(0) as usize) {
+            kept.push(p);
+            objects.push(on_board);
+        }
+    }
+    if kept.len() < MIN_CHARUCO_CORNERS {
+        return Ok(Err(format!(
+            "{} markers but only {} of the board's corners ({MIN_CHARUCO_CORNERS} needed)",
+            ids.len(),
+            kept.len()
+        )));
+    }
+    Ok(Ok(FoundBoard {
+        corners: kept,
+        objects,
+        edge_px: f64::NAN,
+    }))
+}
+
+fn find_chessboard(
     gray: &Mat,
     options: &CalibrateOptions,
 ) -> Result<std::result::Result<(Vector<Point2f>, f64), String>> {
@@ -214,6 +396,7 @@ impl Views {
         Self {
             size: None,
             corners: Vector::new(),
+            objects: Vector::new(),
             used: Vec::new(),
             rejected: Vec::new(),
         }
@@ -235,12 +418,13 @@ impl Views {
             Some(_) => {}
         }
         match find_board(gray, options)? {
-            Ok((corners, edge_px)) => {
-                self.corners.push(corners);
+            Ok(found) => {
+                self.corners.push(found.corners);
+                self.objects.push(found.objects);
                 self.used.push(UsedView {
                     file: name.to_string(),
                     rms_px: f64::NAN,
-                    edge_px,
+                    edge_px: found.edge_px,
                 });
                 Ok(true)
             }
@@ -275,21 +459,9 @@ impl Views {
         let Some((size, _)) = self.size else {
             bail!("no calibration images were read");
         };
-        // The board's corners on its own plane, z = 0, in metres: row by row as OpenCV
-        // orders what it finds.
-        let board: Vector<Point3f> = (0..options.board.rows)
-            .flat_map(|r| {
-                (0..options.board.columns).map(move |c| {
-                    Point3f::new(
-                        (c as f64 * options.square_m) as f32,
-                        (r as f64 * options.square_m) as f32,
-                        0.0,
-                    )
-                })
-            })
-            .collect();
         let (camera_matrix, distortion, rms_px) = loop {
-            let (camera_matrix, distortion, rms_px, per_view) = solve(&board, &self.corners, size)?;
+            let (camera_matrix, distortion, rms_px, per_view) =
+                solve(&self.objects, &self.corners, size)?;
             for (view, e) in self.used.iter_mut().zip(&per_view) {
                 view.rms_px = *e;
             }
@@ -306,6 +478,7 @@ impl Views {
                 Some((i, e)) if e > limit && self.used.len() > MIN_VIEWS => {
                     let view = self.used.remove(i);
                     self.corners.remove(i).context("dropping a view")?;
+                    self.objects.remove(i).context("dropping a view")?;
                     self.rejected.push(RejectedView {
                         file: view.file,
                         reason: format!(
@@ -338,6 +511,7 @@ impl Views {
             coverage_map,
             board: options.board,
             square_m: options.square_m,
+            kind: options.kind,
         };
         // The pipeline inverts the lens over the whole image: say so now, not in flight.
         calibration
@@ -353,15 +527,15 @@ impl Views {
     }
 }
 
-/// One calibration of `views` (each `board` seen once): the camera matrix, the distortion,
-/// the overall RMS and each view's RMS reprojection error, px.
+/// One calibration of `views` (the corners in each, where `objects` places them on the
+/// board): the camera matrix, the distortion, the overall RMS and each view's RMS
+/// reprojection error, px.
 #[allow(clippy::type_complexity)]
 fn solve(
-    board: &Vector<Point3f>,
+    objects: &Vector<Vector<Point3f>>,
     views: &Vector<Vector<Point2f>>,
     size: Size,
 ) -> Result<([[f64; 3]; 3], [f64; 5], f64, Vec<f64>)> {
-    let objects: Vector<Vector<Point3f>> = (0..views.len()).map(|_| board.clone()).collect();
     let mut camera_matrix = Mat::default();
     let mut dist = Mat::default();
     let mut rvecs = Vector::<Mat>::new();
@@ -369,7 +543,7 @@ fn solve(
     let (mut sd_intrinsic, mut sd_extrinsic, mut per_view) =
         (Mat::default(), Mat::default(), Mat::default());
     let rms_px = calib3d::calibrate_camera_extended(
-        &objects,
+        objects,
         views,
         size,
         &mut camera_matrix,
@@ -459,6 +633,15 @@ fn validate_options(options: &CalibrateOptions) -> Result<()> {
     if !(options.max_edge_px.is_finite() && options.max_edge_px > 0.0) {
         bail!("--max-edge-px {} must be positive", options.max_edge_px);
     }
+    if let BoardKind::Charuco { marker_m, .. } = options.kind
+        && !(marker_m.is_finite() && marker_m > 0.0 && marker_m < options.square_m)
+    {
+        bail!(
+            "--marker-m {marker_m} must be the side of one marker in metres, smaller than \
+             --square-m {}",
+            options.square_m
+        );
+    }
     Ok(())
 }
 
@@ -526,7 +709,7 @@ pub fn calibrate_device(
             imgproc::cvt_color_def(&frame, &mut gray, imgproc::COLOR_BGR2GRAY)
                 .context("converting the frame to gray")?;
         }
-        let Ok((corners, _)) = find_board(&gray, options)? else {
+        let Ok(FoundBoard { corners, .. }) = find_board(&gray, options)? else {
             continue;
         };
         // Somewhere new: the board's centre at least a tenth of the width from every view so far.
@@ -586,7 +769,7 @@ impl Calibration {
     pub fn camera_toml(&self) -> String {
         let d = self.distortion;
         format!(
-            "# touchdown calibrate: {} views of a {} chessboard ({} m squares), RMS {:.3} px,\n\
+            "# touchdown calibrate: {} views of a {} {} ({} m squares), RMS {:.3} px,\n\
              # {:.0} % of the image covered. Merge into your config; keep rate_hz and the mount.\n\
              [camera]\n\
              width_px = {}\n\
@@ -599,6 +782,7 @@ impl Calibration {
              distortion = [{:.8}, {:.8}, {:.8}, {:.8}, {:.8}]\n",
             self.views_used,
             self.board,
+            self.kind.describe(),
             self.square_m,
             self.rms_px,
             100.0 * self.coverage,

@@ -45,8 +45,8 @@ enum Command {
     /// detector (pad.side_m in the config, --pad-size-m on the command line). Flat and matte
     /// is best: gloss reflects the sky into the camera.
     Pad(PadArgs),
-    /// Calibrate a camera from views of a chessboard: intrinsics and lens distortion, written
-    /// as the [camera] section of a config.
+    /// Calibrate a camera from views of a chessboard (or a ChArUco board, --charuco):
+    /// intrinsics and lens distortion, written as the [camera] section of a config.
     ///
     /// Give image files (or quoted patterns like 'calib/*.jpg'), or --device for a live
     /// camera. Reports the RMS reprojection error overall and per view, the views rejected
@@ -242,12 +242,20 @@ struct HardSetArgs {
 
 #[derive(Args, Debug)]
 struct CalibrateArgs {
-    /// Inner corners of the board, COLUMNSxROWS (where four squares meet), like 9x6.
+    /// Inner corners of the board, COLUMNSxROWS (where four squares meet), like 9x6; with
+    /// --charuco, its squares, like 7x5.
     #[arg(long)]
     board: touchdown::calibrate_cmd::BoardSize,
     /// Side of one square, m (sets the scale of the views' poses, not the intrinsics).
     #[arg(long)]
     square_m: f64,
+    /// A ChArUco board with markers of this dictionary (like 4x4_50; OpenCV's CharucoBoard
+    /// layout) instead of a chessboard: views may show part of it.
+    #[arg(long, requires = "marker_m")]
+    charuco: Option<detect::MarkerDictionary>,
+    /// With --charuco: side of one marker, m.
+    #[arg(long, requires = "charuco")]
+    marker_m: Option<f64>,
     /// Images of the board (files or quoted patterns).
     images: Vec<String>,
     /// Calibrate from a live camera instead (/dev/video0; needs the video-file feature).
@@ -608,9 +616,17 @@ fn run_hard_set(args: HardSetArgs) -> Result<std::process::ExitCode> {
 
 fn run_calibrate(args: CalibrateArgs) -> Result<std::process::ExitCode> {
     use touchdown::calibrate_cmd as cal;
+    let kind = match (args.charuco, args.marker_m) {
+        (Some(dictionary), Some(marker_m)) => cal::BoardKind::Charuco {
+            dictionary,
+            marker_m,
+        },
+        _ => cal::BoardKind::Chessboard,
+    };
     let options = cal::CalibrateOptions {
         board: args.board,
         square_m: args.square_m,
+        kind,
         max_edge_px: args.max_edge_px,
     };
     let calibration = match &args.device {

@@ -438,6 +438,44 @@ fn calibrate_refuses_what_it_cannot_use_with_exit_2() {
         "{}",
         stderr(&grass)
     );
+    // ChArUco: the same grass has none of the board's markers; a marker as large as a
+    // square, and a dictionary that does not exist, are refused by name.
+    let charuco = |dictionary: &str, marker_m: &str| {
+        touchdown(&[
+            "calibrate",
+            "--charuco",
+            dictionary,
+            "--marker-m",
+            marker_m,
+            "--board",
+            "7x5",
+            "--square-m",
+            "0.04",
+            path.to_str().unwrap(),
+        ])
+    };
+    let none = charuco("4x4_50", "0.028");
+    assert_eq!(none.status.code(), Some(2));
+    assert!(
+        stderr(&none).contains("grass.png: no 7x5 ChArUco board found (no 4x4_50 markers)"),
+        "{}",
+        stderr(&none)
+    );
+    let too_big = charuco("4x4_50", "0.04");
+    assert_eq!(too_big.status.code(), Some(2));
+    assert!(
+        stderr(&too_big).contains("--marker-m 0.04"),
+        "{}",
+        stderr(&too_big)
+    );
+    let unknown = charuco("4x4_51", "0.028");
+    assert_eq!(unknown.status.code(), Some(2));
+    assert!(
+        stderr(&unknown).contains("unknown marker dictionary")
+            && stderr(&unknown).contains("apriltag_36h11"),
+        "{}",
+        stderr(&unknown)
+    );
 }
 
 #[test]

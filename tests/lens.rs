@@ -12,7 +12,7 @@ use std::path::{Path, PathBuf};
 use detect::{Detector, Frame, PadTemplate};
 use msgs::{CameraModel, PixelFormat};
 use render::{GrayImage, RenderConfig, Renderer, View, body_to_ned_from_euler};
-use touchdown::calibrate_cmd::{BoardSize, CalibrateOptions, calibrate_files};
+use touchdown::calibrate_cmd::{BoardKind, BoardSize, CalibrateOptions, calibrate_files};
 use touchdown::config::Config;
 
 fn root() -> PathBuf {
@@ -176,12 +176,24 @@ fn chessboard_texture(side_px: u32) -> (GrayImage, f64) {
 /// about 35°, at 0.8–1.5 m, all over the image.
 fn render_chessboards(camera: CameraModel, dir: &Path, n: usize) -> f64 {
     let (texture, square_fraction) = chessboard_texture(1200);
+    render_boards(camera, &texture, square_fraction, dir, n)
+}
+
+/// Writes `n` views of `texture` (a board whose squares are `square_fraction` of its side)
+/// through `camera` into `dir`, as [`render_chessboards`]; returns the side of a square, m.
+fn render_boards(
+    camera: CameraModel,
+    texture: &GrayImage,
+    square_fraction: f64,
+    dir: &Path,
+    n: usize,
+) -> f64 {
     let board_side_m = 0.6;
     let config = RenderConfig {
         noise_sigma: 1.0,
         ..RenderConfig::default()
     };
-    let mut renderer = Renderer::new(camera, &texture, board_side_m, config).unwrap();
+    let mut renderer = Renderer::new(camera, texture, board_side_m, config).unwrap();
     // A small deterministic generator: the same views every run.
     let mut state = 0x9e37_79b9_7f4a_7c15_u64;
     let mut uniform = |lo: f64, hi: f64| {
@@ -231,6 +243,7 @@ fn calibrate_recovers_the_lens_it_rendered_through() {
         },
         square_m,
         max_edge_px: 4.0,
+        kind: BoardKind::Chessboard,
     };
     let cal = calibrate_files(&files, &options).unwrap();
     let mut report = Vec::new();
@@ -290,6 +303,7 @@ fn calibrate_names_the_files_it_cannot_use() {
         },
         square_m: 0.025,
         max_edge_px: 4.0,
+        kind: BoardKind::Chessboard,
     };
     // No board anywhere: each file named with its reason.
     let err = format!(
@@ -384,5 +398,215 @@ fn calibrate_agrees_with_the_published_result_on_real_photographs() {
     assert_eq!(
         config.camera.fx_px,
         Some(get("fx")).map(|v| (v * 1e4).round() / 1e4)
+    );
+}
+
+/// `--device` reads a camera through OpenCV's videoio, which opens a video file the same way:
+/// the rendered chessboards as a Motion-JPEG AVI stand in for a camera here (there is none).
+#[cfg(feature = "video-file")]
+#[test]
+fn calibrate_device_collects_views_from_a_video_stream() {
+    use opencv::core::Size;
+    use opencv::prelude::{VideoWriterTrait, VideoWriterTraitConst};
+    use opencv::videoio;
+    let truth = wide_angle();
+    let dir = tempfile::tempdir().unwrap();
+    let square_m = render_chessboards(truth, dir.path(), 80);
+    let mut files: Vec<PathBuf> = std::fs::read_dir(dir.path())
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .collect();
+    files.sort();
+    let video = dir.path().join("camera.avi");
+    let fourcc = videoio::VideoWriter::fourcc('M', 'J', 'P', 'G').unwrap();
+    let mut writer = videoio::VideoWriter::new_with_backend(
+        video.to_str().unwrap(),
+        videoio::CAP_OPENCV_MJPEG,
+        fourcc,
+        10.0,
+        Size::new(640, 480),
+        true,
+    )
+    .unwrap();
+    assert!(writer.is_opened().unwrap());
+    // Colour frames, as a camera gives (OpenCV 4.6's own MJPEG encoder fails on gray ones).
+    for f in &files {
+        let image = opencv::imgcodecs::imread(f.to_str().unwrap(), opencv::imgcodecs::IMREAD_COLOR)
+            .unwrap();
+        writer.write(&image).unwrap();
+    }
+    writer.release().unwrap();
+    let options = CalibrateOptions {
+        board: BoardSize {
+            columns: 9,
+            rows: 6,
+        },
+        square_m,
+        max_edge_px: 4.0,
+        kind: BoardKind::Chessboard,
+    };
+    let saved = dir.path().join("views");
+    let mut progress = Vec::new();
+    let cal = touchdown::calibrate_cmd::calibrate_device(
+        video.to_str().unwrap(),
+        20,
+        Some(&saved),
+        &options,
+        &mut progress,
+    )
+    .unwrap();
+    let progress = String::from_utf8_lossy(&progress);
+    eprintln!(
+        "from the stream: fx {:.2} fy {:.2} cx {:.2} cy {:.2} rms {:.3} px ({} used)",
+        cal.fx, cal.fy, cal.cx, cal.cy, cal.rms_px, cal.views_used
+    );
+    assert!(progress.contains("accepted 20/20 views"), "{progress}");
+    assert!(cal.views_used >= 15, "{}", cal.views_used);
+    assert!(
+        (cal.fx / truth.focal_x_px() - 1.0).abs() < 0.01,
+        "fx {}",
+        cal.fx
+    );
+    assert!(cal.rms_px <= 0.5, "rms {}", cal.rms_px);
+    // The accepted views were saved as the user asked.
+    let pngs = std::fs::read_dir(&saved).unwrap().count();
+    assert!(pngs >= 20, "{pngs} views saved");
+    // A stream that ends before enough views: the error names the camera and the count.
+    let err = touchdown::calibrate_cmd::calibrate_device(
+        video.to_str().unwrap(),
+        200,
+        None,
+        &options,
+        &mut Vec::new(),
+    )
+    .unwrap_err();
+    let message = format!("{err:#}");
+    assert!(
+        message.contains("camera.avi") && message.contains("of 200 views"),
+        "{message}"
+    );
+}
+
+/// A ChArUco board of 7 × 5 squares with 4x4_50 markers, as OpenCV draws it, centred in a
+/// white square texture; returns it and the side of one square as a fraction of the texture.
+fn charuco_texture(side_px: u32) -> (GrayImage, f64) {
+    use opencv::prelude::*;
+    let square_px = side_px / 9;
+    let markers = detect::MarkerDictionary::Aruco4x4_50.load().unwrap();
+    let mut board = opencv::aruco::CharucoBoard::create(
+        7,
+        5,
+        square_px as f32,
+        square_px as f32 * 0.7,
+        &markers,
+    )
+    .unwrap();
+    let mut drawn = opencv::core::Mat::default();
+    let (w, h) = (7 * square_px, 5 * square_px);
+    board
+        .draw(
+            opencv::core::Size::new(w as i32, h as i32),
+            &mut drawn,
+            0,
+            1,
+        )
+        .unwrap();
+    let (x0, y0) = ((side_px - w) / 2, (side_px - h) / 2);
+    let mut pixels = vec![235u8; (side_px * side_px) as usize];
+    for y in 0..h {
+        let row = drawn.at_row::<u8>(y as i32).unwrap();
+        for x in 0..w {
+            // Printed: black 25, white 235, as the chessboard.
+            pixels[((y0 + y) * side_px + x0 + x) as usize] =
+                if row[x as usize] > 127 { 235 } else { 25 };
+        }
+    }
+    let image = GrayImage {
+        width_px: side_px,
+        height_px: side_px,
+        pixels,
+    };
+    (image, square_px as f64 / side_px as f64)
+}
+
+#[test]
+fn calibrate_recovers_the_lens_from_a_charuco_board() {
+    let truth = wide_angle();
+    let dir = tempfile::tempdir().unwrap();
+    let (texture, square_fraction) = charuco_texture(1260);
+    let square_m = render_boards(truth, &texture, square_fraction, dir.path(), 30);
+    let files: Vec<PathBuf> = std::fs::read_dir(dir.path())
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .collect();
+    let options = CalibrateOptions {
+        board: BoardSize {
+            columns: 7,
+            rows: 5,
+        },
+        square_m,
+        max_edge_px: 4.0,
+        kind: BoardKind::Charuco {
+            dictionary: detect::MarkerDictionary::Aruco4x4_50,
+            marker_m: square_m * 0.7,
+        },
+    };
+    let cal = calibrate_files(&files, &options).unwrap();
+    eprintln!(
+        "ChArUco: fx {:.2} fy {:.2} cx {:.2} cy {:.2} k {:?} rms {:.3} px ({} used, {} rejected), \
+         coverage {:.0} %",
+        cal.fx,
+        cal.fy,
+        cal.cx,
+        cal.cy,
+        cal.distortion,
+        cal.rms_px,
+        cal.views_used,
+        cal.views_rejected,
+        cal.coverage * 100.0
+    );
+    assert!(cal.views_used >= 10, "{} views used", cal.views_used);
+    assert!(
+        (cal.fx / truth.focal_x_px() - 1.0).abs() < 0.01,
+        "fx {}",
+        cal.fx
+    );
+    assert!(
+        (cal.fy / truth.focal_y_px() - 1.0).abs() < 0.01,
+        "fy {}",
+        cal.fy
+    );
+    let [cx, cy] = truth.principal_point_px();
+    assert!(
+        (cal.cx - cx).abs() < 3.0 && (cal.cy - cy).abs() < 3.0,
+        "{} {}",
+        cal.cx,
+        cal.cy
+    );
+    assert!(cal.rms_px <= 0.5, "rms {}", cal.rms_px);
+    assert!(
+        cal.camera_toml().contains("ChArUco board (4x4_50"),
+        "{}",
+        cal.camera_toml()
+    );
+    // A view without the board's markers is rejected with that reason.
+    let blank = dir.path().join("blank.png");
+    let grey = opencv::core::Mat::new_rows_cols_with_default(
+        480,
+        640,
+        opencv::core::CV_8UC1,
+        opencv::core::Scalar::all(128.0),
+    )
+    .unwrap();
+    assert!(opencv::imgcodecs::imwrite_def(blank.to_str().unwrap(), &grey).unwrap());
+    let mut with_blank = files.clone();
+    with_blank.push(blank);
+    let cal = calibrate_files(&with_blank, &options).unwrap();
+    assert!(
+        cal.rejected
+            .iter()
+            .any(|r| r.file.ends_with("blank.png") && r.reason.contains("no 4x4_50 markers")),
+        "{:?}",
+        cal.rejected
     );
 }

@@ -40,6 +40,22 @@ pub enum MarkerDictionary {
     AprilTag36h11,
 }
 
+impl std::str::FromStr for MarkerDictionary {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        Self::ALL
+            .into_iter()
+            .find(|d| d.name().eq_ignore_ascii_case(s))
+            .ok_or_else(|| {
+                let names: Vec<&str> = Self::ALL.iter().map(|d| d.name()).collect();
+                format!(
+                    "unknown marker dictionary {s:?}; one of {}",
+                    names.join(", ")
+                )
+            })
+    }
+}
+
 impl MarkerDictionary {
     pub const ALL: [MarkerDictionary; 10] = [
         Self::Aruco4x4_50,
@@ -98,7 +114,8 @@ impl MarkerDictionary {
         }
     }
 
-    fn load(self) -> Result<Ptr<aruco::Dictionary>, DetectError> {
+    /// OpenCV's dictionary (for a ChArUco board's markers, say).
+    pub fn load(self) -> Result<Ptr<aruco::Dictionary>, DetectError> {
         aruco::get_predefined_dictionary(self.opencv()).cv("loading the marker dictionary")
     }
 }
