@@ -287,3 +287,28 @@ fn a_landing_with_the_marker_keeps_its_lock_below_the_height_where_the_pad_fills
         "without the marker the last 0.3 m are blind"
     );
 }
+
+#[test]
+fn grass_and_noise_never_give_a_marker() {
+    let config = marker_config();
+    let spec = config.pad.marker.unwrap();
+    let camera = config.camera;
+    let mut marker = MarkerDetector::new(&spec, &camera, [1024.0, 1024.0], 90.0).unwrap();
+    let mut searched = 0;
+    for seed in 0..20u64 {
+        for noise in [false, true] {
+            let mut scene = detect::scene::SceneSpec::new(640, 480, None);
+            scene.seed = seed;
+            scene.pure_noise = noise;
+            let scene = detect::scene::render(&scene, None).unwrap();
+            let frame = scene.frame().unwrap();
+            let found = marker.detect(&frame, 0).unwrap();
+            assert!(
+                found.outcome.is_err(),
+                "seed {seed} noise {noise}: {found:?}"
+            );
+            searched += 1;
+        }
+    }
+    assert_eq!(searched, 40);
+}
