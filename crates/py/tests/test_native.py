@@ -371,6 +371,19 @@ def test_simulate_is_deterministic_and_matches_the_binary(seed3, sim_log):
     assert without(seed3.summary, *WALL) == without(sim_log[1], *WALL)
 
 
+def test_marker_seen_marks_the_frames_the_nested_marker_was_seen(seed3):
+    from conftest import REPO
+    assert not seed3.series["marker_seen"].any(), "the default pad has no marker"
+    marked = touchdown.simulate(REPO / "configs" / "marker.toml", seed=3)
+    s = marked.series
+    assert marked.summary["landed"]
+    seen = s["marker_seen"]
+    assert seen.dtype == np.bool_ and seen.sum() > 3
+    # Seen in the last metre, where the pad is large; and below where it fits in the view.
+    assert (s["height_m"][seen] < 1.5).all()
+    assert (seen & (s["height_m"] < 0.3)).any()
+
+
 def test_series_are_the_run(seed3, log):
     s = seed3.series
     n = seed3.summary["frames"]

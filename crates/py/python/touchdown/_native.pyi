@@ -119,7 +119,7 @@ class SimResult:
         ``height_fcu_m``, ``roll_rad``, ``pitch_rad``, ``yaw_rad``, velocity ``vn_mps``,
         ``ve_mps``, ``vd_mps``; the pad ``pad_north_m``, ``pad_east_m``; in the image
         ``in_view`` (bool), ``true_x_px``, ``true_y_px``, ``detected`` (bool),
-        ``detect_x_px``, ``detect_y_px`` (NaN without a detection), ``track_status`` (str),
+        ``marker_seen`` (bool: the pad's nested marker, when it has one), ``detect_x_px``, ``detect_y_px`` (NaN without a detection), ``track_status`` (str),
         ``track_x_px``, ``track_y_px`` (NaN unless locked or coasting); the command
         ``command`` (str: velocity, land, hold, …), ``cmd_vx_mps``, ``cmd_vy_mps``,
         ``cmd_vz_mps``, ``cmd_yaw_rate_radps`` (body frame FRD; NaN unless a velocity)."""
