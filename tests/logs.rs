@@ -809,3 +809,35 @@ fn a_terminated_sim_finishes_its_log() {
     assert_eq!(info["complete"], true, "{info}");
     assert!(info["metadata"].get("summary").is_some(), "{info}");
 }
+
+#[test]
+fn a_log_with_the_nested_marker_replays_bit_for_bit_and_carries_its_sightings() {
+    let _machine = shared_machine();
+    let dir = tempfile::tempdir().unwrap();
+    let config = short_config(dir.path(), "marker.toml", "[pad.marker]\nid = 0\n");
+    let log = dir.path().join("run.mcap");
+    let summary = sim(&config, 3, &log);
+    assert_eq!(summary["landed"], true, "{summary}");
+    let out = touchdown(&["replay", s(&log), "--json"]);
+    let own = last_json(&out);
+    assert!(out.status.success(), "{own}\n{}", text(&out.stderr));
+    assert_eq!(own["identical"], true, "{own}");
+    // The detection records carry the marker's searches, readable by the `mcap` package.
+    let script = "import json, sys\nfrom mcap.reader import make_reader\n\
+                  r = make_reader(open(sys.argv[1], 'rb'))\n\
+                  m = [json.loads(x.data).get('marker') for _, _, x in \
+                  r.iter_messages(topics=['/pipeline/detection'])]\n\
+                  print(json.dumps({'searched': sum(1 for v in m if v is not None), \
+                  'seen': sum(1 for v in m if v and v.get('observation'))}))";
+    let out = Command::new(python())
+        .args(["-c", script, s(&log)])
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "{}", text(&out.stderr));
+    let counts = last_json(&out);
+    let seen = counts["seen"].as_u64().unwrap();
+    assert!(
+        seen >= 3 && counts["searched"].as_u64().unwrap() >= seen,
+        "{counts}"
+    );
+}

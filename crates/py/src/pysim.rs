@@ -256,11 +256,8 @@ impl Series {
         self.true_y_px.push(t.centre_px[1]);
         let detected = r.observation.map(|o| o.centre_px);
         self.detected.push(detected.is_some());
-        self.marker_seen.push(
-            r.marker
-                .as_ref()
-                .is_some_and(|m| m.observation.is_some()),
-        );
+        self.marker_seen
+            .push(r.marker.as_ref().is_some_and(|m| m.observation.is_some()));
         self.detect_x_px
             .push(detected.map(|c| c[0]).unwrap_or(f64::NAN));
         self.detect_y_px
@@ -325,7 +322,14 @@ impl Series {
             pad_east_m
         );
         arrays!(in_view);
-        arrays!(true_x_px, true_y_px, detected, marker_seen, detect_x_px, detect_y_px);
+        arrays!(
+            true_x_px,
+            true_y_px,
+            detected,
+            marker_seen,
+            detect_x_px,
+            detect_y_px
+        );
         strings!(track_status);
         arrays!(track_x_px, track_y_px);
         strings!(command);
