@@ -678,11 +678,7 @@ fn bench_vs_bare(
             Ok(())
         },
     )?;
-    let err = |c: Option<[f64; 2]>| {
-        c.map_or("miss".to_string(), |c| {
-            format!("{:.2} px", (c[0] - truth[0]).hypot(c[1] - truth[1]))
-        })
-    };
+    let err = |c: Option<[f64; 2]>| centre_error(c, truth);
     Ok(BenchResult {
         name,
         median_ns: m,
@@ -698,6 +694,13 @@ fn bench_vs_bare(
             err(bare_centre),
             (m / b - 1.0) * 100.0
         )),
+    })
+}
+
+/// How far a found centre is from the truth, for a bench's note ("miss" when not found).
+fn centre_error(found: Option<[f64; 2]>, truth: [f64; 2]) -> String {
+    found.map_or("miss".to_string(), |c| {
+        format!("{:.2} px", (c[0] - truth[0]).hypot(c[1] - truth[1]))
     })
 }
 
@@ -751,11 +754,7 @@ fn bench_marker(frames: usize, bar: &ProgressBar) -> Result<BenchResult> {
             Ok(())
         },
     )?;
-    let err = |c: Option<[f64; 2]>| {
-        c.map_or("miss".to_string(), |c| {
-            format!("{:.2} px", (c[0] - truth[0]).hypot(c[1] - truth[1]))
-        })
-    };
+    let err = |c: Option<[f64; 2]>| centre_error(c, truth);
     Ok(BenchResult {
         name: "detect_marker_640",
         median_ns: m,

@@ -227,16 +227,9 @@ fn render_boards(
     square_fraction * board_side_m
 }
 
-#[test]
-fn calibrate_recovers_the_lens_it_rendered_through() {
-    let truth = wide_angle();
-    let dir = tempfile::tempdir().unwrap();
-    let square_m = render_chessboards(truth, dir.path(), 40);
-    let files: Vec<PathBuf> = std::fs::read_dir(dir.path())
-        .unwrap()
-        .map(|e| e.unwrap().path())
-        .collect();
-    let options = CalibrateOptions {
+/// OpenCV's 9 × 6 chessboard with squares of `square_m`.
+fn chessboard_9x6(square_m: f64) -> CalibrateOptions {
+    CalibrateOptions {
         board: BoardSize {
             columns: 9,
             rows: 6,
@@ -244,7 +237,26 @@ fn calibrate_recovers_the_lens_it_rendered_through() {
         square_m,
         max_edge_px: 4.0,
         kind: BoardKind::Chessboard,
-    };
+    }
+}
+
+/// The files in `dir`, in name order.
+fn files_in(dir: &Path) -> Vec<PathBuf> {
+    let mut files: Vec<PathBuf> = std::fs::read_dir(dir)
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .collect();
+    files.sort();
+    files
+}
+
+#[test]
+fn calibrate_recovers_the_lens_it_rendered_through() {
+    let truth = wide_angle();
+    let dir = tempfile::tempdir().unwrap();
+    let square_m = render_chessboards(truth, dir.path(), 40);
+    let files = files_in(dir.path());
+    let options = chessboard_9x6(square_m);
     let cal = calibrate_files(&files, &options).unwrap();
     let mut report = Vec::new();
     cal.write_report(&mut report).unwrap();
@@ -296,15 +308,7 @@ fn calibrate_names_the_files_it_cannot_use() {
     assert!(opencv::imgcodecs::imwrite_def(&a, &blank).unwrap());
     assert!(opencv::imgcodecs::imwrite_def(&b, &blank).unwrap());
     assert!(opencv::imgcodecs::imwrite_def(&c, &small).unwrap());
-    let options = CalibrateOptions {
-        board: BoardSize {
-            columns: 9,
-            rows: 6,
-        },
-        square_m: 0.025,
-        max_edge_px: 4.0,
-        kind: BoardKind::Chessboard,
-    };
+    let options = chessboard_9x6(0.025);
     // No board anywhere: each file named with its reason.
     let err = format!(
         "{:#}",
@@ -412,11 +416,7 @@ fn calibrate_device_collects_views_from_a_video_stream() {
     let truth = wide_angle();
     let dir = tempfile::tempdir().unwrap();
     let square_m = render_chessboards(truth, dir.path(), 80);
-    let mut files: Vec<PathBuf> = std::fs::read_dir(dir.path())
-        .unwrap()
-        .map(|e| e.unwrap().path())
-        .collect();
-    files.sort();
+    let files = files_in(dir.path());
     let video = dir.path().join("camera.avi");
     let fourcc = videoio::VideoWriter::fourcc('M', 'J', 'P', 'G').unwrap();
     let mut writer = videoio::VideoWriter::new_with_backend(
@@ -436,15 +436,7 @@ fn calibrate_device_collects_views_from_a_video_stream() {
         writer.write(&image).unwrap();
     }
     writer.release().unwrap();
-    let options = CalibrateOptions {
-        board: BoardSize {
-            columns: 9,
-            rows: 6,
-        },
-        square_m,
-        max_edge_px: 4.0,
-        kind: BoardKind::Chessboard,
-    };
+    let options = chessboard_9x6(square_m);
     let saved = dir.path().join("views");
     let mut progress = Vec::new();
     let cal = touchdown::calibrate_cmd::calibrate_device(
@@ -535,10 +527,7 @@ fn calibrate_recovers_the_lens_from_a_charuco_board() {
     let dir = tempfile::tempdir().unwrap();
     let (texture, square_fraction) = charuco_texture(1260);
     let square_m = render_boards(truth, &texture, square_fraction, dir.path(), 30);
-    let files: Vec<PathBuf> = std::fs::read_dir(dir.path())
-        .unwrap()
-        .map(|e| e.unwrap().path())
-        .collect();
+    let files = files_in(dir.path());
     let options = CalibrateOptions {
         board: BoardSize {
             columns: 7,
