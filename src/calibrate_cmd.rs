@@ -11,6 +11,7 @@
 use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result, bail};
+#[cfg(feature = "marker")]
 use opencv::aruco;
 use opencv::calib3d;
 use opencv::core::{self, Mat, Point2f, Point3f, Size, TermCriteria, Vector};
@@ -102,6 +103,7 @@ impl BoardKind {
 }
 
 /// Corners a ChArUco view must show to be used.
+#[cfg(feature = "marker")]
 const MIN_CHARUCO_CORNERS: usize = 8;
 
 /// What to calibrate from and how strict to be.
@@ -254,6 +256,7 @@ fn chessboard_points(options: &CalibrateOptions) -> Vector<Point3f> {
 }
 
 /// The ChArUco board the options describe.
+#[cfg(feature = "marker")]
 fn charuco_board(
     options: &CalibrateOptions,
     dictionary: detect::MarkerDictionary,
@@ -270,6 +273,22 @@ fn charuco_board(
     .context("building the ChArUco board")
 }
 
+#[cfg(not(feature = "marker"))]
+fn find_charuco(
+    _gray: &Mat,
+    _options: &CalibrateOptions,
+    _dictionary: detect::MarkerDictionary,
+    _marker_m: f64,
+) -> Result<std::result::Result<FoundBoard, String>> {
+    bail!(NO_CHARUCO)
+}
+
+/// What a build without the `marker` feature says to `--charuco`.
+#[cfg(not(feature = "marker"))]
+const NO_CHARUCO: &str = "--charuco: this build has no ChArUco support (OpenCV's aruco): build \
+                          touchdown with `--features marker`, which needs libopencv-contrib406";
+
+#[cfg(feature = "marker")]
 fn find_charuco(
     gray: &Mat,
     options: &CalibrateOptions,
@@ -632,6 +651,10 @@ fn validate_options(options: &CalibrateOptions) -> Result<()> {
     }
     if !(options.max_edge_px.is_finite() && options.max_edge_px > 0.0) {
         bail!("--max-edge-px {} must be positive", options.max_edge_px);
+    }
+    #[cfg(not(feature = "marker"))]
+    if matches!(options.kind, BoardKind::Charuco { .. }) {
+        bail!(NO_CHARUCO);
     }
     if let BoardKind::Charuco { marker_m, .. } = options.kind
         && !(marker_m.is_finite() && marker_m > 0.0 && marker_m < options.square_m)

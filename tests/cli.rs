@@ -440,6 +440,12 @@ fn calibrate_refuses_what_it_cannot_use_with_exit_2() {
     );
     // ChArUco: the same grass has none of the board's markers; a marker as large as a
     // square, and a dictionary that does not exist, are refused by name.
+    #[cfg(feature = "marker")]
+    calibrate_charuco_refusals(&path);
+}
+
+#[cfg(feature = "marker")]
+fn calibrate_charuco_refusals(path: &std::path::Path) {
     let charuco = |dictionary: &str, marker_m: &str| {
         touchdown(&[
             "calibrate",
@@ -508,6 +514,7 @@ fn hard_set_json_has_every_condition() {
     assert_eq!(report["false_positives"].as_u64(), Some(0));
 }
 
+#[cfg(feature = "marker")]
 #[test]
 fn pad_with_a_marker_config_prints_the_marker_the_detector_reads() {
     let dir = tempfile::tempdir().unwrap();

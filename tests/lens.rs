@@ -481,6 +481,7 @@ fn calibrate_device_collects_views_from_a_video_stream() {
 
 /// A ChArUco board of 7 × 5 squares with 4x4_50 markers, as OpenCV draws it, centred in a
 /// white square texture; returns it and the side of one square as a fraction of the texture.
+#[cfg(feature = "marker")]
 fn charuco_texture(side_px: u32) -> (GrayImage, f64) {
     use opencv::prelude::*;
     let square_px = side_px / 9;
@@ -521,6 +522,7 @@ fn charuco_texture(side_px: u32) -> (GrayImage, f64) {
     (image, square_px as f64 / side_px as f64)
 }
 
+#[cfg(feature = "marker")]
 #[test]
 fn calibrate_recovers_the_lens_from_a_charuco_board() {
     let truth = wide_angle();

@@ -810,6 +810,7 @@ fn a_terminated_sim_finishes_its_log() {
     assert!(info["metadata"].get("summary").is_some(), "{info}");
 }
 
+#[cfg(feature = "marker")]
 #[test]
 fn a_log_with_the_nested_marker_replays_bit_for_bit_and_carries_its_sightings() {
     let _machine = shared_machine();

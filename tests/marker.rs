@@ -8,6 +8,7 @@
 //! - a marker of another id is ignored;
 //! - the pipeline fuses the marker with the detector: the track stays locked below the height
 //!   at which the pad fills the view.
+#![cfg(feature = "marker")]
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
 use std::path::PathBuf;

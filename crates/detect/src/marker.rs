@@ -3,10 +3,18 @@
 //! whole. Its four corners fix a homography of the whole pad (the marker's place in the pad is
 //! known), so a sighting is a [`PadObservation`] like the feature detector's, which the tracker
 //! fuses with it.
+//!
+//! OpenCV's aruco lives in its contrib libraries (libopencv-contrib406, which pulls Qt and
+//! tesseract in): the `marker` feature builds it in. Without it the types are here (configs
+//! with a `[pad.marker]` still load), and making a marker's pattern or detector is an error that
+//! says how to get one.
 
 use msgs::{CameraModel, PadObservation, PixelFormat, PointPx};
+#[cfg(feature = "marker")]
 use opencv::aruco;
-use opencv::core::{Mat, Point2f, Ptr, Vector};
+#[cfg(feature = "marker")]
+use opencv::core::Ptr;
+use opencv::core::{Mat, Point2f, Vector};
 use opencv::imgproc;
 use opencv::prelude::*;
 use serde::{Deserialize, Serialize};
@@ -98,6 +106,7 @@ impl MarkerDictionary {
         }
     }
 
+    #[cfg(feature = "marker")]
     fn opencv(self) -> aruco::PREDEFINED_DICTIONARY_NAME {
         use aruco::PREDEFINED_DICTIONARY_NAME as D;
         match self {
@@ -115,6 +124,7 @@ impl MarkerDictionary {
     }
 
     /// OpenCV's dictionary (for a ChArUco board's markers, say).
+    #[cfg(feature = "marker")]
     pub fn load(self) -> Result<Ptr<aruco::Dictionary>, DetectError> {
         aruco::get_predefined_dictionary(self.opencv()).cv("loading the marker dictionary")
     }
@@ -199,18 +209,7 @@ impl MarkerPattern {
     /// The pattern OpenCV's dictionary gives for `spec` (so the print and the detector agree).
     pub fn new(spec: &MarkerSpec) -> Result<Self, DetectError> {
         spec.validate()?;
-        let dictionary = spec.dictionary.load()?;
-        let bits = dictionary.marker_size();
-        let cells = bits as usize + 2;
-        let mut image = Mat::default();
-        // One pixel per cell: the cells exactly.
-        aruco::draw_marker(&dictionary, spec.id as i32, cells as i32, &mut image, 1)
-            .cv("drawing the marker")?;
-        let mut white = Vec::with_capacity(cells * cells);
-        for row in 0..cells as i32 {
-            let line = image.at_row::<u8>(row).cv("reading the marker")?;
-            white.extend(line.iter().take(cells).map(|&p| p > 127));
-        }
+        let (cells, white) = draw_cells(spec)?;
         if white.len() != cells * cells {
             return Err(DetectError::Config(format!(
                 "marker {} of {} drew {} cells, not {cells}²",
@@ -251,6 +250,38 @@ impl MarkerPattern {
         }
         Some(self.white[y as usize * self.cells + x as usize])
     }
+}
+
+/// The marker's cells (a side, and row by row whether each is white), as OpenCV draws it.
+#[cfg(feature = "marker")]
+fn draw_cells(spec: &MarkerSpec) -> Result<(usize, Vec<bool>), DetectError> {
+    let dictionary = spec.dictionary.load()?;
+    let cells = dictionary.marker_size() as usize + 2;
+    let mut image = Mat::default();
+    // One pixel per cell: the cells exactly.
+    aruco::draw_marker(&dictionary, spec.id as i32, cells as i32, &mut image, 1)
+        .cv("drawing the marker")?;
+    let mut white = Vec::with_capacity(cells * cells);
+    for row in 0..cells as i32 {
+        let line = image.at_row::<u8>(row).cv("reading the marker")?;
+        white.extend(line.iter().take(cells).map(|&p| p > 127));
+    }
+    Ok((cells, white))
+}
+
+#[cfg(not(feature = "marker"))]
+fn draw_cells(_spec: &MarkerSpec) -> Result<(usize, Vec<bool>), DetectError> {
+    Err(not_built())
+}
+
+/// Why there is no marker in a build without the `marker` feature.
+#[cfg(not(feature = "marker"))]
+fn not_built() -> DetectError {
+    DetectError::Config(
+        "pad.marker: this build has no marker support (OpenCV's aruco): build touchdown with \
+         `--features marker`, which needs OpenCV's contrib libraries (libopencv-contrib406)"
+            .into(),
+    )
 }
 
 /// A sighting of the pad's marker.
@@ -318,7 +349,9 @@ pub struct MarkerDetection {
 /// Finds the pad's marker in frames.
 pub struct MarkerDetector {
     spec: MarkerSpec,
+    #[cfg(feature = "marker")]
     dictionary: Ptr<aruco::Dictionary>,
+    #[cfg(feature = "marker")]
     parameters: Ptr<aruco::DetectorParameters>,
     /// The camera, when its lens distorts (the corners are then undistorted).
     lens: Option<CameraModel>,
@@ -350,12 +383,21 @@ impl MarkerDetector {
         camera
             .validate()
             .map_err(|e| DetectError::Camera(format!("camera.{e}")))?;
+        #[cfg(not(feature = "marker"))]
+        {
+            let _ = (template_px, symmetry_deg);
+            Err(not_built())
+        }
+        #[cfg(feature = "marker")]
         let dictionary = spec.dictionary.load()?;
+        #[cfg(feature = "marker")]
         let mut parameters =
             aruco::DetectorParameters::create().cv("creating the marker detector")?;
         // Sub-pixel corners: the marker's corners are the measurement.
+        #[cfg(feature = "marker")]
         parameters
             .set_corner_refinement_method(aruco::CornerRefineMethod::CORNER_REFINE_SUBPIX as i32);
+        #[cfg(feature = "marker")]
         Ok(Self {
             spec: *spec,
             dictionary,
@@ -385,9 +427,6 @@ impl MarkerDetector {
                 lens.height_px
             )));
         }
-        let mut corners: Vector<Vector<Point2f>> = Vector::new();
-        let mut ids: Vector<i32> = Vector::new();
-        let mut rejected: Vector<Vector<Point2f>> = Vector::new();
         let borrowed = frame.as_mat()?;
         let gray: &Mat = match frame.format() {
             PixelFormat::Gray8 => borrowed.mat(),
@@ -402,15 +441,7 @@ impl MarkerDetector {
                 &self.gray
             }
         };
-        aruco::detect_markers(
-            gray,
-            &self.dictionary,
-            &mut corners,
-            &mut ids,
-            &self.parameters,
-            &mut rejected,
-        )
-        .cv("searching for markers")?;
+        let (corners, ids) = self.find_markers(gray)?;
         let mut other_ids = Vec::new();
         let mut ours = Vec::new();
         for (i, id) in ids.iter().enumerate() {
@@ -429,6 +460,35 @@ impl MarkerDetector {
             many => Err(MarkerMiss::Ambiguous { count: many.len() }),
         };
         Ok(MarkerDetection { outcome, other_ids })
+    }
+
+    /// Every marker of the dictionary in `gray`: corners and ids.
+    #[cfg(feature = "marker")]
+    fn find_markers(
+        &self,
+        gray: &Mat,
+    ) -> Result<(Vector<Vector<Point2f>>, Vector<i32>), DetectError> {
+        let mut corners: Vector<Vector<Point2f>> = Vector::new();
+        let mut ids: Vector<i32> = Vector::new();
+        let mut rejected: Vector<Vector<Point2f>> = Vector::new();
+        aruco::detect_markers(
+            gray,
+            &self.dictionary,
+            &mut corners,
+            &mut ids,
+            &self.parameters,
+            &mut rejected,
+        )
+        .cv("searching for markers")?;
+        Ok((corners, ids))
+    }
+
+    #[cfg(not(feature = "marker"))]
+    fn find_markers(
+        &self,
+        _gray: &Mat,
+    ) -> Result<(Vector<Vector<Point2f>>, Vector<i32>), DetectError> {
+        Err(not_built())
     }
 
     /// The pad that the marker's corners place.
