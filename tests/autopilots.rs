@@ -231,6 +231,26 @@ fn summary(stdout: &str, log: &str) -> Value {
     serde_json::from_str(line).unwrap()
 }
 
+/// The mode the autopilot was in when the sim began its hold, from the sim's events: the first
+/// heartbeat's ("ArduPilot in GUIDED, disarmed") or the last change before ("mode A → B").
+fn mode_at_hold(events: &[String]) -> Option<String> {
+    let mut mode = None;
+    for e in events {
+        if e.starts_with("holding at the start") {
+            return mode;
+        }
+        if let Some(change) = e.strip_prefix("mode ") {
+            mode = change.split(" → ").nth(1).map(str::to_string);
+        } else if let Some(first) = e
+            .strip_prefix("ArduPilot in ")
+            .or_else(|| e.strip_prefix("PX4 in "))
+        {
+            mode = first.split_once(", ").map(|(m, _)| m.to_string());
+        }
+    }
+    None
+}
+
 fn events(summary: &Value) -> Vec<String> {
     summary["fcu_events"]
         .as_array()
@@ -477,7 +497,13 @@ fn ardupilot_landings_refusal_and_guided_timeout() {
         let s = summary(&out, &std::fs::read_to_string(sim_log).unwrap_or_default());
         assert_landed_on_pad(&s, 0.25);
         let events = events(&s);
-        assert!(events.iter().any(|e| e.contains("→ GUIDED")), "{events:?}");
+        // GUIDED from the hold on: the sim takes off in it, and its first heartbeat may
+        // already show it (then there is no "→ GUIDED" event to look for).
+        assert_eq!(
+            mode_at_hold(&events).as_deref(),
+            Some("GUIDED"),
+            "{events:?}"
+        );
         // The refused daemon changed nothing: after the hold, no mode but the daemon's GUIDED
         // and LAND (ArduPilot boots in STABILIZE; flown with PX4's numbers it went there).
         let after_hold = events
