@@ -958,6 +958,11 @@ impl Controller {
         if to == Phase::Align {
             self.aligned_since_ns = Some(t);
         }
+        // Each new descent waits at the final height on its own clock (a hold that resumes
+        // the same descent keeps it).
+        if to == Phase::Descend && from != Phase::Hold {
+            self.final_wait_since_ns = None;
+        }
         if to == Phase::Hold {
             if matches!(from, Phase::Acquire | Phase::Align | Phase::Descend) {
                 self.held_from = Some(from);

@@ -418,6 +418,68 @@ fn the_blind_final_holds_over_the_pad_and_climbs_when_carried_off_it() {
     );
 }
 
+#[test]
+fn the_wait_at_the_final_height_starts_again_with_each_new_descent() {
+    // A real PX4 flight: 7.5 s at the final height off centre, the pad lost, found again
+    // low, realigned; the next descent must wait its own final_align_timeout_s (8 s), not
+    // land at once 50 px off on the first wait's clock.
+    let mut c = Controller::new(ControlConfig::default(), CameraModel::default(), 0.9).unwrap();
+    c.force_phase(Phase::Descend, T0, Some(0.5));
+    let mut t = T0;
+    let mut phases: Vec<(Phase, String)> = Vec::new();
+    // Steps at 10 Hz, 0.5 m up and `north_m` north, until `until` or `steps` done; the
+    // transitions into `phases`.
+    let mut run = |c: &mut Controller, pad: Pad, north_m: f64, steps: u32, until: Option<Phase>| {
+        let mut out = None;
+        for _ in 0..steps {
+            t += S / 10;
+            let o = c.step(&ControlInput {
+                t_ns: t,
+                track: track(pad, t),
+                last_frame_t_ns: Some(t),
+                observed_centre_px: None,
+                observed_theta_deg: None,
+                telemetry: Telemetry {
+                    position_ned_m: Some([north_m, 0.0, -0.5]),
+                    ..telemetry(Fcu::Flying, 0.5, t)
+                },
+            });
+            if let Some(e) = &o.event {
+                phases.push((e.to, e.reason.clone()));
+            }
+            let done = until == Some(o.phase);
+            out = Some(o);
+            if done {
+                break;
+            }
+        }
+        (out.unwrap(), phases.clone())
+    };
+    assert_eq!(
+        run(&mut c, Pad::Nudged, 0.0, 75, None).0.phase,
+        Phase::Descend
+    );
+    // Lost 0.4 m from where it was: not landed on blind.
+    let (out, seen) = run(&mut c, Pad::Lost, 0.4, 2, None);
+    assert_eq!(out.phase, Phase::Search, "{seen:?}");
+    let (out, seen) = run(&mut c, Pad::Nudged, 0.0, 60, Some(Phase::Descend));
+    assert_eq!(out.phase, Phase::Descend, "{seen:?}");
+    assert!(seen.iter().any(|(p, _)| *p == Phase::Align), "{seen:?}");
+    let (out, seen) = run(&mut c, Pad::Nudged, 0.0, 70, None);
+    assert_eq!(
+        out.phase,
+        Phase::Descend,
+        "landed on the old wait: {seen:?}"
+    );
+    let (out, seen) = run(&mut c, Pad::Nudged, 0.0, 11, Some(Phase::Final));
+    assert_eq!(out.phase, Phase::Final, "{seen:?}");
+    let (_, reason) = seen.last().unwrap();
+    assert!(
+        reason.contains("after 8.0 s at the final height"),
+        "{reason}"
+    );
+}
+
 /// One step at 10 Hz in `phase` with the pad centred, the FCU's body velocity `velocity`.
 fn step_with_velocity(
     c: &mut Controller,
