@@ -424,6 +424,13 @@ impl Views {
     /// Looks at one view; a view from a camera of another size is an error (a calibration
     /// holds for one resolution).
     fn add(&mut self, name: &str, gray: &Mat, options: &CalibrateOptions) -> Result<bool> {
+        self.check_size(name, gray)?;
+        let found = find_board(gray, options)?;
+        Ok(self.record(name, found))
+    }
+
+    /// Refuses a view of another size than the first.
+    fn check_size(&mut self, name: &str, gray: &Mat) -> Result<()> {
         let size = gray.size().context("reading the image size")?;
         match &self.size {
             None => self.size = Some((size, name.to_string())),
@@ -436,7 +443,12 @@ impl Views {
             ),
             Some(_) => {}
         }
-        match find_board(gray, options)? {
+        Ok(())
+    }
+
+    /// Keeps a view's board, or why it has none; true when kept.
+    fn record(&mut self, name: &str, found: Result<FoundBoard, String>) -> bool {
+        match found {
             Ok(found) => {
                 self.corners.push(found.corners);
                 self.objects.push(found.objects);
@@ -445,14 +457,14 @@ impl Views {
                     rms_px: f64::NAN,
                     edge_px: found.edge_px,
                 });
-                Ok(true)
+                true
             }
             Err(reason) => {
                 self.rejected.push(RejectedView {
                     file: name.to_string(),
                     reason,
                 });
-                Ok(false)
+                false
             }
         }
     }
@@ -732,12 +744,14 @@ pub fn calibrate_device(
             imgproc::cvt_color_def(&frame, &mut gray, imgproc::COLOR_BGR2GRAY)
                 .context("converting the frame to gray")?;
         }
-        let Ok(FoundBoard { corners, .. }) = find_board(&gray, options)? else {
+        // Searched once: a board that is somewhere new is kept as found.
+        let Ok(found) = find_board(&gray, options)? else {
             continue;
         };
         // Somewhere new: the board's centre at least a tenth of the width from every view so far.
-        let n = corners.len().max(1) as f32;
-        let centre = corners
+        let n = found.corners.len().max(1) as f32;
+        let centre = found
+            .corners
             .iter()
             .fold((0.0, 0.0), |(x, y), p| (x + p.x / n, y + p.y / n));
         let min_move = gray.cols() as f32 / 10.0;
@@ -756,7 +770,8 @@ pub fn calibrate_device(
                 bail!("cannot write {}", path.display());
             }
         }
-        if views.add(&name, &gray, options)? {
+        views.check_size(&name, &gray)?;
+        if views.record(&name, Ok(found)) {
             centres.push(centre);
             idle = 0;
             write!(

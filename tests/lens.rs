@@ -7,28 +7,19 @@
 //!   published calibration.
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
+mod common;
+
 use std::path::{Path, PathBuf};
 
+use common::{median, root};
 use detect::{Detector, Frame, PadTemplate};
 use msgs::{CameraModel, PixelFormat};
 use render::{GrayImage, RenderConfig, Renderer, View, body_to_ned_from_euler};
 use touchdown::calibrate_cmd::{BoardKind, BoardSize, CalibrateOptions, calibrate_files};
 use touchdown::config::Config;
 
-fn root() -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
-}
-
 fn wide_angle() -> CameraModel {
-    Config::load(Some(&root().join("configs/wide-angle.toml")))
-        .unwrap()
-        .config
-        .camera
-}
-
-fn median(mut v: Vec<f64>) -> f64 {
-    v.sort_by(f64::total_cmp);
-    v[v.len() / 2]
+    common::config("configs/wide-angle.toml").camera
 }
 
 /// A level camera 3 m up; the pad placed so that its centre appears at `image_px` in the

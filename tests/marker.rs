@@ -11,21 +11,16 @@
 #![cfg(feature = "marker")]
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
-use std::path::PathBuf;
+mod common;
 
+use common::{median, root};
 use detect::{Detector, Frame, MarkerDetector, MarkerMiss, MarkerPattern, MarkerSpec, PadTemplate};
 use msgs::{CameraModel, PixelFormat, TrackStatus};
 use render::{GrayImage, RenderConfig, Renderer, View};
 use touchdown::config::Config;
 
-fn root() -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
-}
-
 fn marker_config() -> Config {
-    Config::load(Some(&root().join("configs/marker.toml")))
-        .unwrap()
-        .config
+    common::config("configs/marker.toml")
 }
 
 fn pad_with(spec: &MarkerSpec, side_px: u32) -> GrayImage {
@@ -151,11 +146,6 @@ fn close_up_errors(camera: CameraModel, spec: &MarkerSpec) -> (Vec<f64>, usize) 
     (errors, features_found)
 }
 
-fn median(mut v: Vec<f64>) -> f64 {
-    v.sort_by(f64::total_cmp);
-    v[v.len() / 2]
-}
-
 #[test]
 fn close_up_the_marker_gives_the_pad_centre_where_the_pad_detector_cannot() {
     let config = marker_config();
@@ -180,10 +170,7 @@ fn close_up_the_marker_gives_the_pad_centre_where_the_pad_detector_cannot() {
 fn through_a_distorting_lens_the_marker_is_in_the_ideal_image() {
     let config = marker_config();
     let spec = config.pad.marker.unwrap();
-    let lens = Config::load(Some(&root().join("configs/wide-angle.toml")))
-        .unwrap()
-        .config
-        .camera;
+    let lens = common::config("configs/wide-angle.toml").camera;
     assert!(lens.is_distorted());
     let (errors, _) = close_up_errors(lens, &spec);
     eprintln!(

@@ -1,4 +1,4 @@
-use msgs::{CameraModel, PadObservation, PixelFormat, PointPx};
+use msgs::{CameraModel, PadObservation, PointPx};
 use opencv::calib3d;
 use opencv::core::{self, DMatch, KeyPoint, Mat, Point2f, Ptr, Rect, Vector};
 use opencv::features2d::{self, BFMatcher, Feature2D};
@@ -641,40 +641,22 @@ impl Detector {
         t_ns: u64,
         hint: Option<RoiHint>,
     ) -> Result<Detection, DetectError> {
-        let borrowed;
-        let mut converted: Option<Mat> = None;
-        let gray: &Mat = match frame.format() {
-            PixelFormat::Gray8 => {
-                borrowed = frame.as_mat()?;
-                borrowed.mat()
-            }
-            PixelFormat::Rgb8 | PixelFormat::Bgr8 => {
-                let code = if frame.format() == PixelFormat::Rgb8 {
-                    imgproc::COLOR_RGB2GRAY
-                } else {
-                    imgproc::COLOR_BGR2GRAY
-                };
-                let colour = frame.as_mat()?;
-                // Reuse last frame's gray buffer: same size, no allocation.
-                let mut gray = std::mem::take(&mut self.gray);
-                imgproc::cvt_color_def(colour.mat(), &mut gray, code)
-                    .cv("converting the frame to gray")?;
-                converted.insert(gray)
-            }
-        };
-        let full = Region::full(frame);
-        if let Some(lens) = &self.lens
-            && (full.width, full.height) != (lens.width_px, lens.height_px)
-        {
-            if let Some(buffer) = converted {
-                self.gray = buffer;
-            }
-            return Err(DetectError::InvalidFrame(format!(
-                "{}x{} from a {}x{} camera whose lens distorts: its calibration holds for that \
-                 size only",
-                full.width, full.height, lens.width_px, lens.height_px
-            )));
-        }
+        frame.check_lens(self.lens.as_ref())?;
+        let mut buffer = std::mem::take(&mut self.gray);
+        let result = frame
+            .gray(&mut buffer)
+            .and_then(|gray| self.detect_gray(gray.mat(), Region::full(frame), t_ns, hint));
+        self.gray = buffer;
+        result
+    }
+
+    fn detect_gray(
+        &mut self,
+        gray: &Mat,
+        full: Region,
+        t_ns: u64,
+        hint: Option<RoiHint>,
+    ) -> Result<Detection, DetectError> {
         let window = hint
             .filter(|_| self.config.roi.enabled)
             .map(|h| self.hint_in_image(h))
@@ -711,9 +693,6 @@ impl Detector {
         } else {
             result
         };
-        if let Some(buffer) = converted {
-            self.gray = buffer;
-        }
         Ok(result)
     }
 

@@ -1,8 +1,9 @@
 use std::ffi::c_void;
 use std::marker::PhantomData;
 
-use msgs::PixelFormat;
+use msgs::{CameraModel, PixelFormat};
 use opencv::core::{self, Mat};
+use opencv::imgproc;
 
 use crate::error::{CvContext, DetectError};
 
@@ -99,6 +100,34 @@ impl<'a> Frame<'a> {
         self.data
     }
 
+    /// Refuses a frame of another size than the lens was calibrated at: its distortion holds
+    /// for that size only. `None` (an ideal camera) takes any size.
+    pub(crate) fn check_lens(&self, lens: Option<&CameraModel>) -> Result<(), DetectError> {
+        match lens {
+            Some(lens) if (self.width_px, self.height_px) != (lens.width_px, lens.height_px) => {
+                Err(DetectError::InvalidFrame(format!(
+                    "{}x{} from a {}x{} camera whose lens distorts: its calibration holds for \
+                     that size only",
+                    self.width_px, self.height_px, lens.width_px, lens.height_px
+                )))
+            }
+            _ => Ok(()),
+        }
+    }
+
+    /// The frame in gray: the caller's bytes when it is gray already, else converted into
+    /// `buffer` (kept between frames: same size, no allocation).
+    pub(crate) fn gray<'b>(&self, buffer: &'b mut Mat) -> Result<Gray<'a, 'b>, DetectError> {
+        let code = match self.format {
+            PixelFormat::Gray8 => return Ok(Gray::Borrowed(self.as_mat()?)),
+            PixelFormat::Rgb8 => imgproc::COLOR_RGB2GRAY,
+            PixelFormat::Bgr8 => imgproc::COLOR_BGR2GRAY,
+        };
+        imgproc::cvt_color_def(self.as_mat()?.mat(), buffer, code)
+            .cv("converting the frame to gray")?;
+        Ok(Gray::Converted(buffer))
+    }
+
     /// A `Mat` header over the caller's bytes, valid for as long as the borrow.
     pub(crate) fn as_mat(&self) -> Result<BorrowedMat<'a>, DetectError> {
         let typ = match self.format {
@@ -122,6 +151,21 @@ impl<'a> Frame<'a> {
             mat,
             _data: PhantomData,
         })
+    }
+}
+
+/// A frame's gray image (`Frame::gray`).
+pub(crate) enum Gray<'a, 'b> {
+    Borrowed(BorrowedMat<'a>),
+    Converted(&'b Mat),
+}
+
+impl Gray<'_, '_> {
+    pub(crate) fn mat(&self) -> &Mat {
+        match self {
+            Gray::Borrowed(m) => m.mat(),
+            Gray::Converted(m) => m,
+        }
     }
 }
 

@@ -9,13 +9,12 @@
 //! with a `[pad.marker]` still load), and making a marker's pattern or detector is an error that
 //! says how to get one.
 
-use msgs::{CameraModel, PadObservation, PixelFormat, PointPx};
+use msgs::{CameraModel, PadObservation, PointPx};
 #[cfg(feature = "marker")]
 use opencv::aruco;
 #[cfg(feature = "marker")]
 use opencv::core::Ptr;
 use opencv::core::{Mat, Point2f, Vector};
-use opencv::imgproc;
 use opencv::prelude::*;
 use serde::{Deserialize, Serialize};
 
@@ -415,33 +414,13 @@ impl MarkerDetector {
 
     /// Searches `frame` (taken at `t_ns`) for the pad's marker.
     pub fn detect(&mut self, frame: &Frame<'_>, t_ns: u64) -> Result<MarkerDetection, DetectError> {
-        if let Some(lens) = &self.lens
-            && (frame.width_px(), frame.height_px()) != (lens.width_px, lens.height_px)
-        {
-            return Err(DetectError::InvalidFrame(format!(
-                "{}x{} from a {}x{} camera whose lens distorts: its calibration holds for that \
-                 size only",
-                frame.width_px(),
-                frame.height_px(),
-                lens.width_px,
-                lens.height_px
-            )));
-        }
-        let borrowed = frame.as_mat()?;
-        let gray: &Mat = match frame.format() {
-            PixelFormat::Gray8 => borrowed.mat(),
-            PixelFormat::Rgb8 | PixelFormat::Bgr8 => {
-                let code = if frame.format() == PixelFormat::Rgb8 {
-                    imgproc::COLOR_RGB2GRAY
-                } else {
-                    imgproc::COLOR_BGR2GRAY
-                };
-                imgproc::cvt_color_def(borrowed.mat(), &mut self.gray, code)
-                    .cv("converting the frame to gray")?;
-                &self.gray
-            }
-        };
-        let (corners, ids) = self.find_markers(gray)?;
+        frame.check_lens(self.lens.as_ref())?;
+        let mut buffer = std::mem::take(&mut self.gray);
+        let found = frame
+            .gray(&mut buffer)
+            .and_then(|gray| self.find_markers(gray.mat()));
+        self.gray = buffer;
+        let (corners, ids) = found?;
         let mut other_ids = Vec::new();
         let mut ours = Vec::new();
         for (i, id) in ids.iter().enumerate() {
