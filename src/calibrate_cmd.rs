@@ -72,18 +72,10 @@ pub enum BoardKind {
     /// markers say which corners are which), so the image's edges and corners are easy to
     /// cover.
     Charuco {
-        #[serde(serialize_with = "dictionary_name")]
         dictionary: detect::MarkerDictionary,
         /// Side of one marker, m.
         marker_m: f64,
     },
-}
-
-fn dictionary_name<S: serde::Serializer>(
-    d: &detect::MarkerDictionary,
-    s: S,
-) -> std::result::Result<S::Ok, S::Error> {
-    s.serialize_str(d.name())
 }
 
 impl BoardKind {
@@ -259,16 +251,15 @@ fn chessboard_points(options: &CalibrateOptions) -> Vector<Point3f> {
 #[cfg(feature = "marker")]
 fn charuco_board(
     options: &CalibrateOptions,
-    dictionary: detect::MarkerDictionary,
+    markers: &detect::MarkerSearch,
     marker_m: f64,
 ) -> Result<core::Ptr<aruco::CharucoBoard>> {
-    let markers = dictionary.load()?;
     aruco::CharucoBoard::create(
         options.board.columns as i32,
         options.board.rows as i32,
         options.square_m as f32,
         marker_m as f32,
-        &markers,
+        markers.dictionary(),
     )
     .context("building the ChArUco board")
 }
@@ -295,23 +286,12 @@ fn find_charuco(
     dictionary: detect::MarkerDictionary,
     marker_m: f64,
 ) -> Result<std::result::Result<FoundBoard, String>> {
-    let board = charuco_board(options, dictionary, marker_m)?;
-    let markers = dictionary.load()?;
-    let parameters = aruco::DetectorParameters::create().context("the marker detector")?;
-    let (mut marker_corners, mut rejected) = (
-        Vector::<Vector<Point2f>>::new(),
-        Vector::<Vector<Point2f>>::new(),
-    );
-    let mut ids = Vector::<i32>::new();
-    aruco::detect_markers(
-        gray,
-        &markers,
-        &mut marker_corners,
-        &mut ids,
-        &parameters,
-        &mut rejected,
-    )
-    .context("searching for the board's markers")?;
+    // The corners are refined between the markers (interpolateCornersCharuco), not on them.
+    let markers = detect::MarkerSearch::new(dictionary, false)?;
+    let board = charuco_board(options, &markers, marker_m)?;
+    let (marker_corners, ids) = markers
+        .find(gray)
+        .context("searching for the board's markers")?;
     if ids.is_empty() {
         return Ok(Err(format!(
             "no {} ChArUco board found (no {} markers)",

@@ -476,13 +476,13 @@ fn calibrate_device_collects_views_from_a_video_stream() {
 fn charuco_texture(side_px: u32) -> (GrayImage, f64) {
     use opencv::prelude::*;
     let square_px = side_px / 9;
-    let markers = detect::MarkerDictionary::Aruco4x4_50.load().unwrap();
+    let markers = detect::MarkerSearch::new(detect::MarkerDictionary::Aruco4x4_50, false).unwrap();
     let mut board = opencv::aruco::CharucoBoard::create(
         7,
         5,
         square_px as f32,
         square_px as f32 * 0.7,
-        &markers,
+        markers.dictionary(),
     )
     .unwrap();
     let mut drawn = opencv::core::Mat::default();

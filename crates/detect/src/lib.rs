@@ -26,7 +26,7 @@ pub use error::DetectError;
 pub use frame::Frame;
 pub use geometry::{Degenerate, SanityLimits};
 pub use marker::{
-    MarkerDetection, MarkerDetector, MarkerDictionary, MarkerMiss, MarkerPattern, MarkerSighting,
-    MarkerSpec,
+    MarkerDetection, MarkerDetector, MarkerDictionary, MarkerMiss, MarkerPattern, MarkerSearch,
+    MarkerSighting, MarkerSpec,
 };
 pub use template::PadTemplate;

@@ -122,9 +122,8 @@ impl MarkerDictionary {
         }
     }
 
-    /// OpenCV's dictionary (for a ChArUco board's markers, say).
     #[cfg(feature = "marker")]
-    pub fn load(self) -> Result<Ptr<aruco::Dictionary>, DetectError> {
+    fn load(self) -> Result<Ptr<aruco::Dictionary>, DetectError> {
         aruco::get_predefined_dictionary(self.opencv()).cv("loading the marker dictionary")
     }
 }
@@ -345,13 +344,77 @@ pub struct MarkerDetection {
     pub other_ids: Vec<u32>,
 }
 
-/// Finds the pad's marker in frames.
-pub struct MarkerDetector {
-    spec: MarkerSpec,
+/// OpenCV's search for the markers of one dictionary. In a build without the `marker` feature
+/// making one is the error that says how to get it.
+pub struct MarkerSearch {
     #[cfg(feature = "marker")]
     dictionary: Ptr<aruco::Dictionary>,
     #[cfg(feature = "marker")]
     parameters: Ptr<aruco::DetectorParameters>,
+}
+
+impl std::fmt::Debug for MarkerSearch {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("MarkerSearch").finish_non_exhaustive()
+    }
+}
+
+impl MarkerSearch {
+    /// `subpixel`: refine each marker's corners (when they are the measurement).
+    #[cfg(feature = "marker")]
+    pub fn new(dictionary: MarkerDictionary, subpixel: bool) -> Result<Self, DetectError> {
+        let mut parameters =
+            aruco::DetectorParameters::create().cv("creating the marker detector")?;
+        if subpixel {
+            parameters.set_corner_refinement_method(
+                aruco::CornerRefineMethod::CORNER_REFINE_SUBPIX as i32,
+            );
+        }
+        Ok(Self {
+            dictionary: dictionary.load()?,
+            parameters,
+        })
+    }
+
+    #[cfg(not(feature = "marker"))]
+    pub fn new(_dictionary: MarkerDictionary, _subpixel: bool) -> Result<Self, DetectError> {
+        Err(not_built())
+    }
+
+    /// OpenCV's dictionary (a ChArUco board is built on it).
+    #[cfg(feature = "marker")]
+    pub fn dictionary(&self) -> &Ptr<aruco::Dictionary> {
+        &self.dictionary
+    }
+
+    /// Every marker of the dictionary in `gray`: corners and ids.
+    #[cfg(feature = "marker")]
+    pub fn find(&self, gray: &Mat) -> Result<(Vector<Vector<Point2f>>, Vector<i32>), DetectError> {
+        let mut corners: Vector<Vector<Point2f>> = Vector::new();
+        let mut ids: Vector<i32> = Vector::new();
+        let mut rejected: Vector<Vector<Point2f>> = Vector::new();
+        aruco::detect_markers(
+            gray,
+            &self.dictionary,
+            &mut corners,
+            &mut ids,
+            &self.parameters,
+            &mut rejected,
+        )
+        .cv("searching for markers")?;
+        Ok((corners, ids))
+    }
+
+    #[cfg(not(feature = "marker"))]
+    pub fn find(&self, _gray: &Mat) -> Result<(Vector<Vector<Point2f>>, Vector<i32>), DetectError> {
+        Err(not_built())
+    }
+}
+
+/// Finds the pad's marker in frames.
+pub struct MarkerDetector {
+    spec: MarkerSpec,
+    search: MarkerSearch,
     /// The camera, when its lens distorts (the corners are then undistorted).
     lens: Option<CameraModel>,
     template_px: [f64; 2],
@@ -382,25 +445,10 @@ impl MarkerDetector {
         camera
             .validate()
             .map_err(|e| DetectError::Camera(format!("camera.{e}")))?;
-        #[cfg(not(feature = "marker"))]
-        {
-            let _ = (template_px, symmetry_deg);
-            Err(not_built())
-        }
-        #[cfg(feature = "marker")]
-        let dictionary = spec.dictionary.load()?;
-        #[cfg(feature = "marker")]
-        let mut parameters =
-            aruco::DetectorParameters::create().cv("creating the marker detector")?;
-        // Sub-pixel corners: the marker's corners are the measurement.
-        #[cfg(feature = "marker")]
-        parameters
-            .set_corner_refinement_method(aruco::CornerRefineMethod::CORNER_REFINE_SUBPIX as i32);
-        #[cfg(feature = "marker")]
         Ok(Self {
             spec: *spec,
-            dictionary,
-            parameters,
+            // Sub-pixel corners: the marker's corners are the measurement.
+            search: MarkerSearch::new(spec.dictionary, true)?,
             lens: camera.is_distorted().then_some(*camera),
             template_px,
             symmetry_deg,
@@ -418,7 +466,7 @@ impl MarkerDetector {
         let mut buffer = std::mem::take(&mut self.gray);
         let found = frame
             .gray(&mut buffer)
-            .and_then(|gray| self.find_markers(gray.mat()));
+            .and_then(|gray| self.search.find(gray.mat()));
         self.gray = buffer;
         let (corners, ids) = found?;
         let mut other_ids = Vec::new();
@@ -439,35 +487,6 @@ impl MarkerDetector {
             many => Err(MarkerMiss::Ambiguous { count: many.len() }),
         };
         Ok(MarkerDetection { outcome, other_ids })
-    }
-
-    /// Every marker of the dictionary in `gray`: corners and ids.
-    #[cfg(feature = "marker")]
-    fn find_markers(
-        &self,
-        gray: &Mat,
-    ) -> Result<(Vector<Vector<Point2f>>, Vector<i32>), DetectError> {
-        let mut corners: Vector<Vector<Point2f>> = Vector::new();
-        let mut ids: Vector<i32> = Vector::new();
-        let mut rejected: Vector<Vector<Point2f>> = Vector::new();
-        aruco::detect_markers(
-            gray,
-            &self.dictionary,
-            &mut corners,
-            &mut ids,
-            &self.parameters,
-            &mut rejected,
-        )
-        .cv("searching for markers")?;
-        Ok((corners, ids))
-    }
-
-    #[cfg(not(feature = "marker"))]
-    fn find_markers(
-        &self,
-        _gray: &Mat,
-    ) -> Result<(Vector<Vector<Point2f>>, Vector<i32>), DetectError> {
-        Err(not_built())
     }
 
     /// The pad that the marker's corners place.
