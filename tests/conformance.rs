@@ -92,36 +92,45 @@ const TARGET_ERROR: Tol = Tol::Rel {
 /// within the tolerance of this run's PX4 or of that range. Filled in from
 ///   TOUCHDOWN_CONFORMANCE_PX4_RUNS=3 cargo test --release --test conformance -- --nocapture
 /// (its "real PX4 over 3 runs" table), 14 PX4 runs in all on 2026-12-22 with PX4 SITL from
-/// /work/shared/px4-sitl, and 4 more on 2026-12-23 (one a CI run in which PX4's yaw crept
-/// 5.5° in the climb and its sideways rise took 1.47 s, outside the tolerances alone). PX4 SIH's position estimate (EKF2 on SIH's noisy GPS and baro)
-/// wanders by up to a metre and its landing detection waits for the estimate to settle,
-/// which is most of this spread.
+/// /work/shared/px4-sitl, 4 more on 2026-12-23 (one a CI run in which PX4's yaw crept 5.5°
+/// in the climb and its sideways rise took 1.47 s, outside the tolerances alone) and 4 on
+/// 2026-12-24 (one a CI run, below). PX4 SIH's position estimate (EKF2 on SIH's noisy GPS and
+/// baro) wanders by up to a metre and its landing detection waits for the estimate to
+/// settle, which is most of this spread.
 const PX4_RANGE: &[(&str, f64, f64)] = &[
-    ("4 takeoff: height at AUTO.LOITER (m)", 1.71, 1.96),
+    ("4 takeoff: height at AUTO.LOITER (m)", 1.71, 1.99),
     ("5a climb: height gained (m)", 3.19, 3.60),
     ("5a climb: speed, last 2 s (m/s)", 1.00, 1.17),
     ("5a climb: yaw change (°)", -3.05, 5.54),
     ("5b forward: distance (m)", 2.42, 3.19),
-    ("5b forward: height change (m)", -0.43, 0.26),
-    ("5c sideways: distance (m)", 0.89, 2.55),
-    ("5c sideways: time to 80 % of final speed (s)", 1.01, 1.47),
-    ("5c sideways: speed, last 2 s (m/s)", 0.67, 0.82),
+    ("5b forward: height change (m)", -0.43, 0.48),
+    // Eight runs, two of them CI's (2026-12-23 and 24): 12.7° and 10.7° when the heading crept
+    // −7.5° and −8.6° in the segment, −1.8° to 5.0° otherwise. Its velocity keeps closer to the
+    // heading the segment began with (−2.2° to 5.8° from it) than to the crept one.
+    (
+        "5b forward: velocity direction, last 2 s (° from heading)",
+        -1.83,
+        12.7,
+    ),
+    ("5c sideways: distance (m)", 0.87, 2.80),
+    ("5c sideways: time to 80 % of final speed (s)", 1.01, 1.48),
+    ("5c sideways: speed, last 2 s (m/s)", 0.67, 0.83),
     (
         "5c sideways: velocity direction, last 2 s (° from heading)",
         77.5,
         94.0,
     ),
     ("5c sideways: height change (m)", -0.38, 0.34),
-    ("5d yaw rate: yaw change (°)", 58.6, 75.0),
+    ("5d yaw rate: yaw change (°)", 57.65, 75.0),
     ("5e local position: distance (m)", 2.54, 3.05),
-    ("5e local position: direction (° from north)", 13.9, 28.1),
-    ("5e local position: time to 90 % of the way (s)", 2.67, 3.00),
+    ("5e local position: direction (° from north)", 13.48, 28.1),
+    ("5e local position: time to 90 % of the way (s)", 2.35, 3.00),
     ("5e local position: error to target (m)", 0.10, 0.67),
     ("5f global position: distance (m)", 1.86, 2.97),
     ("5f global position: error to target (m)", 0.25, 2.34),
     ("5g stream loss: drift in 3 s (m)", 1.88, 2.20),
-    ("7 land: time to ON_GROUND (s)", 5.7, 18.0),
-    ("7 land: disarmed after ON_GROUND (s)", 2.0, 2.8),
+    ("7 land: time to ON_GROUND (s)", 5.7, 18.47),
+    ("7 land: disarmed after ON_GROUND (s)", 2.0, 2.84),
 ];
 
 fn observed_range(key: &str) -> Option<(f64, f64)> {
@@ -1305,8 +1314,9 @@ fn segment_metrics(m: &mut Metrics, tr: &Trace, s: &Segment) {
             let v = mean_velocity(&tr.positions, s);
             let along = v.map(|v| v[0] * dir[0] + v[1] * dir[1]);
             m.num(&key("speed, last 2 s (m/s)"), along, "no position", SPEED);
-            // Against the heading of the same 2 s: PX4 rotates a body velocity by the yaw of
-            // the moment, and SIH's heading creeps while it flies (no heading hold).
+            // Against the heading of the same 2 s. SIH's heading creeps while it flies (no
+            // heading hold), and PX4's velocity does not follow all of the creep: the range
+            // in PX4_RANGE.
             let yaw_now = mean_yaw_deg(tr, s).unwrap_or(s.yaw0.to_degrees());
             let v_heading = v.map(|v| wrap_deg(v[1].atan2(v[0]).to_degrees() - yaw_now));
             let k = key("velocity direction, last 2 s (° from heading)");
