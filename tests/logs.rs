@@ -359,17 +359,19 @@ impl<'a> Growth<'a> {
 /// A SIGKILLed `touchdown sim` leaves a log that reads up to about a second before the kill.
 ///
 /// The run is a long one (the pad never in view, a 10-minute timeout, and no search: engaged
-/// without a lock it would search and abort after 18 s) so that it is still flying when killed; big chunks leave the flush timer (`flush_interval_s` = 0.5 s) as the
-/// only thing that puts data on disk. Lockstep runs faster than real time, at a pace that
-/// depends on the machine's load, so the pace is measured on this very run, from the file:
-/// copies of the growing file taken right after a flush, ≈ 1.5 s apart (A and B), give the
-/// frames on disk then, and `pace = (N_B − N_A) / (t_B − t_A)` frames per wall second. The run
-/// is killed 2 s after B. Losing at most about a second means the killed file has the frames
-/// up to about `t_kill − 1 s`; the check allows 1.5 s: `N_kill ≥ N_B + pace × (t_kill − t_B −
-/// 1.5 s)`. A writer that stopped flushing, or fell seconds behind, fails it; a run that slows
-/// to a third of its measured pace after B (0.5 s flushes) still passes. Besides, watching the
-/// file's size shows the flushes themselves: every 0.5 s (checked: none more than 1.5 s apart,
-/// the last one less than 1.5 s before the kill).
+/// without a lock it would search and abort after 18 s) so that it is still flying when killed;
+/// big chunks leave the flush timer (`flush_interval_s` = 0.5 s) as the only thing that puts
+/// data on disk. Lockstep runs faster than real time, at a pace that depends on the machine's
+/// load, so the pace is measured on this very run, from the file: copies of the growing file
+/// taken right after a flush, ≈ 1.5 s apart (A and B), give the frames on disk then, and `pace
+/// = (N_B − N_A) / (t_B − t_A)` frames per wall second. The run is killed 2 s after B (later if
+/// the pace is under 6 frames per second, so that what the check asks beyond B stays at least 3
+/// frames). Losing at most about a second means the killed file has the frames up to about
+/// `t_kill − 1 s`; the check allows 1.5 s: `N_kill ≥ N_B + pace × (t_kill − t_B − 1.5 s)`. A
+/// writer that stopped flushing, or fell seconds behind, fails it; a run that slows to a third
+/// of its measured pace after B (0.5 s flushes) still passes. Besides, watching the file's size
+/// shows the flushes themselves: every 0.5 s (checked: none more than 1.5 s apart, the last one
+/// less than 1.5 s before the kill).
 #[test]
 fn a_killed_sim_leaves_a_log_readable_up_to_about_a_second_before_the_kill() {
     let _machine = MACHINE.write().unwrap_or_else(PoisonError::into_inner);
@@ -414,10 +416,21 @@ fn a_killed_sim_leaves_a_log_readable_up_to_about_a_second_before_the_kill() {
             break (t, n);
         }
     };
+    // B: a flush at least 1.5 s after A with frames of its own since A (on a loaded machine
+    // the lockstep run is slow: 3.9 frames per wall second beside CI's real-time flights).
     growth.watch_until(t_a + Duration::from_millis(1500));
-    let t_b = growth.next_flush();
-    let n_b = frames_on_disk(&log, &dir.path().join("b.mcap"));
-    growth.watch_until(t_b + Duration::from_secs(2));
+    let (t_b, n_b) = loop {
+        let t = growth.next_flush();
+        let n = frames_on_disk(&log, &dir.path().join("b.mcap"));
+        if n >= n_a + 4 {
+            break (t, n);
+        }
+    };
+    let pace = (n_b - n_a) as f64 / (t_b - t_a).as_secs_f64();
+    // Killed 2 s after B, or later on a run so slow that 0.5 s past the check's allowance
+    // would hold fewer than 3 frames: what the check asks beyond B is then still 3 frames.
+    let after_b_s = 1.5 + (3.0 / pace).clamp(0.5, 8.0);
+    growth.watch_until(t_b + Duration::from_secs_f64(after_b_s));
     assert!(
         child.0.try_wait().unwrap().is_none(),
         "the run ended before the kill: make it longer"
@@ -431,7 +444,6 @@ fn a_killed_sim_leaves_a_log_readable_up_to_about_a_second_before_the_kill() {
     let info = log_info(&log);
     let topics = info_counts(&info);
     let n_kill = topics.get("/pipeline/input").copied().unwrap_or(0);
-    let pace = (n_b - n_a) as f64 / (t_b - t_a).as_secs_f64();
     let since_b_s = (t_kill - t_b).as_secs_f64();
     let needed = n_b as f64 + pace * (since_b_s - 1.5);
     let flushes: Vec<f64> = growth
@@ -452,7 +464,6 @@ fn a_killed_sim_leaves_a_log_readable_up_to_about_a_second_before_the_kill() {
     assert_eq!(info["complete"], false, "{ctx}");
     assert!(info["error"].is_string(), "{ctx}");
     assert!(info["messages"].as_u64().unwrap() > 0, "{ctx}");
-    assert!(pace > 5.0, "the run barely moved: {ctx}");
     assert!(
         n_kill >= n_b,
         "frames on disk before the kill were lost: {ctx}"
