@@ -200,8 +200,6 @@ pub fn expand_inputs(inputs: &[String]) -> Result<Vec<PathBuf>> {
     Ok(files)
 }
 
-/// Finds the board in one gray image: its corners refined to sub-pixel, and the width of its
-/// edges; or why the view is no use.
 /// A board found in a view: its corners in the image, the same corners on the board's plane
 /// (m, z = 0), and the width of its edges (px; NaN when not measured).
 struct FoundBoard {
@@ -210,24 +208,69 @@ struct FoundBoard {
     edge_px: f64,
 }
 
-fn find_board(
-    gray: &Mat,
-    options: &CalibrateOptions,
-) -> Result<std::result::Result<FoundBoard, String>> {
-    match options.kind {
-        BoardKind::Chessboard => {
-            Ok(
-                find_chessboard(gray, options)?.map(|(corners, edge_px)| FoundBoard {
-                    corners,
-                    objects: chessboard_points(options),
-                    edge_px,
-                }),
-            )
+/// Searches views for the board the options describe. Made once per calibration: what it
+/// holds (the chessboard's corners on its plane; a ChArUco board's marker search and board)
+/// is the same for every view, and `--device` looks at every frame.
+enum BoardFinder {
+    Chessboard {
+        objects: Vector<Point3f>,
+    },
+    #[cfg(feature = "marker")]
+    Charuco {
+        dictionary: detect::MarkerDictionary,
+        markers: detect::MarkerSearch,
+        board: core::Ptr<aruco::CharucoBoard>,
+    },
+}
+
+impl BoardFinder {
+    fn new(options: &CalibrateOptions) -> Result<Self> {
+        match options.kind {
+            BoardKind::Chessboard => Ok(Self::Chessboard {
+                objects: chessboard_points(options),
+            }),
+            #[cfg(feature = "marker")]
+            BoardKind::Charuco {
+                dictionary,
+                marker_m,
+            } => {
+                // The corners are refined between the markers (interpolateCornersCharuco),
+                // not on them.
+                let markers = detect::MarkerSearch::new(dictionary, false)?;
+                let board = charuco_board(options, &markers, marker_m)?;
+                Ok(Self::Charuco {
+                    dictionary,
+                    markers,
+                    board,
+                })
+            }
+            #[cfg(not(feature = "marker"))]
+            BoardKind::Charuco { .. } => bail!(NO_CHARUCO),
         }
-        BoardKind::Charuco {
-            dictionary,
-            marker_m,
-        } => find_charuco(gray, options, dictionary, marker_m),
+    }
+
+    /// The board in one gray image: its corners refined to sub-pixel, and the width of its
+    /// edges; or why the view is no use.
+    fn find(
+        &self,
+        gray: &Mat,
+        options: &CalibrateOptions,
+    ) -> Result<std::result::Result<FoundBoard, String>> {
+        match self {
+            Self::Chessboard { objects } => Ok(find_chessboard(gray, options)?.map(
+                |(corners, edge_px)| FoundBoard {
+                    corners,
+                    objects: objects.clone(),
+                    edge_px,
+                },
+            )),
+            #[cfg(feature = "marker")]
+            Self::Charuco {
+                dictionary,
+                markers,
+                board,
+            } => find_charuco(gray, options, *dictionary, markers, board),
+        }
     }
 }
 
@@ -264,16 +307,6 @@ fn charuco_board(
     .context("building the ChArUco board")
 }
 
-#[cfg(not(feature = "marker"))]
-fn find_charuco(
-    _gray: &Mat,
-    _options: &CalibrateOptions,
-    _dictionary: detect::MarkerDictionary,
-    _marker_m: f64,
-) -> Result<std::result::Result<FoundBoard, String>> {
-    bail!(NO_CHARUCO)
-}
-
 /// What a build without the `marker` feature says to `--charuco`.
 #[cfg(not(feature = "marker"))]
 const NO_CHARUCO: &str = "--charuco: this build has no ChArUco support (OpenCV's aruco): build \
@@ -284,11 +317,9 @@ fn find_charuco(
     gray: &Mat,
     options: &CalibrateOptions,
     dictionary: detect::MarkerDictionary,
-    marker_m: f64,
+    markers: &detect::MarkerSearch,
+    board: &core::Ptr<aruco::CharucoBoard>,
 ) -> Result<std::result::Result<FoundBoard, String>> {
-    // The corners are refined between the markers (interpolateCornersCharuco), not on them.
-    let markers = detect::MarkerSearch::new(dictionary, false)?;
-    let board = charuco_board(options, &markers, marker_m)?;
     let (marker_corners, ids) = markers
         .find(gray)
         .context("searching for the board's markers")?;
@@ -304,7 +335,7 @@ fn find_charuco(
         &marker_corners,
         &ids,
         gray,
-        &board,
+        board,
         &mut corners,
         &mut corner_ids,
         &core::no_array(),
@@ -403,9 +434,15 @@ impl Views {
 
     /// Looks at one view; a view from a camera of another size is an error (a calibration
     /// holds for one resolution).
-    fn add(&mut self, name: &str, gray: &Mat, options: &CalibrateOptions) -> Result<bool> {
+    fn add(
+        &mut self,
+        name: &str,
+        gray: &Mat,
+        finder: &BoardFinder,
+        options: &CalibrateOptions,
+    ) -> Result<bool> {
         self.check_size(name, gray)?;
-        let found = find_board(gray, options)?;
+        let found = finder.find(gray, options)?;
         Ok(self.record(name, found))
     }
 
@@ -625,11 +662,12 @@ fn coverage(
 /// Calibrates from image files.
 pub fn calibrate_files(files: &[PathBuf], options: &CalibrateOptions) -> Result<Calibration> {
     validate_options(options)?;
+    let finder = BoardFinder::new(options)?;
     let mut views = Views::new();
     for file in files {
         let name = file.display().to_string();
         let gray = read_gray(file)?;
-        views.add(&name, &gray, options)?;
+        views.add(&name, &gray, &finder, options)?;
     }
     views.calibrate(options)
 }
@@ -643,10 +681,6 @@ fn validate_options(options: &CalibrateOptions) -> Result<()> {
     }
     if !(options.max_edge_px.is_finite() && options.max_edge_px > 0.0) {
         bail!("--max-edge-px {} must be positive", options.max_edge_px);
-    }
-    #[cfg(not(feature = "marker"))]
-    if matches!(options.kind, BoardKind::Charuco { .. }) {
-        bail!(NO_CHARUCO);
     }
     if let BoardKind::Charuco { marker_m, .. } = options.kind
         && !(marker_m.is_finite() && marker_m > 0.0 && marker_m < options.square_m)
@@ -688,6 +722,7 @@ pub fn calibrate_device(
 ) -> Result<Calibration> {
     use opencv::videoio;
     validate_options(options)?;
+    let finder = BoardFinder::new(options)?;
     let mut capture = videoio::VideoCapture::from_file(device, videoio::CAP_ANY)
         .with_context(|| format!("cannot open camera {device}"))?;
     if !capture
@@ -725,7 +760,7 @@ pub fn calibrate_device(
                 .context("converting the frame to gray")?;
         }
         // Searched once: a board that is somewhere new is kept as found.
-        let Ok(found) = find_board(&gray, options)? else {
+        let Ok(found) = finder.find(&gray, options)? else {
             continue;
         };
         // Somewhere new: the board's centre at least a tenth of the width from every view so far.
