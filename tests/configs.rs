@@ -4,7 +4,7 @@
 use std::path::PathBuf;
 
 use control::{ControlConfig, PaperTerms};
-use touchdown::config::Config;
+use config::Config;
 
 fn configs_dir() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("configs")
@@ -72,7 +72,7 @@ fn everything() -> toml::Value {
 
 #[test]
 fn every_numeric_key_has_a_range_and_its_default_is_in_it() {
-    use touchdown::config::ranges;
+    use config::ranges;
     let value = everything();
     let missing = ranges::unranged(&value);
     assert!(

@@ -3,11 +3,11 @@
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
 use detect::{Detector, DetectorConfig, PadTemplate};
-use touchdown::hard_cmd;
-use touchdown::hard_set::{Condition, hard_case};
+use tools::hard_set as hard_cmd;
+use tools::hard_set::{Condition, hard_case};
 
 fn template() -> PadTemplate {
-    PadTemplate::generated(touchdown::config::GENERATED_TEMPLATE_PX, 0.9).unwrap()
+    PadTemplate::generated(config::GENERATED_TEMPLATE_PX, 0.9).unwrap()
 }
 
 #[test]

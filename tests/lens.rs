@@ -15,8 +15,8 @@ use common::{median, root};
 use detect::{Detector, Frame, PadTemplate};
 use msgs::{CameraModel, PixelFormat};
 use render::{GrayImage, RenderConfig, Renderer, View, body_to_ned_from_euler};
-use touchdown::calibrate_cmd::{BoardKind, BoardSize, CalibrateOptions, calibrate_files};
-use touchdown::config::Config;
+use tools::calibrate::{BoardKind, BoardSize, CalibrateOptions, calibrate_files};
+use config::Config;
 
 fn wide_angle() -> CameraModel {
     common::config("configs/wide-angle.toml").camera
@@ -430,7 +430,7 @@ fn calibrate_device_collects_views_from_a_video_stream() {
     let options = chessboard_9x6(square_m);
     let saved = dir.path().join("views");
     let mut progress = Vec::new();
-    let cal = touchdown::calibrate_cmd::calibrate_device(
+    let cal = tools::calibrate::calibrate_device(
         video.to_str().unwrap(),
         20,
         Some(&saved),
@@ -455,7 +455,7 @@ fn calibrate_device_collects_views_from_a_video_stream() {
     let pngs = std::fs::read_dir(&saved).unwrap().count();
     assert!(pngs >= 20, "{pngs} views saved");
     // A stream that ends before enough views: the error names the camera and the count.
-    let err = touchdown::calibrate_cmd::calibrate_device(
+    let err = tools::calibrate::calibrate_device(
         video.to_str().unwrap(),
         200,
         None,

@@ -17,7 +17,7 @@ use common::{median, root};
 use detect::{Detector, Frame, MarkerDetector, MarkerMiss, MarkerPattern, MarkerSpec, PadTemplate};
 use msgs::{CameraModel, PixelFormat, TrackStatus};
 use render::{GrayImage, RenderConfig, Renderer, View};
-use touchdown::config::Config;
+use config::Config;
 
 fn marker_config() -> Config {
     common::config("configs/marker.toml")
@@ -227,10 +227,10 @@ fn bad_marker_settings_are_refused_with_their_key() {
 
 /// One lockstep landing of `config` at `seed`: its summary, and per frame the height, whether
 /// the track was locked and whether the marker was seen.
-fn fly(config: &Config, seed: u64) -> (touchdown::episode::Summary, Vec<(f64, bool, bool)>) {
+fn fly(config: &Config, seed: u64) -> (harness::Summary, Vec<(f64, bool, bool)>) {
     let episode = config.scenario.sample(seed);
     let mut frames = Vec::new();
-    let summary = touchdown::episode::run_observed(config, &root(), &episode, None, |s| {
+    let summary = harness::episode::run_observed(config, &root(), &episode, None, &flight::StopToken::new(), |s| {
         frames.push((
             s.progress.height_m,
             s.result.track.status == TrackStatus::Locked,

@@ -4,7 +4,7 @@
 
 use std::path::{Path, PathBuf};
 
-use touchdown::config::Config;
+use config::Config;
 
 /// The repository: configs/, fixtures, the scripts.
 pub fn root() -> PathBuf {

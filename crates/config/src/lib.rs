@@ -10,7 +10,20 @@ use msgs::CameraModel;
 use serde::{Deserialize, Serialize};
 use track::TrackerConfig;
 
+pub mod daemon;
+pub mod log;
 pub mod ranges;
+#[cfg(feature = "sim")]
+pub mod scenario;
+#[cfg(feature = "sim")]
+pub mod sitl;
+
+pub use daemon::{DaemonConfig, Engage};
+pub use log::LogConfig;
+#[cfg(feature = "sim")]
+pub use scenario::ScenarioConfig;
+#[cfg(feature = "sim")]
+pub use sitl::{AutopilotSitlConfig, ClientUrl, SitlConfig};
 
 /// The landing pad.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -84,17 +97,17 @@ pub struct Config {
     /// The MAVLink link to the flight controller (daemon).
     pub link: mavlink_link::LinkConfig,
     /// How the daemon engages.
-    pub daemon: crate::daemon::DaemonConfig,
+    pub daemon: DaemonConfig,
     /// Where and how runs are logged.
-    pub log: crate::runlog::LogConfig,
+    pub log: LogConfig,
     #[cfg(feature = "sim")]
-    pub sitl: crate::sitl::SitlConfig,
+    pub sitl: SitlConfig,
     #[cfg(feature = "sim")]
     pub render: render::RenderConfig,
     #[cfg(feature = "sim")]
     pub sim: sim::SimConfig,
     #[cfg(feature = "sim")]
-    pub scenario: crate::scenario::ScenarioConfig,
+    pub scenario: ScenarioConfig,
     // A build without the simulator still reads configs written for one: the simulator's
     // sections are kept as they are and not used.
     #[cfg(not(feature = "sim"))]

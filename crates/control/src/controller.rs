@@ -7,7 +7,9 @@ use msgs::{
 };
 use serde::{Deserialize, Serialize};
 
-use crate::config::{AbortAction, AltitudeSource, ControlConfig, DescentMode, FinalAction};
+use crate::config::{
+    AbortAction, AltitudeSource, ControlConfig, DescentMode, FinalAction, PhaseConfig,
+};
 use crate::error::ControlError;
 use crate::mapping::{
     body_to_ned, centre_setpoint_px, image_offset_to_body_m, image_to_body, level_image_point,
@@ -97,6 +99,43 @@ struct View {
     /// The tracker's prediction through a short gap in the detections, not a measurement:
     /// servoed on at the height held, and never a reason to change phase.
     coasting: bool,
+}
+
+/// One servo step on a measured view: what Acquire, Align and Descend decide on.
+#[derive(Debug, Clone, Copy)]
+struct Servoed {
+    /// The servo's lateral command, body (forward, right), m/s.
+    lateral_mps: [f64; 2],
+    yaw_rate_radps: f64,
+    /// Distance of the pad's centre from its setpoint, px.
+    centre_error_px: f64,
+    /// Magnitude of the pad's heading error, deg.
+    heading_error_deg: f64,
+}
+
+impl Servoed {
+    /// The servo's lateral and yaw command at the vertical speed `vz_mps` (down positive).
+    fn velocity(&self, vz_mps: f64) -> Command {
+        Command::Velocity(VelocityCommand {
+            vx_mps: self.lateral_mps[0],
+            vy_mps: self.lateral_mps[1],
+            vz_mps,
+            yaw_rate_radps: self.yaw_rate_radps,
+        })
+    }
+
+    /// Within the alignment tolerances.
+    fn aligned(&self, p: &PhaseConfig) -> bool {
+        self.centre_error_px < p.align_centre_tol_px
+            && self.heading_error_deg < p.align_heading_tol_deg
+    }
+
+    /// Beyond the alignment tolerances widened by `realign_factor` (hysteresis, so that an
+    /// aligned vehicle does not flicker out of its phase).
+    fn misaligned(&self, p: &PhaseConfig) -> bool {
+        self.centre_error_px > p.align_centre_tol_px * p.realign_factor
+            || self.heading_error_deg > p.align_heading_tol_deg * p.realign_factor
+    }
 }
 
 /// The visual-servoing controller and landing state machine.
@@ -243,93 +282,10 @@ impl Controller {
             tel.landed = LandedState::Unknown;
         }
         let height_local_m = tel.height_local_m();
-        let measured = match self.config.altitude_source {
-            AltitudeSource::Fcu => height_fcu_m,
-            AltitudeSource::Vision => height_vision_m,
-            AltitudeSource::Auto => height_fcu_m.or(height_vision_m),
-        }
-        .or(height_local_m);
-        self.height_confirmed = {
-            let c = &self.config.height_check;
-            let agree = |a: f64, b: f64| {
-                (a - b).abs() <= c.tolerance_m.max(c.tolerance_fraction * a.min(b))
-            };
-            match (height_fcu_m, height_vision_m, height_local_m) {
-                // The rangefinder measures the ground itself; the pad's size must agree with
-                // it when both are there (a disagreement is something wrong).
-                (Some(r), Some(v), _) => agree(r, v),
-                (Some(_), None, _) => true,
-                // Without one, the pad's size needs the FCU's height above its origin to agree
-                // (that height drifts with the barometer, so it only confirms, never decides).
-                (None, Some(v), Some(l)) => agree(v, l),
-                _ => false,
-            }
-        };
-        self.height_estimate_m = match measured {
-            Some(h) => Some(h),
-            // Dead-reckon from the last command while nothing measures the height.
-            None => self
-                .height_estimate_m
-                .map(|h| (h - self.last_vz_mps * dt_s).max(0.0)),
-        };
-        let mut pad_offset_body_m = None;
-        // Measured places only: a coasting track's prediction is not where the pad was seen.
-        if let (Some(v), Some(h)) = (view.filter(|v| !v.coasting), self.height_estimate_m) {
-            let sp = centre_setpoint_px(&self.camera, Some(h));
-            let err = [v.centre_px[0] - sp[0], v.centre_px[1] - sp[1]];
-            pad_offset_body_m = Some(image_offset_to_body_m(&self.camera, err, h));
-        }
-        // The pad's place on the ground in the FCU's frame, for the blind final.
-        if let (Some(off), Some(p)) = (pad_offset_body_m, tel.position_ned_m) {
-            let (s, c) = tel.yaw_rad.sin_cos();
-            self.pad_anchor = Some((
-                [
-                    p[0] + c * off[0] - s * off[1],
-                    p[1] + s * off[0] + c * off[1],
-                ],
-                t,
-            ));
-        }
-        let observed = input
-            .observed_centre_px
-            .filter(|_| view.is_some())
-            .and_then(|p| self.levelled(p, &tel));
-        if let (Some(p), Some(h), Some(vb)) =
-            (observed, self.height_estimate_m, tel.velocity_body_mps)
-        {
-            let sp = centre_setpoint_px(&self.camera, Some(h));
-            self.motion.update(
-                &self.camera,
-                &MotionSample {
-                    t_ns: t,
-                    centre_error_px: [p[0] - sp[0], p[1] - sp[1]],
-                    height_m: h,
-                    roll_rad: tel.roll_rad,
-                    pitch_rad: tel.pitch_rad,
-                    yaw_rad: tel.yaw_rad,
-                    velocity_body_mps: vb,
-                },
-            );
-        }
-        if let Some(theta) = input.observed_theta_deg.filter(|_| view.is_some()) {
-            self.motion.update_yaw(t, theta, tel.yaw_rad);
-        }
-        self.feedforward_mps = self.motion.feedforward_body(t, tel.yaw_rad);
-        if let Some(vb) = tel.velocity_body_mps {
-            let height = self.height_estimate_m;
-            self.wind
-                .measure(t, vb, tel.roll_rad, tel.pitch_rad, tel.yaw_rad, height);
-            // Touching down: the descent stalls on the ground. A compensation still asking
-            // for speed there would tilt the vehicle against the ground's friction and keep
-            // the FCU's land detector from confirming the landing.
-            let stalled = self.phase == Phase::Final
-                && height.is_some_and(|h| h < self.config.wind.hold_below_height_m)
-                && self.last_vz_mps >= 0.2
-                && vb[2] < 0.3 * self.last_vz_mps;
-            if stalled {
-                self.wind.reset();
-            }
-        }
+        self.update_height(height_fcu_m, height_vision_m, height_local_m, dt_s);
+        let pad_offset_body_m = self.locate_pad(t, view, &tel);
+        self.update_pad_motion(t, input, view, &tel);
+        self.measure_wind(t, &tel);
         let mut diagnostics = Diagnostics {
             feedforward_mps: Some(self.feedforward_mps),
             pad_velocity_ned_mps: Some(self.motion.feedforward_ned(t)),
@@ -382,6 +338,126 @@ impl Controller {
             phase: self.phase,
             event,
             diagnostics,
+        }
+    }
+
+    /// The height this step uses (measured per `altitude_source`, else above the FCU's origin,
+    /// else dead-reckoned from the last command), and whether a second source confirms it.
+    fn update_height(
+        &mut self,
+        height_fcu_m: Option<f64>,
+        height_vision_m: Option<f64>,
+        height_local_m: Option<f64>,
+        dt_s: f64,
+    ) {
+        let measured = match self.config.altitude_source {
+            AltitudeSource::Fcu => height_fcu_m,
+            AltitudeSource::Vision => height_vision_m,
+            AltitudeSource::Auto => height_fcu_m.or(height_vision_m),
+        }
+        .or(height_local_m);
+        self.height_confirmed = {
+            let c = &self.config.height_check;
+            let agree = |a: f64, b: f64| {
+                (a - b).abs() <= c.tolerance_m.max(c.tolerance_fraction * a.min(b))
+            };
+            match (height_fcu_m, height_vision_m, height_local_m) {
+                // The rangefinder measures the ground itself; the pad's size must agree with
+                // it when both are there (a disagreement is something wrong).
+                (Some(r), Some(v), _) => agree(r, v),
+                (Some(_), None, _) => true,
+                // Without one, the pad's size needs the FCU's height above its origin to agree
+                // (that height drifts with the barometer, so it only confirms, never decides).
+                (None, Some(v), Some(l)) => agree(v, l),
+                _ => false,
+            }
+        };
+        self.height_estimate_m = match measured {
+            Some(h) => Some(h),
+            // Dead-reckon from the last command while nothing measures the height.
+            None => self
+                .height_estimate_m
+                .map(|h| (h - self.last_vz_mps * dt_s).max(0.0)),
+        };
+    }
+
+    /// Where the measured pad is from the vehicle (yaw-rotated level axes, forward and right,
+    /// m), and its place in the FCU's frame remembered for the blind final.
+    fn locate_pad(&mut self, t: u64, view: Option<View>, tel: &Telemetry) -> Option<[f64; 2]> {
+        let mut pad_offset_body_m = None;
+        // Measured places only: a coasting track's prediction is not where the pad was seen.
+        if let (Some(v), Some(h)) = (view.filter(|v| !v.coasting), self.height_estimate_m) {
+            let sp = centre_setpoint_px(&self.camera, Some(h));
+            let err = [v.centre_px[0] - sp[0], v.centre_px[1] - sp[1]];
+            pad_offset_body_m = Some(image_offset_to_body_m(&self.camera, err, h));
+        }
+        // The pad's place on the ground in the FCU's frame, for the blind final.
+        if let (Some(off), Some(p)) = (pad_offset_body_m, tel.position_ned_m) {
+            let (s, c) = tel.yaw_rad.sin_cos();
+            self.pad_anchor = Some((
+                [
+                    p[0] + c * off[0] - s * off[1],
+                    p[1] + s * off[0] + c * off[1],
+                ],
+                t,
+            ));
+        }
+        pad_offset_body_m
+    }
+
+    /// Updates the pad's estimated motion from the detector's own sighting, and this step's
+    /// feed-forward from it.
+    fn update_pad_motion(
+        &mut self,
+        t: u64,
+        input: &ControlInput,
+        view: Option<View>,
+        tel: &Telemetry,
+    ) {
+        let observed = input
+            .observed_centre_px
+            .filter(|_| view.is_some())
+            .and_then(|p| self.levelled(p, tel));
+        if let (Some(p), Some(h), Some(vb)) =
+            (observed, self.height_estimate_m, tel.velocity_body_mps)
+        {
+            let sp = centre_setpoint_px(&self.camera, Some(h));
+            self.motion.update(
+                &self.camera,
+                &MotionSample {
+                    t_ns: t,
+                    centre_error_px: [p[0] - sp[0], p[1] - sp[1]],
+                    height_m: h,
+                    roll_rad: tel.roll_rad,
+                    pitch_rad: tel.pitch_rad,
+                    yaw_rad: tel.yaw_rad,
+                    velocity_body_mps: vb,
+                },
+            );
+        }
+        if let Some(theta) = input.observed_theta_deg.filter(|_| view.is_some()) {
+            self.motion.update_yaw(t, theta, tel.yaw_rad);
+        }
+        self.feedforward_mps = self.motion.feedforward_body(t, tel.yaw_rad);
+    }
+
+    /// Feeds the FCU's velocity to the wind model, restarting it when a touchdown stalls the
+    /// final descent.
+    fn measure_wind(&mut self, t: u64, tel: &Telemetry) {
+        if let Some(vb) = tel.velocity_body_mps {
+            let height = self.height_estimate_m;
+            self.wind
+                .measure(t, vb, tel.roll_rad, tel.pitch_rad, tel.yaw_rad, height);
+            // Touching down: the descent stalls on the ground. A compensation still asking
+            // for speed there would tilt the vehicle against the ground's friction and keep
+            // the FCU's land detector from confirming the landing.
+            let stalled = self.phase == Phase::Final
+                && height.is_some_and(|h| h < self.config.wind.hold_below_height_m)
+                && self.last_vz_mps >= 0.2
+                && vb[2] < 0.3 * self.last_vz_mps;
+            if stalled {
+                self.wind.reset();
+            }
         }
     }
 
@@ -503,6 +579,7 @@ impl Controller {
         None
     }
 
+    /// The current phase's own decision when no guard overrides it: dispatches to its step.
     fn phase_step(
         &mut self,
         t: u64,
@@ -512,260 +589,328 @@ impl Controller {
         frames_stale: bool,
         diagnostics: &mut Diagnostics,
     ) -> Step {
-        let p = self.config.phases;
-        let fs = self.config.failsafe;
-        let in_phase_s = t.saturating_sub(self.phase_since_ns) as f64 * 1e-9;
-        let height = self.height_estimate_m;
         match self.phase {
-            Phase::Idle => {
-                let command = if tel.link_ok {
-                    Command::STOP
-                } else {
-                    Command::None
-                };
-                let engaged =
-                    tel.link_ok && tel.offboard && tel.armed && tel.landed != LandedState::OnGround;
-                if engaged && self.locked_frames >= p.acquire_locked_frames {
-                    // The frames locked so far: more than needed when the pilot engaged
-                    // after the lock (the daemon), exactly as many when already engaged.
-                    let reason = format!(
-                        "pad locked for {} frames in a row ({} needed)",
-                        self.locked_frames, p.acquire_locked_frames
-                    );
-                    return (command, Some((Phase::Acquire, reason)));
-                }
-                if !engaged {
-                    self.engaged_since_ns = None;
-                    return (command, None);
-                }
-                // Engaged with no lock (a small pad from high up, seen in one frame of ten):
-                // search rather than hover for ever.
-                let since = *self.engaged_since_ns.get_or_insert(t);
-                let waited_s = t.saturating_sub(since) as f64 * 1e-9;
-                if waited_s >= fs.acquire_timeout_s {
-                    return self.start_search(
-                        t,
-                        tel,
-                        format!("pad not locked {waited_s:.1} s after engaging"),
-                    );
-                }
-                (command, None)
-            }
+            Phase::Idle => self.idle_step(t, tel),
             Phase::Acquire | Phase::Align | Phase::Descend => {
-                let Some(view) = view else {
-                    return self.lost_while_servoing(t, tel, track, height);
-                };
-                let (lateral, yaw_rate, centre_err, heading_err) = self.servo(t, view, height);
-                diagnostics.centre_error_px = Some(centre_err);
-                diagnostics.heading_error_deg = Some(heading_err);
-                if view.coasting {
-                    let near_ground = height.is_some_and(|h| h <= fs.blind_commit_height_m);
-                    if near_ground && self.phase == Phase::Descend && self.may_commit_blind(t, tel)
-                    {
-                        return self.commit_blind(height);
-                    }
-                    // Follow the prediction at the height held until a detection confirms it.
-                    let command = Command::Velocity(VelocityCommand {
-                        vx_mps: lateral[0],
-                        vy_mps: lateral[1],
-                        vz_mps: 0.0,
-                        yaw_rate_radps: yaw_rate,
-                    });
-                    return (command, None);
-                }
-                let e = centre_err[0].hypot(centre_err[1]);
-                let eh = heading_err.abs();
-                let aligned = e < p.align_centre_tol_px && eh < p.align_heading_tol_deg;
-                let misaligned = e > p.align_centre_tol_px * p.realign_factor
-                    || eh > p.align_heading_tol_deg * p.realign_factor;
-                let velocity = |vz: f64| {
-                    Command::Velocity(VelocityCommand {
-                        vx_mps: lateral[0],
-                        vy_mps: lateral[1],
-                        vz_mps: vz,
-                        yaw_rate_radps: yaw_rate,
-                    })
-                };
-                match self.phase {
-                    Phase::Acquire => {
-                        let next = aligned.then(|| {
-                            (
-                                Phase::Align,
-                                format!("centred within {e:.1} px and {eh:.1}°"),
-                            )
-                        });
-                        (velocity(0.0), next)
-                    }
-                    Phase::Align => {
-                        let since = *self.aligned_since_ns.get_or_insert(t);
-                        if misaligned {
-                            self.aligned_since_ns = None;
-                            let reason = format!("drifted off: {e:.1} px, {eh:.1}°");
-                            (velocity(0.0), Some((Phase::Acquire, reason)))
-                        } else if t.saturating_sub(since) as f64 * 1e-9 >= p.align_dwell_s {
-                            (
-                                velocity(0.0),
-                                Some((
-                                    Phase::Descend,
-                                    format!("aligned for {:.1} s", p.align_dwell_s),
-                                )),
-                            )
-                        } else {
-                            (velocity(0.0), None)
-                        }
-                    }
-                    _ => {
-                        if tel.landed == LandedState::OnGround {
-                            return (
-                                Command::Land,
-                                Some((
-                                    Phase::Landed,
-                                    "touchdown reported by the FCU while descending".into(),
-                                )),
-                            );
-                        }
-                        if let Some(h) = height.filter(|h| *h <= p.final_height_m) {
-                            // A deck that is braking or speeding up is not where the velocity
-                            // estimate (which lags it) puts it a second from now: wait at the
-                            // final height until its motion is steady.
-                            let steady =
-                                self.motion.acceleration_mps2(t) <= p.final_max_pad_accel_mps2;
-                            // Nor while a gust carries the vehicle across the pad: centred
-                            // now, it would be past it by the touchdown.
-                            let settled = self
-                                .speed_over_pad_mps(t, tel)
-                                .is_none_or(|v| v <= p.final_max_speed_over_pad_mps);
-                            if e <= p.final_max_centre_error_px
-                                && eh <= p.final_max_heading_error_deg
-                                && steady
-                                && settled
-                            {
-                                let reason = format!(
-                                    "below the final height ({h:.2} m) within {e:.1} px and {eh:.1}°"
-                                );
-                                return (
-                                    self.final_command(Some(lateral)),
-                                    Some((Phase::Final, reason)),
-                                );
-                            }
-                            // Too low to descend further off centre: hold height, correct, but
-                            // not forever (a moving pad or steady wind can keep it off centre).
-                            let since = *self.final_wait_since_ns.get_or_insert(t);
-                            let waited_s = t.saturating_sub(since) as f64 * 1e-9;
-                            if waited_s >= p.final_align_timeout_s {
-                                let reason = format!(
-                                    "not centred within {:.0} px and {:.0}° after {waited_s:.1} s at the final height ({e:.1} px, {eh:.1}°): landing here",
-                                    p.final_max_centre_error_px, p.final_max_heading_error_deg
-                                );
-                                return (
-                                    self.final_command(Some(lateral)),
-                                    Some((Phase::Final, reason)),
-                                );
-                            }
-                            return (velocity(0.0), None);
-                        }
-                        self.final_wait_since_ns = None;
-                        if misaligned {
-                            let reason =
-                                format!("alignment lost while descending: {e:.1} px, {eh:.1}°");
-                            return (velocity(0.0), Some((Phase::Align, reason)));
-                        }
-                        let speed = self.descent_speed(view, e, eh, height);
-                        (velocity(self.unless_unconfirmed(speed)), None)
-                    }
-                }
+                self.servoing_step(t, tel, track, view, diagnostics)
             }
-            Phase::Final => {
-                let contact = tel.landed == LandedState::OnGround
-                    || tel.height_m.is_some_and(|h| h <= p.contact_height_m);
-                if contact {
-                    return (
-                        Command::Land,
-                        Some((Phase::Landed, "touchdown reported by the FCU".into())),
-                    );
-                }
-                let lateral = match view.filter(|v| !v.coasting) {
-                    Some(v) => {
-                        let (lateral, _, c, h) = self.servo(t, v, height);
-                        diagnostics.centre_error_px = Some(c);
-                        diagnostics.heading_error_deg = Some(h);
-                        Some(lateral)
-                    }
-                    // Blind: hold over where the pad was last seen, by the FCU's own position
-                    // (a gust must not carry the vehicle off the pad unnoticed).
-                    None => match self.blind_hold(t, tel) {
-                        // Just above the ground climbing out is worse than touching down (and
-                        // on a moving deck the vehicle already rides it).
-                        Some((_, drift_m))
-                            if drift_m > fs.final_drift_abort_m
-                                && height.is_some_and(|h| h > fs.final_drift_min_height_m) =>
-                        {
-                            return self.start_search(
-                                t,
-                                tel,
-                                format!("drifted {drift_m:.2} m from the pad in the blind final"),
-                            );
-                        }
-                        Some((lateral, _)) => Some(lateral),
-                        None => None,
-                    },
-                };
-                (self.final_command(lateral), None)
-            }
+            Phase::Final => self.final_step(t, tel, view, diagnostics),
             Phase::Landed => (Command::Land, None),
-            Phase::Hold => {
-                // Without fresh frames the track says nothing new: hold until they come back
-                // (or the frame guard aborts), rather than resuming or searching on stale data.
-                if frames_stale {
-                    return (Command::STOP, None);
-                }
-                if view.is_some_and(|v| !v.coasting) {
-                    self.reset_pids();
-                    return (
-                        self.follow_command(t, tel, 0.0),
-                        Some((Phase::Acquire, "pad back in view".into())),
-                    );
-                }
-                let near_ground = height.is_some_and(|h| h <= fs.blind_commit_height_m);
-                if near_ground
-                    && self.held_from == Some(Phase::Descend)
-                    && self.may_commit_blind(t, tel)
-                {
-                    return self.commit_blind(height);
-                }
-                let lost = matches!(track.status, TrackStatus::Lost | TrackStatus::Uninitialised);
-                if lost || in_phase_s >= fs.hold_time_s {
-                    let why = if lost { "track lost" } else { "pad not back" };
-                    return self.start_search(
-                        t,
-                        tel,
-                        format!("{why} after {in_phase_s:.1} s of hold"),
-                    );
-                }
-                (self.follow_command(t, tel, 0.0), None)
-            }
-            Phase::Search => {
-                if view.is_some_and(|v| !v.coasting)
-                    && self.locked_frames >= p.acquire_locked_frames
-                {
-                    self.reset_pids();
-                    return (
-                        Command::STOP,
-                        Some((
-                            Phase::Acquire,
-                            format!("pad found again after {in_phase_s:.1} s"),
-                        )),
-                    );
-                }
-                if in_phase_s >= fs.search_timeout_s {
-                    let reason = format!("pad not found in {:.0} s of search", fs.search_timeout_s);
-                    return (self.abort_command(), Some((Phase::Aborted, reason)));
-                }
-                (self.search_command(t, tel, height), None)
-            }
+            Phase::Hold => self.hold_step(t, tel, track, view, frames_stale),
+            Phase::Search => self.search_step(t, tel, view),
             Phase::Aborted => (self.abort_command(), None),
             Phase::Yielded => (Command::None, None),
         }
+    }
+
+    /// Seconds since the current phase was entered.
+    fn in_phase_s(&self, t: u64) -> f64 {
+        t.saturating_sub(self.phase_since_ns) as f64 * 1e-9
+    }
+
+    /// Idle: Acquire once engaged with the pad locked long enough, Search when engaged too
+    /// long without a lock.
+    fn idle_step(&mut self, t: u64, tel: &Telemetry) -> Step {
+        let p = self.config.phases;
+        let fs = self.config.failsafe;
+        let command = if tel.link_ok {
+            Command::STOP
+        } else {
+            Command::None
+        };
+        let engaged =
+            tel.link_ok && tel.offboard && tel.armed && tel.landed != LandedState::OnGround;
+        if engaged && self.locked_frames >= p.acquire_locked_frames {
+            // The frames locked so far: more than needed when the pilot engaged
+            // after the lock (the daemon), exactly as many when already engaged.
+            let reason = format!(
+                "pad locked for {} frames in a row ({} needed)",
+                self.locked_frames, p.acquire_locked_frames
+            );
+            return (command, Some((Phase::Acquire, reason)));
+        }
+        if !engaged {
+            self.engaged_since_ns = None;
+            return (command, None);
+        }
+        // Engaged with no lock (a small pad from high up, seen in one frame of ten):
+        // search rather than hover for ever.
+        let since = *self.engaged_since_ns.get_or_insert(t);
+        let waited_s = t.saturating_sub(since) as f64 * 1e-9;
+        if waited_s >= fs.acquire_timeout_s {
+            return self.start_search(
+                t,
+                tel,
+                format!("pad not locked {waited_s:.1} s after engaging"),
+            );
+        }
+        (command, None)
+    }
+
+    /// Acquire, Align and Descend: servo on the pad, hold on a lost view, follow a coasting
+    /// one, and let the phase decide on a measured one.
+    fn servoing_step(
+        &mut self,
+        t: u64,
+        tel: &Telemetry,
+        track: &TrackState,
+        view: Option<View>,
+        diagnostics: &mut Diagnostics,
+    ) -> Step {
+        let fs = self.config.failsafe;
+        let height = self.height_estimate_m;
+        let Some(view) = view else {
+            return self.lost_while_servoing(t, tel, track, height);
+        };
+        let (lateral, yaw_rate, centre_err, heading_err) = self.servo(t, view, height);
+        diagnostics.centre_error_px = Some(centre_err);
+        diagnostics.heading_error_deg = Some(heading_err);
+        if view.coasting {
+            let near_ground = height.is_some_and(|h| h <= fs.blind_commit_height_m);
+            if near_ground && self.phase == Phase::Descend && self.may_commit_blind(t, tel) {
+                return self.commit_blind(height);
+            }
+            // Follow the prediction at the height held until a detection confirms it.
+            let command = Command::Velocity(VelocityCommand {
+                vx_mps: lateral[0],
+                vy_mps: lateral[1],
+                vz_mps: 0.0,
+                yaw_rate_radps: yaw_rate,
+            });
+            return (command, None);
+        }
+        let servoed = Servoed {
+            lateral_mps: lateral,
+            yaw_rate_radps: yaw_rate,
+            centre_error_px: centre_err[0].hypot(centre_err[1]),
+            heading_error_deg: heading_err.abs(),
+        };
+        match self.phase {
+            Phase::Acquire => self.acquire_step(servoed),
+            Phase::Align => self.align_step(t, servoed),
+            _ => self.descend_step(t, tel, view, servoed),
+        }
+    }
+
+    /// Acquire: Align once the pad is centred within the alignment tolerances.
+    fn acquire_step(&self, servoed: Servoed) -> Step {
+        let p = self.config.phases;
+        let (e, eh) = (servoed.centre_error_px, servoed.heading_error_deg);
+        let next = servoed.aligned(&p).then(|| {
+            (
+                Phase::Align,
+                format!("centred within {e:.1} px and {eh:.1}°"),
+            )
+        });
+        (servoed.velocity(0.0), next)
+    }
+
+    /// Align: back to Acquire when the pad drifts off, Descend once aligned for the dwell.
+    fn align_step(&mut self, t: u64, servoed: Servoed) -> Step {
+        let p = self.config.phases;
+        let (e, eh) = (servoed.centre_error_px, servoed.heading_error_deg);
+        let since = *self.aligned_since_ns.get_or_insert(t);
+        if servoed.misaligned(&p) {
+            self.aligned_since_ns = None;
+            let reason = format!("drifted off: {e:.1} px, {eh:.1}°");
+            (servoed.velocity(0.0), Some((Phase::Acquire, reason)))
+        } else if t.saturating_sub(since) as f64 * 1e-9 >= p.align_dwell_s {
+            (
+                servoed.velocity(0.0),
+                Some((
+                    Phase::Descend,
+                    format!("aligned for {:.1} s", p.align_dwell_s),
+                )),
+            )
+        } else {
+            (servoed.velocity(0.0), None)
+        }
+    }
+
+    /// Descend: Landed on the FCU's touchdown, the final-height decision once down there,
+    /// back to Align when alignment is lost, and otherwise the descent speed.
+    fn descend_step(&mut self, t: u64, tel: &Telemetry, view: View, servoed: Servoed) -> Step {
+        let p = self.config.phases;
+        let height = self.height_estimate_m;
+        let (e, eh) = (servoed.centre_error_px, servoed.heading_error_deg);
+        if tel.landed == LandedState::OnGround {
+            return (
+                Command::Land,
+                Some((
+                    Phase::Landed,
+                    "touchdown reported by the FCU while descending".into(),
+                )),
+            );
+        }
+        if let Some(height_m) = height.filter(|h| *h <= p.final_height_m) {
+            return self.at_final_height_step(t, tel, height_m, servoed);
+        }
+        self.final_wait_since_ns = None;
+        if servoed.misaligned(&p) {
+            let reason = format!("alignment lost while descending: {e:.1} px, {eh:.1}°");
+            return (servoed.velocity(0.0), Some((Phase::Align, reason)));
+        }
+        let speed = self.descent_speed(view, e, eh, height);
+        (servoed.velocity(self.unless_unconfirmed(speed)), None)
+    }
+
+    /// Descend at the final height: Final when centred over a steady pad, or after waiting
+    /// there `final_align_timeout_s`; otherwise hold the height and correct.
+    fn at_final_height_step(
+        &mut self,
+        t: u64,
+        tel: &Telemetry,
+        height_m: f64,
+        servoed: Servoed,
+    ) -> Step {
+        let p = self.config.phases;
+        let (e, eh) = (servoed.centre_error_px, servoed.heading_error_deg);
+        let lateral = servoed.lateral_mps;
+        // A deck that is braking or speeding up is not where the velocity
+        // estimate (which lags it) puts it a second from now: wait at the
+        // final height until its motion is steady.
+        let steady = self.motion.acceleration_mps2(t) <= p.final_max_pad_accel_mps2;
+        // Nor while a gust carries the vehicle across the pad: centred
+        // now, it would be past it by the touchdown.
+        let settled = self
+            .speed_over_pad_mps(t, tel)
+            .is_none_or(|v| v <= p.final_max_speed_over_pad_mps);
+        if e <= p.final_max_centre_error_px
+            && eh <= p.final_max_heading_error_deg
+            && steady
+            && settled
+        {
+            let reason =
+                format!("below the final height ({height_m:.2} m) within {e:.1} px and {eh:.1}°");
+            return (
+                self.final_command(Some(lateral)),
+                Some((Phase::Final, reason)),
+            );
+        }
+        // Too low to descend further off centre: hold height, correct, but
+        // not forever (a moving pad or steady wind can keep it off centre).
+        let since = *self.final_wait_since_ns.get_or_insert(t);
+        let waited_s = t.saturating_sub(since) as f64 * 1e-9;
+        if waited_s >= p.final_align_timeout_s {
+            let reason = format!(
+                "not centred within {:.0} px and {:.0}° after {waited_s:.1} s at the final height ({e:.1} px, {eh:.1}°): landing here",
+                p.final_max_centre_error_px, p.final_max_heading_error_deg
+            );
+            return (
+                self.final_command(Some(lateral)),
+                Some((Phase::Final, reason)),
+            );
+        }
+        (servoed.velocity(0.0), None)
+    }
+
+    /// Final: Landed on contact; otherwise the final command, servoed on a measured view or
+    /// held blind over the pad, searching again when carried too far off it.
+    fn final_step(
+        &mut self,
+        t: u64,
+        tel: &Telemetry,
+        view: Option<View>,
+        diagnostics: &mut Diagnostics,
+    ) -> Step {
+        let p = self.config.phases;
+        let fs = self.config.failsafe;
+        let height = self.height_estimate_m;
+        let contact = tel.landed == LandedState::OnGround
+            || tel.height_m.is_some_and(|h| h <= p.contact_height_m);
+        if contact {
+            return (
+                Command::Land,
+                Some((Phase::Landed, "touchdown reported by the FCU".into())),
+            );
+        }
+        let lateral = match view.filter(|v| !v.coasting) {
+            Some(v) => {
+                let (lateral, _, c, h) = self.servo(t, v, height);
+                diagnostics.centre_error_px = Some(c);
+                diagnostics.heading_error_deg = Some(h);
+                Some(lateral)
+            }
+            // Blind: hold over where the pad was last seen, by the FCU's own position
+            // (a gust must not carry the vehicle off the pad unnoticed).
+            None => match self.blind_hold(t, tel) {
+                // Just above the ground climbing out is worse than touching down (and
+                // on a moving deck the vehicle already rides it).
+                Some((_, drift_m))
+                    if drift_m > fs.final_drift_abort_m
+                        && height.is_some_and(|h| h > fs.final_drift_min_height_m) =>
+                {
+                    return self.start_search(
+                        t,
+                        tel,
+                        format!("drifted {drift_m:.2} m from the pad in the blind final"),
+                    );
+                }
+                Some((lateral, _)) => Some(lateral),
+                None => None,
+            },
+        };
+        (self.final_command(lateral), None)
+    }
+
+    /// Hold: Acquire when the pad is back, commit blind near the ground after a descent,
+    /// Search when the track is lost or the hold times out; otherwise hold.
+    fn hold_step(
+        &mut self,
+        t: u64,
+        tel: &Telemetry,
+        track: &TrackState,
+        view: Option<View>,
+        frames_stale: bool,
+    ) -> Step {
+        let fs = self.config.failsafe;
+        let in_phase_s = self.in_phase_s(t);
+        let height = self.height_estimate_m;
+        // Without fresh frames the track says nothing new: hold until they come back
+        // (or the frame guard aborts), rather than resuming or searching on stale data.
+        if frames_stale {
+            return (Command::STOP, None);
+        }
+        if view.is_some_and(|v| !v.coasting) {
+            self.reset_pids();
+            return (
+                self.follow_command(t, tel, 0.0),
+                Some((Phase::Acquire, "pad back in view".into())),
+            );
+        }
+        let near_ground = height.is_some_and(|h| h <= fs.blind_commit_height_m);
+        if near_ground && self.held_from == Some(Phase::Descend) && self.may_commit_blind(t, tel) {
+            return self.commit_blind(height);
+        }
+        let lost = matches!(track.status, TrackStatus::Lost | TrackStatus::Uninitialised);
+        if lost || in_phase_s >= fs.hold_time_s {
+            let why = if lost { "track lost" } else { "pad not back" };
+            return self.start_search(t, tel, format!("{why} after {in_phase_s:.1} s of hold"));
+        }
+        (self.follow_command(t, tel, 0.0), None)
+    }
+
+    /// Search: Acquire once the pad is locked again, Aborted when the search times out;
+    /// otherwise fly the search.
+    fn search_step(&mut self, t: u64, tel: &Telemetry, view: Option<View>) -> Step {
+        let p = self.config.phases;
+        let fs = self.config.failsafe;
+        let in_phase_s = self.in_phase_s(t);
+        if view.is_some_and(|v| !v.coasting) && self.locked_frames >= p.acquire_locked_frames {
+            self.reset_pids();
+            return (
+                Command::STOP,
+                Some((
+                    Phase::Acquire,
+                    format!("pad found again after {in_phase_s:.1} s"),
+                )),
+            );
+        }
+        if in_phase_s >= fs.search_timeout_s {
+            let reason = format!("pad not found in {:.0} s of search", fs.search_timeout_s);
+            return (self.abort_command(), Some((Phase::Aborted, reason)));
+        }
+        (self.search_command(t, tel, self.height_estimate_m), None)
     }
 
     /// The pad went out of view during Acquire, Align or Descend.

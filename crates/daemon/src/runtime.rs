@@ -17,52 +17,11 @@ use mavlink_link::{LandingTarget, Link, LinkEvent, OutputMode, PositionTarget, R
 use msgs::{Command, LandedState, Phase, PhaseEvent, Telemetry, TrackState, TrackStatus};
 use serde::{Deserialize, Serialize};
 
-use crate::config::{Config, LoadedConfig};
-use crate::pipeline::{FrameInput, Pipeline};
-use crate::runlog::RunLog;
-
-/// When the daemon's commands reach the vehicle.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "snake_case")]
-pub enum Engage {
-    /// The pilot decides: the daemon streams setpoints while the vehicle is armed and in the
-    /// air, and they take effect when the pilot switches the FCU to offboard (guided). The
-    /// default: nothing happens without the pilot's switch.
-    WhenOffboard,
-    /// The daemon asks the FCU for offboard (guided) itself once the pad is locked.
-    RequestOffboard,
-}
-
-/// `[daemon]`: how the daemon engages.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, default)]
-pub struct DaemonConfig {
-    pub engage: Engage,
-    /// Control steps per second while frames are late, Hz.
-    pub tick_hz: f64,
-    /// Name prefix of the iceoryx2 services (`<prefix>/camera`, ...).
-    pub bus_prefix: String,
-}
-
-impl Default for DaemonConfig {
-    fn default() -> Self {
-        Self {
-            engage: Engage::WhenOffboard,
-            tick_hz: 20.0,
-            bus_prefix: "touchdown".into(),
-        }
-    }
-}
-
-impl DaemonConfig {
-    pub fn validate(&self) -> Result<()> {
-        if !(self.tick_hz.is_finite() && (1.0..=1000.0).contains(&self.tick_hz)) {
-            anyhow::bail!("daemon.tick_hz = {} must be within [1, 1000]", self.tick_hz);
-        }
-        bus::validate_namespace(&self.bus_prefix).context("daemon.bus_prefix")?;
-        Ok(())
-    }
-}
+use config::{Config, LoadedConfig};
+use flight::pipeline::{FrameInput, Pipeline};
+use flight::runlog::RunLog;
+use flight::stats::{percentile, proc_status_mb};
+use flight::StopToken;
 
 /// Command-line options of `touchdown daemon`.
 #[derive(Debug, Clone, Default)]
@@ -173,13 +132,12 @@ pub struct LatencyStats {
 }
 
 /// Runs the daemon until the vehicle has landed (with `once`), a signal, or the timeout.
-pub fn run(loaded: &LoadedConfig, options: &DaemonOptions) -> Result<DaemonSummary> {
+pub fn run(
+    loaded: &LoadedConfig,
+    options: &DaemonOptions,
+    stop: &StopToken,
+) -> Result<DaemonSummary> {
     let config = &loaded.config;
-    let stop = Arc::new(AtomicBool::new(false));
-    for signal in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
-        signal_hook::flag::register(signal, Arc::clone(&stop))
-            .context("installing the signal handler")?;
-    }
     let template = config.pad.load_template(&loaded.base_dir())?;
     let mut pipeline = Pipeline::new(config, &template)?;
     let link = Link::connect(&config.link)
@@ -222,7 +180,7 @@ pub fn run(loaded: &LoadedConfig, options: &DaemonOptions) -> Result<DaemonSumma
         link.request(Request::Arm);
     }
     let end_reason = loop {
-        if stop.load(Ordering::Relaxed) {
+        if stop.is_stopped() {
             break "stopped by a signal".to_string();
         }
         if options
@@ -388,7 +346,7 @@ pub fn run(loaded: &LoadedConfig, options: &DaemonOptions) -> Result<DaemonSumma
                         let out = pipeline.on_tick(t_ns, &telemetry);
                         let track = pipeline
                             .last_track()
-                            .unwrap_or_else(|| crate::pipeline::uninitialised_track(t_ns));
+                            .unwrap_or_else(|| flight::pipeline::uninitialised_track(t_ns));
                         // Between frames the track is old news: no new position target.
                         actor.act(&link, &out.command, &telemetry, &track, None, config);
                         if out.command != Command::None {
@@ -482,14 +440,6 @@ pub fn run(loaded: &LoadedConfig, options: &DaemonOptions) -> Result<DaemonSumma
         anyhow::bail!("{reason} (the daemon commanded nothing)");
     }
     Ok(summary)
-}
-
-/// What the daemon publishes on the events topic.
-#[derive(Debug, Clone, Serialize, Deserialize)]
-#[serde(tag = "kind", rename_all = "snake_case")]
-pub enum DaemonEvent {
-    Phase(PhaseEvent),
-    Link { what: String },
 }
 
 /// Turns the pipeline's commands into MAVLink: velocity commands stream (PX4 wants a steady
@@ -898,30 +848,13 @@ impl LatencySamples {
     fn stats(&self) -> LatencyStats {
         LatencyStats {
             samples: self.overhead_ms.len() as u64,
-            transport_median_ms: quantile(&self.transport_ms, 0.5),
-            pipeline_median_ms: quantile(&self.pipeline_ms, 0.5),
-            send_median_ms: quantile(&self.send_ms, 0.5),
-            overhead_median_ms: quantile(&self.overhead_ms, 0.5),
-            overhead_p95_ms: quantile(&self.overhead_ms, 0.95),
+            transport_median_ms: percentile(&self.transport_ms, 50.0),
+            pipeline_median_ms: percentile(&self.pipeline_ms, 50.0),
+            send_median_ms: percentile(&self.send_ms, 50.0),
+            overhead_median_ms: percentile(&self.overhead_ms, 50.0),
+            overhead_p95_ms: percentile(&self.overhead_ms, 95.0),
         }
     }
-}
-
-fn quantile(v: &[f64], q: f64) -> f64 {
-    if v.is_empty() {
-        return f64::NAN;
-    }
-    let mut s = v.to_vec();
-    s.sort_by(f64::total_cmp);
-    s[((s.len() - 1) as f64 * q).round() as usize]
-}
-
-/// A memory figure of this process from /proc/self/status (`VmHWM:`, `RssAnon:`, ...), MB.
-pub fn proc_status_mb(key: &str) -> Option<f64> {
-    let status = std::fs::read_to_string("/proc/self/status").ok()?;
-    let line = status.lines().find(|l| l.starts_with(key))?;
-    let kb: f64 = line.split_whitespace().nth(1)?.parse().ok()?;
-    Some(kb / 1024.0)
 }
 
 /// The run's summary, for a person.
@@ -995,7 +928,7 @@ mod tests {
             height_px: width_px,
             status: TrackStatus::Locked,
             t_ns: 2_500_000_000,
-            ..crate::pipeline::uninitialised_track(0)
+            ..flight::pipeline::uninitialised_track(0)
         }
     }
 

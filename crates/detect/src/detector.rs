@@ -744,31 +744,70 @@ impl Detector {
         if tilt_deg < self.config.retry_level_min_tilt_deg || tilt_deg > 80.0 {
             return Ok(None);
         }
-        // Camera → level-camera rotation: into the body, level it, back to camera axes.
-        let c2b = camera.camera_to_body();
-        let (sr, cr) = roll.sin_cos();
-        let (sp, cp) = pitch.sin_cos();
-        let level: Homography = [
-            [cp, sp * sr, sp * cr],
-            [0.0, cr, -sr],
-            [-sp, cp * sr, cp * cr],
-        ];
-        let b2c: Homography = std::array::from_fn(|i| std::array::from_fn(|j| c2b[j][i]));
-        let r = mul3(&b2c, &mul3(&level, &c2b));
-        let [cx, cy] = camera.principal_point_px();
-        let (fx, fy) = (camera.focal_x_px(), camera.focal_y_px());
-        let k: Homography = [[fx, 0.0, cx], [0.0, fy, cy], [0.0, 0.0, 1.0]];
-        let k_inv: Homography = [
-            [1.0 / fx, 0.0, -cx / fx],
-            [0.0, 1.0 / fy, -cy / fy],
+        let (to_level, from_level) = level_homographies(&camera, roll, pitch);
+        let Some(canvas) = self.level_canvas(&to_level, &from_level, full) else {
+            return Ok(None);
+        };
+        self.build_levelling_maps(&canvas)?;
+        let mut levelled = std::mem::take(&mut self.levelled);
+        imgproc::remap(
+            gray,
+            &mut levelled,
+            &self.map_x,
+            &self.map_y,
+            imgproc::INTER_LINEAR,
+            core::BORDER_CONSTANT,
+            core::Scalar::all(0.0),
+        )
+        .cv("levelling the frame")?;
+        // The canvas is already ideal: search it as a pinhole frame of its own size.
+        let lens = self.lens.take();
+        let canvas_region = Region {
+            x: 0,
+            y: 0,
+            width: canvas.width_px as u32,
+            height: canvas.height_px as u32,
+        };
+        let found = self.search(&levelled, canvas_region, canvas_region, t_ns, 1);
+        self.lens = lens;
+        self.levelled = levelled;
+        let found = found?;
+        Ok(self.level_detection_in_frame(found, &canvas.to_ideal, full, t_ns))
+    }
+
+    /// The canvas for the level view of the frame: its border's level view bounds it, at
+    /// most twice the frame's pixels (scaled down beyond that). None when the level view of
+    /// the ground is too small to search.
+    fn level_canvas(
+        &self,
+        to_level: &Homography,
+        from_level: &Homography,
+        full: Region,
+    ) -> Option<LevelCanvas> {
+        let (w, h) = (full.width as f64, full.height as f64);
+        let (lo, hi) = self.level_view_bounds(to_level, full);
+        let (bw, bh) = (hi[0] - lo[0], hi[1] - lo[1]);
+        if !(bw.is_finite() && bh.is_finite() && bw > 16.0 && bh > 16.0) {
+            return None;
+        }
+        let scale = (2.0 * w * h / (bw * bh)).sqrt().min(1.0);
+        let (cw, ch) = ((bw * scale).ceil() as i32, (bh * scale).ceil() as i32);
+        // Canvas pixel → level ideal pixel → frame ideal pixel.
+        let canvas_to_level: Homography = [
+            [1.0 / scale, 0.0, lo[0]],
+            [0.0, 1.0 / scale, lo[1]],
             [0.0, 0.0, 1.0],
         ];
-        // Ideal pixel → level ideal pixel, and back.
-        let to_level = mul3(&k, &mul3(&r, &k_inv));
-        let rt: Homography = std::array::from_fn(|i| std::array::from_fn(|j| r[j][i]));
-        let from_level = mul3(&k, &mul3(&rt, &k_inv));
-        // The level view of the frame's border sets the canvas; at most twice the frame's
-        // pixels, scaled down beyond that.
+        Some(LevelCanvas {
+            width_px: cw,
+            height_px: ch,
+            to_ideal: mul3(from_level, &canvas_to_level),
+        })
+    }
+
+    /// The bounding box (least, greatest corner) of the level view of the frame's border below
+    /// the level horizon, level ideal px.
+    fn level_view_bounds(&self, to_level: &Homography, full: Region) -> ([f64; 2], [f64; 2]) {
         let (w, h) = (full.width as f64, full.height as f64);
         let (mut lo, mut hi) = ([f64::INFINITY; 2], [f64::NEG_INFINITY; 2]);
         for i in 0..=16 {
@@ -790,7 +829,7 @@ impl Detector {
                 if z <= 0.05 {
                     continue; // above the level horizon: not ground
                 }
-                if let Some(q) = crate::geometry::apply(&to_level, ideal) {
+                if let Some(q) = crate::geometry::apply(to_level, ideal) {
                     for a in 0..2 {
                         lo[a] = lo[a].min(q[a]);
                         hi[a] = hi[a].max(q[a]);
@@ -798,25 +837,19 @@ impl Detector {
                 }
             }
         }
-        let (bw, bh) = (hi[0] - lo[0], hi[1] - lo[1]);
-        if !(bw.is_finite() && bh.is_finite() && bw > 16.0 && bh > 16.0) {
-            return Ok(None);
-        }
-        let scale = (2.0 * w * h / (bw * bh)).sqrt().min(1.0);
-        let (cw, ch) = ((bw * scale).ceil() as i32, (bh * scale).ceil() as i32);
-        // Canvas pixel → level ideal pixel → frame ideal pixel.
-        let canvas_to_level: Homography = [
-            [1.0 / scale, 0.0, lo[0]],
-            [0.0, 1.0 / scale, lo[1]],
-            [0.0, 0.0, 1.0],
-        ];
-        let canvas_to_ideal = mul3(&from_level, &canvas_to_level);
+        (lo, hi)
+    }
+
+    /// Fills `map_x` and `map_y` with the frame pixel each canvas pixel samples (through the
+    /// lens when it distorts; (−1, −1), outside the frame, where none does).
+    fn build_levelling_maps(&mut self, canvas: &LevelCanvas) -> Result<(), DetectError> {
+        let (cw, ch) = (canvas.width_px, canvas.height_px);
         let n = (cw * ch) as usize;
         let (mut xs, mut ys) = (Vec::with_capacity(n), Vec::with_capacity(n));
         for v in 0..ch {
             for u in 0..cw {
                 let (u, v) = (u as f64, v as f64);
-                let m = &canvas_to_ideal;
+                let m = &canvas.to_ideal;
                 let z = m[2][0] * u + m[2][1] * v + m[2][2];
                 let (x, y) = if z > 1e-9 {
                     let p = [
@@ -839,38 +872,25 @@ impl Detector {
         }
         self.map_x = owned_map(ch, cw, &xs, "building the levelling map")?;
         self.map_y = owned_map(ch, cw, &ys, "building the levelling map")?;
-        let mut levelled = std::mem::take(&mut self.levelled);
-        imgproc::remap(
-            gray,
-            &mut levelled,
-            &self.map_x,
-            &self.map_y,
-            imgproc::INTER_LINEAR,
-            core::BORDER_CONSTANT,
-            core::Scalar::all(0.0),
-        )
-        .cv("levelling the frame")?;
-        // The canvas is already ideal: search it as a pinhole frame of its own size.
-        let lens = self.lens.take();
-        let canvas = Region {
-            x: 0,
-            y: 0,
-            width: cw as u32,
-            height: ch as u32,
-        };
-        let found = self.search(&levelled, canvas, canvas, t_ns, 1);
-        self.lens = lens;
-        self.levelled = levelled;
-        let mut found = found?;
-        let Some(h_canvas) = found.homography else {
-            return Ok(None);
-        };
+        Ok(())
+    }
+
+    /// A search of the level canvas moved into the frame's ideal image through
+    /// `canvas_to_ideal`; None when it found no pad.
+    fn level_detection_in_frame(
+        &self,
+        mut found: Detection,
+        canvas_to_ideal: &Homography,
+        full: Region,
+        t_ns: u64,
+    ) -> Option<Detection> {
+        let h_canvas = found.homography?;
         // Into the frame's ideal image: the checks were passed square-on; only the values are
         // computed here.
-        let h_ideal = mul3(&canvas_to_ideal, &h_canvas);
+        let h_ideal = mul3(canvas_to_ideal, &h_canvas);
         let context = GeometryContext {
             template_px: [self.template_w_px, self.template_h_px],
-            frame_px: [w, h],
+            frame_px: [full.width as f64, full.height as f64],
             symmetry_deg: self.config.symmetry_deg,
             inliers: 0,
             lens: None,
@@ -883,9 +903,7 @@ impl Detector {
             allow_partial: true,
             frame_margin_px: 0.0,
         };
-        let Ok(g) = pad_geometry(&h_ideal, &context, &permissive) else {
-            return Ok(None);
-        };
+        let g = pad_geometry(&h_ideal, &context, &permissive).ok()?;
         let inliers = found.outcome.as_ref().map_or(0, |o| o.inliers);
         found.outcome = Ok(PadObservation {
             t_ns,
@@ -898,7 +916,7 @@ impl Detector {
         });
         found.homography = Some(h_ideal);
         found.region = full;
-        Ok(Some(found))
+        Some(found)
     }
 
     /// A hint in the ideal image moved into the camera's image: its centre through the lens,
@@ -964,6 +982,8 @@ impl Detector {
         (scale > 1 || region.area() * 10 < full.area() * 6).then_some((region, scale))
     }
 
+    /// One search of `region` (reduced by `scale`): its features, their matches to the
+    /// template's, RANSAC's homography through them, and the checks of the pad it gives.
     fn search(
         &mut self,
         gray: &Mat,
@@ -983,6 +1003,35 @@ impl Detector {
             correlation: None,
             scale,
         };
+        let keypoints = self.extract_region_features(gray, region, scale)?;
+        result.keypoints = keypoints;
+        if keypoints < 4 || self.descriptors.empty() {
+            result.outcome = Err(Miss::NoFeatures { keypoints });
+            return Ok(result);
+        }
+        let matches = self.ratio_test_matches(region, scale)?;
+        result.matches = matches;
+        let required = self.config.sanity.min_inliers.max(4);
+        if matches < required {
+            result.outcome = Err(Miss::TooFewMatches { matches, required });
+            return Ok(result);
+        }
+        let Some(template_to_frame) = self.fit_homography()? else {
+            result.outcome = Err(Miss::NoHomography { matches });
+            return Ok(result);
+        };
+        self.check_pad(gray, template_to_frame, full, t_ns, &mut result)?;
+        Ok(result)
+    }
+
+    /// Takes the features of `region` (first reduced by `scale`) into `keypoints` and
+    /// `descriptors`, in the searched image's pixels; returns how many keypoints.
+    fn extract_region_features(
+        &mut self,
+        gray: &Mat,
+        region: Region,
+        scale: u32,
+    ) -> Result<u32, DetectError> {
         let rect = Rect::new(
             region.x as i32,
             region.y as i32,
@@ -1026,12 +1075,13 @@ impl Detector {
             &mut self.tile_keypoints,
             &mut self.tile_descriptors,
         )?;
-        let keypoints = self.keypoints.len() as u32;
-        result.keypoints = keypoints;
-        if keypoints < 4 || self.descriptors.empty() {
-            result.outcome = Err(Miss::NoFeatures { keypoints });
-            return Ok(result);
-        }
+        Ok(self.keypoints.len() as u32)
+    }
+
+    /// Matches the template's features to those of `region` (searched reduced by `scale`)
+    /// with Lowe's ratio test, into `src` (template px) and `dst` (frame px, in the ideal
+    /// image); returns how many passed.
+    fn ratio_test_matches(&mut self, region: Region, scale: u32) -> Result<u32, DetectError> {
         // Template features are the queries: each looks for its two nearest frame features.
         // OpenCV appends to the output vector, so clear it first.
         self.knn.clear();
@@ -1096,13 +1146,12 @@ impl Detector {
             self.src.push(Point2f::new(tp.x + k, tp.y + k));
             self.dst.push(point);
         }
-        let matches = self.src.len() as u32;
-        result.matches = matches;
-        let required = self.config.sanity.min_inliers.max(4);
-        if matches < required {
-            result.outcome = Err(Miss::TooFewMatches { matches, required });
-            return Ok(result);
-        }
+        Ok(self.src.len() as u32)
+    }
+
+    /// RANSAC's homography through the matches (template px → frame px), with its inliers in
+    /// `inlier_mask`; None when it finds none.
+    fn fit_homography(&mut self) -> Result<Option<Homography>, DetectError> {
         let h = calib3d::find_homography_ext(
             &self.src,
             &self.dst,
@@ -1114,8 +1163,7 @@ impl Detector {
         )
         .cv("estimating the homography")?;
         if h.empty() || h.rows() != 3 || h.cols() != 3 {
-            result.outcome = Err(Miss::NoHomography { matches });
-            return Ok(result);
+            return Ok(None);
         }
         let mut hm = [[0.0f64; 3]; 3];
         for (r, row) in hm.iter_mut().enumerate() {
@@ -1125,6 +1173,19 @@ impl Detector {
                     .cv("reading the homography")?;
             }
         }
+        Ok(Some(hm))
+    }
+
+    /// The search's outcome from RANSAC's homography `hm` (template px → frame px): the pad if
+    /// it passes the sanity limits and (when configured) the appearance check, else the miss.
+    fn check_pad(
+        &mut self,
+        gray: &Mat,
+        hm: Homography,
+        full: Region,
+        t_ns: u64,
+        result: &mut Detection,
+    ) -> Result<(), DetectError> {
         let inliers = core::count_non_zero(&self.inlier_mask).cv("counting inliers")? as u32;
         let context = GeometryContext {
             template_px: [self.template_w_px, self.template_h_px],
@@ -1145,7 +1206,7 @@ impl Detector {
                         correlation,
                         required: self.config.min_correlation,
                     });
-                    return Ok(result);
+                    return Ok(());
                 }
             }
             other => other,
@@ -1165,7 +1226,7 @@ impl Detector {
             }
             Err(d) => Err(Miss::Degenerate(d)),
         };
-        Ok(result)
+        Ok(())
     }
 
     /// Normalised cross-correlation between the thumbnail and the frame rectified through `h`.
@@ -1232,6 +1293,47 @@ impl Detector {
         // A flat patch gives NaN (0/0): it does not look like the pad.
         Ok(if c.is_finite() { c } else { -1.0 })
     }
+}
+
+/// The level retry's canvas: the frame as a level camera would see it.
+#[derive(Debug, Clone, Copy)]
+struct LevelCanvas {
+    width_px: i32,
+    height_px: i32,
+    /// Canvas pixel → frame ideal pixel.
+    to_ideal: Homography,
+}
+
+/// Ideal pixel → the ideal pixel of a level camera (the vehicle's `roll_rad` and `pitch_rad`
+/// undone), and back.
+fn level_homographies(
+    camera: &CameraModel,
+    roll_rad: f64,
+    pitch_rad: f64,
+) -> (Homography, Homography) {
+    // Camera → level-camera rotation: into the body, level it, back to camera axes.
+    let c2b = camera.camera_to_body();
+    let (sr, cr) = roll_rad.sin_cos();
+    let (sp, cp) = pitch_rad.sin_cos();
+    let level: Homography = [
+        [cp, sp * sr, sp * cr],
+        [0.0, cr, -sr],
+        [-sp, cp * sr, cp * cr],
+    ];
+    let b2c: Homography = std::array::from_fn(|i| std::array::from_fn(|j| c2b[j][i]));
+    let r = mul3(&b2c, &mul3(&level, &c2b));
+    let [cx, cy] = camera.principal_point_px();
+    let (fx, fy) = (camera.focal_x_px(), camera.focal_y_px());
+    let k: Homography = [[fx, 0.0, cx], [0.0, fy, cy], [0.0, 0.0, 1.0]];
+    let k_inv: Homography = [
+        [1.0 / fx, 0.0, -cx / fx],
+        [0.0, 1.0 / fy, -cy / fy],
+        [0.0, 0.0, 1.0],
+    ];
+    let to_level = mul3(&k, &mul3(&r, &k_inv));
+    let rt: Homography = std::array::from_fn(|i| std::array::from_fn(|j| r[j][i]));
+    let from_level = mul3(&k, &mul3(&rt, &k_inv));
+    (to_level, from_level)
 }
 
 /// A `rows` × `cols` remap coordinate map owning a copy of `values`.

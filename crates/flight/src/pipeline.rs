@@ -9,7 +9,7 @@ use msgs::{Command, PadObservation, Phase, PhaseEvent, Telemetry, TrackState, Tr
 use serde::{Deserialize, Serialize};
 use track::PadTracker;
 
-use crate::config::Config;
+use config::Config;
 
 /// What the pipeline was given for one frame (besides the pixels): logged, so that a replay
 /// can give it the same again.

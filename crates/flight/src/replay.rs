@@ -12,7 +12,7 @@ use msgs::{PadObservation, Phase, TrackState, TrackStatus};
 use serde::{Deserialize, Serialize};
 use serde_json::Value;
 
-use crate::config::{Config, LoadedConfig};
+use config::{Config, LoadedConfig};
 use crate::pipeline::{FrameInput, Pipeline};
 use crate::runlog::{self, CommandRecord, TickRecord, topics};
 

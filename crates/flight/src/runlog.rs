@@ -12,7 +12,7 @@ use record::{RecordConfig, Recorder, TrackedBox};
 use schemars::JsonSchema;
 use serde::{Deserialize, Serialize};
 
-use crate::config::Config;
+use config::Config;
 use crate::pipeline::{FrameInput, FrameResult};
 
 /// Topics of a touchdown log.
@@ -38,45 +38,6 @@ pub mod topics {
     pub const SIM_EVENTS: &str = "/sim/events";
     /// Other events (the MAVLink link, the daemon).
     pub const EVENTS: &str = "/events";
-}
-
-/// `[log]`: where runs are logged and how.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, default)]
-pub struct LogConfig {
-    /// Log runs at all (`--no-log` turns it off for one run).
-    pub enabled: bool,
-    /// Folder of the logs (relative: to the working directory).
-    pub dir: PathBuf,
-    /// Log each episode of a campaign too (one file each).
-    pub campaign_episodes: bool,
-    /// `[log.record]`: what goes into the file and how.
-    pub record: RecordConfig,
-}
-
-impl Default for LogConfig {
-    fn default() -> Self {
-        Self {
-            enabled: true,
-            dir: PathBuf::from("runs"),
-            campaign_episodes: false,
-            record: RecordConfig::default(),
-        }
-    }
-}
-
-impl LogConfig {
-    /// `<dir>/<what>-<seed or time>.mcap`, not overwriting an existing file.
-    pub fn path_for(&self, what: &str, tag: &str) -> PathBuf {
-        let base = self.dir.join(format!("{what}-{tag}"));
-        let mut path = base.with_extension("mcap");
-        let mut n = 1;
-        while path.exists() {
-            path = PathBuf::from(format!("{}-{n}.mcap", base.display()));
-            n += 1;
-        }
-        path
-    }
 }
 
 /// Detection outcome of one frame, as logged.
@@ -290,7 +251,7 @@ impl RunLog {
 
     /// Simulation: the truth of a frame, and the vehicle's pose for the 3D view.
     #[cfg(feature = "sim")]
-    pub fn truth(&mut self, truth: &crate::episode::Truth) {
+    pub fn truth(&mut self, truth: &msgs::Truth) {
         self.json(topics::TRUTH, truth.t_ns, truth);
         let (sr, cr) = truth.roll_rad.sin_cos();
         let (sp, cp) = truth.pitch_rad.sin_cos();
@@ -321,7 +282,7 @@ impl RunLog {
 
     /// Simulation: the pad and the camera for the 3D view.
     #[cfg(feature = "sim")]
-    pub fn scene(&mut self, config: &Config, episode: &crate::scenario::Episode) {
+    pub fn scene(&mut self, config: &Config, episode: &config::scenario::Episode) {
         let pad = episode.pad_at(0.0);
         self.recorder.scene(
             0,

@@ -14,9 +14,13 @@ use opencv::imgproc;
 use opencv::prelude::*;
 use serde::Serialize;
 
-use crate::config::LoadedConfig;
+use config::LoadedConfig;
+use flight::stats::{ErrorPercentiles, RunningStats};
+use flight::{RunLog, StopToken};
+
 use crate::episode::{self, Summary};
-use crate::runlog::RunLog;
+use crate::picture::{self, Landed};
+use crate::pool::{self, Outcome, PoolOptions};
 
 /// One landing with a live progress line; returns its summary.
 pub fn run_one(
@@ -25,6 +29,7 @@ pub fn run_one(
     progress: bool,
     log_path: Option<&Path>,
     live_port: Option<u16>,
+    stop: &StopToken,
 ) -> Result<Summary> {
     let episode = loaded.config.scenario.sample(seed);
     let bar = if progress {
@@ -60,6 +65,7 @@ pub fn run_one(
         &loaded.base_dir(),
         &episode,
         log.as_mut(),
+        stop,
         |p| {
             bar.set_message(format!(
                 "t {:5.1} s  {:<8}  height {:4.2} m  error {:5.3} m",
@@ -228,126 +234,6 @@ pub struct CampaignStats {
     /// Outputs that could not be written (a full disk): each names the file and the OS's
     /// reason. The campaign flew on regardless.
     pub output_errors: Vec<String>,
-}
-
-/// Mean and (population) standard deviation; NaN for no values.
-pub fn mean_std(v: &[f64]) -> (f64, f64) {
-    if v.is_empty() {
-        return (f64::NAN, f64::NAN);
-    }
-    let n = v.len() as f64;
-    let m = v.iter().sum::<f64>() / n;
-    let var = v.iter().map(|x| (x - m).powi(2)).sum::<f64>() / n;
-    (m, var.sqrt())
-}
-
-/// The `p`-th percentile (nearest rank on `p/100 · (n − 1)`, rounded); NaN for no values.
-pub fn percentile(v: &[f64], p: f64) -> f64 {
-    if v.is_empty() {
-        return f64::NAN;
-    }
-    let mut s = v.to_vec();
-    s.sort_by(f64::total_cmp);
-    let idx = ((p / 100.0) * (s.len() - 1) as f64).round() as usize;
-    s[idx.min(s.len() - 1)]
-}
-
-/// Mean and population standard deviation in constant memory (Welford's update).
-#[derive(Debug, Clone, Copy, Default, PartialEq)]
-pub struct RunningStats {
-    n: u64,
-    mean: f64,
-    m2: f64,
-}
-
-impl RunningStats {
-    pub fn push(&mut self, x: f64) {
-        self.n += 1;
-        let d = x - self.mean;
-        self.mean += d / self.n as f64;
-        self.m2 += d * (x - self.mean);
-    }
-
-    /// As [`mean_std`]: NaN for no values.
-    pub fn mean_std(&self) -> (f64, f64) {
-        if self.n == 0 {
-            return (f64::NAN, f64::NAN);
-        }
-        (self.mean, (self.m2 / self.n as f64).sqrt())
-    }
-}
-
-/// Landed episodes whose touchdown errors are kept exactly for the p95 (8 bytes each: 0.8 MB).
-pub const EXACT_P95_CAP: usize = 100_000;
-/// Resolution of the error histogram beyond [`EXACT_P95_CAP`], m.
-const P95_BIN_M: f64 = 1e-4;
-/// Range of that histogram, m (errors beyond it are counted, and only their maximum kept).
-const P95_RANGE_M: f64 = 10.0;
-
-/// Percentiles of the touchdown error in bounded memory (1.6 MB whatever the count): every
-/// value up to [`EXACT_P95_CAP`] of them (then [`percentile`] exactly), beyond that a histogram
-/// of 0.1 mm bins over 0–10 m (a bin's centre: within 0.05 mm).
-#[derive(Debug, Clone)]
-pub struct ErrorPercentiles {
-    exact: Vec<f64>,
-    bins: Vec<u64>,
-    /// Values beyond the histogram's range: how many, and the largest.
-    over: (u64, f64),
-    n: u64,
-}
-
-impl Default for ErrorPercentiles {
-    fn default() -> Self {
-        Self {
-            exact: Vec::new(),
-            bins: vec![0; (P95_RANGE_M / P95_BIN_M).round() as usize],
-            over: (0, f64::NAN),
-            n: 0,
-        }
-    }
-}
-
-impl ErrorPercentiles {
-    pub fn push(&mut self, error_m: f64) {
-        if !error_m.is_finite() || error_m < 0.0 {
-            return;
-        }
-        self.n += 1;
-        if self.exact.len() < EXACT_P95_CAP && self.exact.len() as u64 + 1 == self.n {
-            self.exact.push(error_m);
-        } else if !self.exact.is_empty() {
-            // From here on the histogram answers: give the memory back.
-            self.exact = Vec::new();
-        }
-        let bin = (error_m / P95_BIN_M) as usize;
-        match self.bins.get_mut(bin) {
-            Some(count) => *count += 1,
-            None => {
-                self.over.0 += 1;
-                self.over.1 = self.over.1.max(error_m);
-            }
-        }
-    }
-
-    /// The `p`-th percentile as [`percentile`] defines it; NaN for no values.
-    pub fn percentile(&self, p: f64) -> f64 {
-        if self.n == 0 {
-            return f64::NAN;
-        }
-        if self.exact.len() as u64 == self.n {
-            return percentile(&self.exact, p);
-        }
-        let rank = ((p / 100.0) * (self.n - 1) as f64).round() as u64;
-        let mut below = 0u64;
-        for (i, count) in self.bins.iter().enumerate() {
-            below += count;
-            if below > rank {
-                return (i as f64 + 0.5) * P95_BIN_M;
-            }
-        }
-        // Beyond 10 m: the largest seen (an upper bound).
-        self.over.1
-    }
 }
 
 /// One episode of a campaign as its CSV row and the Python table carry it.
@@ -662,109 +548,53 @@ fn human_duration(s: f64) -> String {
     }
 }
 
-/// What a worker hands back: the episode's index, its row (or why it was not flown: None) and
-/// its log's error.
-type Finished = (usize, Option<EpisodeRow>, Option<String>);
+/// What one episode of a campaign hands back: its row (None: not flown, cut short by a stop)
+/// and its log's error.
+type Finished = (Option<EpisodeRow>, Option<String>);
 
-/// Counters the workers and the collecting thread share.
-#[derive(Debug, Default)]
-struct Shared {
-    /// The next episode to start.
-    next: AtomicUsize,
-    /// Every episode below this has been written (the reorder buffer's start).
-    written: AtomicUsize,
-    /// Episodes started.
-    started: AtomicU64,
-}
-
-/// One worker: takes the next episode until there are none or the campaign is interrupted.
-fn campaign_worker(
+/// One episode of a campaign, on a pool worker.
+fn campaign_episode(
     loaded: &LoadedConfig,
     options: &CampaignOptions,
-    shared: &Shared,
-    tx: &mpsc::Sender<Finished>,
-) {
-    let stop = episode::interrupted();
-    loop {
-        if stop.load(Ordering::Relaxed) {
-            return;
+    stop: &StopToken,
+    i: usize,
+) -> Finished {
+    let episode_seed = options.seed.wrapping_add(i as u64);
+    let log_path = options.log_episodes.then(|| {
+        loaded
+            .config
+            .log
+            .path_for("campaign", &format!("seed{episode_seed}"))
+    });
+    let ran = run_one(loaded, episode_seed, false, log_path.as_deref(), None, stop);
+    match ran {
+        // Cut short by the stop: not flown, whatever it got to.
+        Ok(s) if s.reason == episode::INTERRUPTED_REASON => (None, None),
+        Err(_) if stop.is_stopped() => (None, None),
+        Ok(s) => {
+            let log_error = s.log_error.clone();
+            (Some(EpisodeRow::from(&s)), log_error)
         }
-        let Ok(i) = shared
-            .next
-            .fetch_update(Ordering::AcqRel, Ordering::Acquire, |n| {
-                (n < options.episodes).then_some(n + 1)
-            })
-        else {
-            return;
-        };
-        // Keep the reorder buffer bounded: wait while this episode is too far ahead.
-        while i
-            >= shared
-                .written
-                .load(Ordering::Acquire)
-                .saturating_add(REORDER_WINDOW)
-        {
-            if stop.load(Ordering::Relaxed) {
-                return;
-            }
-            std::thread::sleep(Duration::from_millis(5));
-        }
-        shared.started.fetch_add(1, Ordering::Relaxed);
-        let episode_seed = options.seed.wrapping_add(i as u64);
-        let log_path = options.log_episodes.then(|| {
-            loaded
-                .config
-                .log
-                .path_for("campaign", &format!("seed{episode_seed}"))
-        });
-        // A panic is one failed episode, not a campaign that waits forever for its row.
-        let ran = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
-            run_one(loaded, episode_seed, false, log_path.as_deref(), None)
-        }));
-        let interrupted = stop.load(Ordering::Relaxed);
-        let finished = match ran {
-            // Cut short by the signal: not flown, whatever it got to.
-            Ok(Ok(s)) if s.reason == episode::INTERRUPTED_REASON => (i, None, None),
-            Ok(Err(_)) | Err(_) if interrupted => (i, None, None),
-            Ok(Ok(s)) => {
-                let log_error = s.log_error.clone();
-                (i, Some(EpisodeRow::from(&s)), log_error)
-            }
-            Ok(Err(e)) => (
-                i,
-                Some(EpisodeRow::from(&Summary::failed(
-                    episode_seed,
-                    &format!("{e:#}"),
-                ))),
-                None,
-            ),
-            Err(panic) => {
-                let what = panic
-                    .downcast_ref::<String>()
-                    .cloned()
-                    .or_else(|| panic.downcast_ref::<&str>().map(|s| s.to_string()))
-                    .unwrap_or_else(|| "unknown panic".into());
-                let reason = format!("panicked: {what}");
-                (
-                    i,
-                    Some(EpisodeRow::from(&Summary::failed(episode_seed, &reason))),
-                    None,
-                )
-            }
-        };
-        if tx.send(finished).is_err() {
-            // The campaign has stopped listening (it was interrupted and went on without us).
-            return;
-        }
+        Err(e) => (
+            Some(EpisodeRow::from(&Summary::failed(
+                episode_seed,
+                &format!("{e:#}"),
+            ))),
+            None,
+        ),
     }
 }
 
 /// Runs `episodes` landings with seeds `seed`, `seed + 1`, … on `workers` threads, streaming
 /// each finished episode to the CSV (in seed order, flushed line by line) and into the
-/// statistics, in memory that does not grow with the number of episodes. SIGINT/SIGTERM (with
-/// [`episode::watch_signals`]) stops it within about a second: running episodes stop at their
+/// statistics, in memory that does not grow with the number of episodes. A stop (the
+/// binary's SIGINT/SIGTERM) ends it within about a second: running episodes stop at their
 /// next frame or are abandoned, and are not flown.
-pub fn campaign(loaded: &LoadedConfig, options: &CampaignOptions) -> Result<CampaignReport> {
+pub fn campaign(
+    loaded: &LoadedConfig,
+    options: &CampaignOptions,
+    stop: &StopToken,
+) -> Result<CampaignReport> {
     let episodes = options.episodes;
     let out_dir = &options.out_dir;
     std::fs::create_dir_all(out_dir)
@@ -778,87 +608,68 @@ pub fn campaign(loaded: &LoadedConfig, options: &CampaignOptions) -> Result<Camp
 
     let start = Instant::now();
     let mut progress = CampaignProgress::new(options.progress, episodes);
-    let shared = Arc::new(Shared::default());
-    let (tx, rx) = mpsc::channel::<Finished>();
-    let mut workers = Vec::new();
-    for w in 0..options.workers.clamp(1, episodes.max(1)) {
-        let (loaded, options, shared, tx) = (
-            loaded.clone(),
-            options.clone(),
-            Arc::clone(&shared),
-            tx.clone(),
-        );
-        let spawned = std::thread::Builder::new()
-            .name(format!("campaign-{w}"))
-            .spawn(move || campaign_worker(&loaded, &options, &shared, &tx))
-            .context("starting a campaign worker")?;
-        workers.push(spawned);
-    }
-    // The workers hold the only senders: the channel closes when the last one is done.
-    drop(tx);
-
-    let stop = episode::interrupted();
     let mut tally = Tally::default();
-    // Finished episodes waiting for an earlier one, by index (None: not flown).
-    let mut pending: BTreeMap<usize, (Option<EpisodeRow>, Option<String>)> = BTreeMap::new();
-    let mut written = 0usize;
-    let mut received = 0u64;
     let mut cut_short = 0u64;
-    let mut stopping_since: Option<Instant> = None;
-    let all_reported = loop {
-        match rx.recv_timeout(Duration::from_millis(100)) {
-            Ok((i, row, log_error)) => {
-                received += 1;
-                cut_short += u64::from(row.is_none());
-                pending.insert(i, (row, log_error));
-                while let Some((row, log_error)) = pending.remove(&written) {
-                    emit(&mut tally, &mut csv, row, log_error);
-                    written += 1;
-                }
-                shared.written.store(written, Ordering::Release);
-            }
-            Err(mpsc::RecvTimeoutError::Timeout) => {}
-            Err(mpsc::RecvTimeoutError::Disconnected) => break true,
-        }
-        if stop.load(Ordering::Relaxed) && stopping_since.is_none() {
-            stopping_since = Some(Instant::now());
-            progress.println(&format!(
-                "campaign: {}: stopping; the running episodes are not flown (again to quit at once)",
-                signal_name(episode::interrupting_signal().load(Ordering::Relaxed))
-            ));
-        }
-        if stopping_since.is_some_and(|t| t.elapsed() >= ABANDON_AFTER) {
-            break false;
-        }
-        progress.update(tally.flown, tally.failed, episodes, start);
+    let mut said_stopping = false;
+    let job = {
+        let (loaded, options, stop) = (loaded.clone(), options.clone(), stop.clone());
+        move |i| campaign_episode(&loaded, &options, &stop, i)
     };
-    // Rows after a gap (an episode abandoned mid-flight) still go out, in seed order.
-    for (_, (row, log_error)) in std::mem::take(&mut pending) {
-        emit(&mut tally, &mut csv, row, log_error);
-    }
-    progress.finish();
-    let interrupted = stop.load(Ordering::Relaxed);
-    if all_reported {
-        for w in workers {
-            if w.join().is_err() {
-                tracing::error!("a campaign worker panicked");
+    let pool_options = PoolOptions {
+        workers: options.workers,
+        jobs: episodes,
+        reorder_window: REORDER_WINDOW,
+        abandon_after: Some(ABANDON_AFTER),
+    };
+    let end = pool::run(
+        pool_options,
+        stop,
+        job,
+        |i, outcome| {
+            let (row, log_error) = match outcome {
+                Outcome::Done(finished) => finished,
+                // A panic is one failed episode, not a campaign that waits for its row.
+                Outcome::Panicked(what) => {
+                    let failed = Summary::failed(
+                        seed.wrapping_add(i as u64),
+                        &format!("panicked: {what}"),
+                    );
+                    (Some(EpisodeRow::from(&failed)), None)
+                }
+            };
+            cut_short += u64::from(row.is_none());
+            emit(&mut tally, &mut csv, row, log_error);
+        },
+        || {
+            if stop.is_stopped() && !said_stopping {
+                said_stopping = true;
+                progress.println(&format!(
+                    "campaign: {}: stopping; the running episodes are not flown (again to quit at once)",
+                    signal_name(stop.signal())
+                ));
             }
-        }
-    }
-    // Else the workers still running are left to stop at their next frame: the process ends
-    // with the table.
-    let abandoned = shared
-        .started
-        .load(Ordering::Relaxed)
-        .saturating_sub(received)
-        + cut_short;
+            progress.update(tally.flown, tally.failed, episodes, start);
+        },
+    )
+    .context("starting a campaign worker")?;
+    progress.finish();
+    let interrupted = stop.is_stopped();
+    // Workers still running are left to stop at their next frame: the process ends with the
+    // table.
+    let abandoned = (end.started as u64).saturating_sub(end.finished as u64) + cut_short;
+    let all_reported = end.all_reported;
     let wall_s = start.elapsed().as_secs_f64();
 
     let mut output_errors = Vec::new();
     if let Some(e) = csv.error.take() {
         output_errors.push(e);
     }
-    if let Err(e) = write_png(loaded, &png_path, &tally) {
+    let landed = Landed {
+        points: &tally.points,
+        landed: tally.landed,
+        flown: tally.flown,
+    };
+    if let Err(e) = picture::write_png(loaded, &png_path, &landed) {
         output_errors.push(format!("{e:#}"));
     }
     if let Some(first) = &tally.first_log_error {
@@ -896,9 +707,7 @@ pub fn campaign(loaded: &LoadedConfig, options: &CampaignOptions) -> Result<Camp
         wall_s,
         csv: csv_path.display().to_string(),
         png: png_path.display().to_string(),
-        interrupted: interrupted.then(|| {
-            signal_name(episode::interrupting_signal().load(Ordering::Relaxed)).to_string()
-        }),
+        interrupted: interrupted.then(|| signal_name(stop.signal()).to_string()),
         output_errors,
     };
     Ok(CampaignReport {
@@ -909,9 +718,9 @@ pub fn campaign(loaded: &LoadedConfig, options: &CampaignOptions) -> Result<Camp
     })
 }
 
-fn signal_name(signal: usize) -> &'static str {
+fn signal_name(signal: Option<usize>) -> &'static str {
     match signal {
-        15 => "SIGTERM",
+        Some(15) => "SIGTERM",
         _ => "SIGINT",
     }
 }
@@ -1011,158 +820,6 @@ pub fn print_campaign(out: &mut impl Write, report: &CampaignReport) -> Result<(
         writeln!(out, "not written: {e}")?;
     }
     Ok(())
-}
-
-/// Touchdown points over the pad (top view) and the error histogram, of the first
-/// [`PICTURE_POINTS`] landed episodes.
-fn write_png(loaded: &LoadedConfig, path: &Path, tally: &Tally) -> Result<()> {
-    const SIDE: i32 = 480;
-    let side_m = loaded.config.pad.side_m;
-    // Show a square of 0.2 m around the pad centre (or the spread, if wider), so centimetres show.
-    let spread = tally.points.iter().map(|p| p.2).fold(0.0, f64::max);
-    let half_view_m = (spread * 1.2).clamp(0.1, side_m.max(0.1));
-    let px_per_m = SIDE as f64 / (2.0 * half_view_m);
-    let mut canvas = Mat::new_rows_cols_with_default(
-        SIDE + 40,
-        SIDE * 2 + 20,
-        core::CV_8UC3,
-        Scalar::all(255.0),
-    )?;
-    // The pad itself, to scale, behind the points.
-    let template = loaded.config.pad.load_template(&loaded.base_dir())?;
-    let pad_px = (side_m * px_per_m).round() as i32;
-    if pad_px >= 2 {
-        let mut scaled = Mat::default();
-        imgproc::resize(
-            template.gray(),
-            &mut scaled,
-            core::Size::new(pad_px, pad_px),
-            0.0,
-            0.0,
-            imgproc::INTER_AREA,
-        )?;
-        let mut colour = Mat::default();
-        imgproc::cvt_color_def(&scaled, &mut colour, imgproc::COLOR_GRAY2BGR)?;
-        // Paste the part of the pad that falls inside the view.
-        let origin = SIDE / 2 - pad_px / 2;
-        for y in 0..pad_px {
-            let cy = origin + y + 40;
-            if !(40..SIDE + 40).contains(&cy) {
-                continue;
-            }
-            for x in 0..pad_px {
-                let cx = origin + x;
-                if !(0..SIDE).contains(&cx) {
-                    continue;
-                }
-                let v = *colour.at_2d::<core::Vec3b>(y, x)?;
-                // Faded, so the points stand out.
-                let faded = core::Vec3b::from([v[0] / 2 + 127, v[1] / 2 + 127, v[2] / 2 + 127]);
-                *canvas.at_2d_mut::<core::Vec3b>(cy, cx)? = faded;
-            }
-        }
-    }
-    let centre = Point::new(SIDE / 2, SIDE / 2 + 40);
-    imgproc::draw_marker(
-        &mut canvas,
-        centre,
-        Scalar::new(0.0, 0.0, 0.0, 0.0),
-        imgproc::MARKER_CROSS,
-        20,
-        1,
-        imgproc::LINE_AA,
-    )?;
-    for (north_m, east_m, _) in &tally.points {
-        // North up, east right.
-        let p = Point::new(
-            centre.x + (east_m * px_per_m).round() as i32,
-            centre.y - (north_m * px_per_m).round() as i32,
-        );
-        imgproc::circle(
-            &mut canvas,
-            p,
-            3,
-            Scalar::new(200.0, 60.0, 20.0, 0.0),
-            -1,
-            imgproc::LINE_AA,
-            0,
-        )?;
-    }
-    let text = |c: &mut Mat, s: &str, x: i32, y: i32| {
-        imgproc::put_text(
-            c,
-            s,
-            Point::new(x, y),
-            imgproc::FONT_HERSHEY_SIMPLEX,
-            0.5,
-            Scalar::all(0.0),
-            1,
-            imgproc::LINE_AA,
-            false,
-        )
-    };
-    text(
-        &mut canvas,
-        &format!(
-            "touchdown points (north up), view {:.2} m across",
-            2.0 * half_view_m
-        ),
-        8,
-        24,
-    )?;
-    // Histogram of the touchdown error.
-    let errors: Vec<f64> = tally.points.iter().map(|p| p.2).collect();
-    let max_e = errors.iter().copied().fold(0.0, f64::max).max(0.01);
-    const BINS: usize = 20;
-    let mut counts = [0usize; BINS];
-    for e in &errors {
-        counts[((e / max_e) * (BINS as f64 - 1.0)).round() as usize] += 1;
-    }
-    let top = counts.iter().copied().max().unwrap_or(1).max(1);
-    let (x0, y0, w, h) = (SIDE + 40, SIDE + 10, SIDE - 40, SIDE - 60);
-    for (i, c) in counts.iter().enumerate() {
-        let bw = w / BINS as i32;
-        let bh = (*c as f64 / top as f64 * h as f64) as i32;
-        let r = core::Rect::new(x0 + i as i32 * bw, y0 - bh, bw - 2, bh);
-        imgproc::rectangle(
-            &mut canvas,
-            r,
-            Scalar::new(200.0, 60.0, 20.0, 0.0),
-            -1,
-            imgproc::LINE_8,
-            0,
-        )?;
-    }
-    imgproc::line(
-        &mut canvas,
-        Point::new(x0, y0),
-        Point::new(x0 + w, y0),
-        Scalar::all(0.0),
-        1,
-        imgproc::LINE_8,
-        0,
-    )?;
-    let shown = if errors.len() as u64 == tally.landed {
-        format!("{} landed of {}", tally.landed, tally.flown)
-    } else {
-        format!(
-            "first {} of {} landed, of {}",
-            errors.len(),
-            tally.landed,
-            tally.flown
-        )
-    };
-    text(
-        &mut canvas,
-        &format!("touchdown error, 0 to {max_e:.3} m ({shown})"),
-        x0,
-        24,
-    )?;
-    text(&mut canvas, "0", x0, y0 + 18)?;
-    text(&mut canvas, &format!("{max_e:.3} m"), x0 + w - 50, y0 + 18)?;
-    // A failure names the OS's reason (ENOSPC) and leaves no half picture behind.
-    detect::image_file::write_png(path, &canvas)
-        .with_context(|| format!("cannot write {}", path.display()))
 }
 
 /// Where campaign outputs go by default.

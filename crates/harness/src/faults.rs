@@ -23,6 +23,9 @@ use msgs::{LandedState, Telemetry};
 use serde::{Deserialize, Serialize};
 use sim::{FlightMode, Simulator};
 
+use crate::episode::{Delivery, Disturbance};
+use crate::pool::{Outcome, PoolOptions};
+
 /// What can go wrong.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
@@ -147,15 +150,6 @@ pub fn plan_for(seed: u64) -> Vec<Fault> {
         .collect()
 }
 
-/// What happens to one rendered frame.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub enum Delivery {
-    /// Give the pipeline this frame (the latest, or an older one when late), stamped `t_ns`.
-    Frame { t_ns: u64 },
-    /// No frame now: the daemon's tick steps the controller.
-    Nothing,
-}
-
 /// The injector of one episode.
 pub struct Injector {
     faults: Vec<Fault>,
@@ -174,8 +168,6 @@ pub struct Injector {
     /// Rendered frames waiting (late delivery): capture time and pixels.
     late: VecDeque<(u64, Vec<u8>)>,
     last_delivered_ns: Option<u64>,
-    /// The frame the pipeline gets when a late one is delivered.
-    pub delivered: Vec<u8>,
     /// What was injected, when (s, text): for the episode's record.
     pub record: Vec<(f64, String)>,
     announced: Vec<bool>,
@@ -212,7 +204,6 @@ impl Injector {
             engaged: false,
             late: VecDeque::new(),
             last_delivered_ns: None,
-            delivered: Vec::new(),
             record: Vec::new(),
             announced,
         }
@@ -221,17 +212,6 @@ impl Injector {
     /// The faults planned.
     pub fn faults(&self) -> &[Fault] {
         &self.faults
-    }
-
-    /// The wind of an episode with a gust fault.
-    pub fn wind(&self, mut wind: sim::WindConfig) -> sim::WindConfig {
-        if let Some(g) = self.faults.iter().find(|f| f.kind == FaultKind::Gust) {
-            wind.gust_sigma_mps = wind.gust_sigma_mps.max(g.magnitude);
-            if wind.mean_ned_mps == [0.0; 3] {
-                wind.mean_ned_mps = [g.magnitude, 0.0, 0.0];
-            }
-        }
-        wind
     }
 
     fn active(&self, kind: FaultKind, t_s: f64) -> Option<Fault> {
@@ -254,16 +234,34 @@ impl Injector {
         self.origin + Duration::from_nanos(t_ns)
     }
 
+    /// The receive path's counters (impostors ignored, unconfirmed claims, ...).
+    pub fn stats(&self) -> mavlink_link::ReceiveStats {
+        *self.rx.stats()
+    }
+}
+
+impl Disturbance for Injector {
+    /// The wind of an episode with a gust fault.
+    fn wind(&self, mut wind: sim::WindConfig) -> sim::WindConfig {
+        if let Some(g) = self.faults.iter().find(|f| f.kind == FaultKind::Gust) {
+            wind.gust_sigma_mps = wind.gust_sigma_mps.max(g.magnitude);
+            if wind.mean_ned_mps == [0.0; 3] {
+                wind.mean_ned_mps = [g.magnitude, 0.0, 0.0];
+            }
+        }
+        wind
+    }
+
     /// The camera's part: changes the rendered frame in `pixels` (w × h, gray) and decides
-    /// what the pipeline gets; a late frame is copied into [`Injector::delivered`].
-    pub fn frame(
+    /// what the pipeline gets: a late frame is copied back into `pixels`.
+    fn frame(
         &mut self,
         t_ns: u64,
         pixels: &mut [u8],
         width: usize,
         height: usize,
         truth: &render::GroundTruth,
-    ) -> (Delivery, bool) {
+    ) -> Delivery {
         let t_s = t_ns as f64 * 1e-9;
         self.announce(t_s);
         if let Some(f) = self.active(FaultKind::Occlusion, t_s) {
@@ -274,7 +272,7 @@ impl Injector {
         }
         if self.active(FaultKind::FrameDrop, t_s).is_some() {
             self.late.clear();
-            return (Delivery::Nothing, false);
+            return Delivery::Nothing;
         }
         match self.active(FaultKind::LatencySpike, t_s) {
             Some(f) => {
@@ -291,17 +289,17 @@ impl Injector {
                 match pick {
                     Some((t, p)) if self.last_delivered_ns.is_none_or(|last| t > last) => {
                         self.last_delivered_ns = Some(t);
-                        self.delivered = p;
-                        (Delivery::Frame { t_ns: t }, true)
+                        pixels.copy_from_slice(&p);
+                        Delivery::Frame { t_ns: t }
                     }
-                    _ => (Delivery::Nothing, false),
+                    _ => Delivery::Nothing,
                 }
             }
             None => {
                 // The backlog of a spike is stale: the daemon takes the newest frame.
                 self.late.clear();
                 self.last_delivered_ns = Some(t_ns);
-                (Delivery::Frame { t_ns }, false)
+                Delivery::Frame { t_ns }
             }
         }
     }
@@ -309,7 +307,7 @@ impl Injector {
     /// The flight controller's part at `t_ns`: the pilot's switch, then the vehicle's
     /// telemetry through the MAVLink receive path (with the link faults). Returns the
     /// telemetry the daemon would see now.
-    pub fn telemetry(&mut self, t_ns: u64, vehicle: &mut Simulator) -> Telemetry {
+    fn telemetry(&mut self, t_ns: u64, vehicle: &mut Simulator) -> Telemetry {
         let t_s = t_ns as f64 * 1e-9;
         self.announce(t_s);
         if !self.takeover_done
@@ -385,7 +383,7 @@ impl Injector {
     /// What the pipeline commanded this step, told to the receive path as the daemon's link
     /// tells it (streaming setpoints, asked for offboard or for a mode): what makes a mode
     /// change a takeover.
-    pub fn commanded(&mut self, command: &msgs::Command) {
+    fn commanded(&mut self, command: &msgs::Command) {
         match command {
             msgs::Command::Velocity(_) => {
                 if !self.engaged {
@@ -404,11 +402,6 @@ impl Injector {
             }
             msgs::Command::None => {}
         }
-    }
-
-    /// The receive path's counters (impostors ignored, unconfirmed claims, ...).
-    pub fn stats(&self) -> mavlink_link::ReceiveStats {
-        *self.rx.stats()
     }
 }
 
@@ -658,9 +651,10 @@ pub struct KindRow {
 
 /// Runs one fault episode: the landing with its faults, logged to `log_dir` and read back.
 pub fn run_episode(
-    loaded: &crate::config::LoadedConfig,
+    loaded: &config::LoadedConfig,
     seed: u64,
     log_dir: &std::path::Path,
+    stop: &flight::StopToken,
 ) -> FaultEpisode {
     let config = &loaded.config;
     let faults = plan_for(seed);
@@ -669,12 +663,13 @@ pub fn run_episode(
     let log_path = log_dir.join(format!("faults-seed{seed}.mcap"));
     let mut failure = None;
     let result = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
-        let mut log = crate::runlog::RunLog::create(&log_path, config, "faults", Some(seed), None)?;
-        let summary = crate::episode::run_with_faults(
+        let mut log = flight::RunLog::create(&log_path, config, "faults", Some(seed), None)?;
+        let summary = crate::episode::run_disturbed(
             config,
             &loaded.base_dir(),
             &episode,
             Some(&mut log),
+            stop,
             &mut injector,
         )?;
         log.finish(&summary)?;
@@ -691,7 +686,7 @@ pub fn run_episode(
             None
         }
     };
-    let log_ok = crate::replay::info(&log_path)
+    let log_ok = flight::replay::info(&log_path)
         .is_ok_and(|info| info.complete && info.metadata.contains_key(record::METADATA_SUMMARY));
     let _ = std::fs::remove_file(&log_path);
     let half_side = config.pad.side_m / 2.0;
@@ -844,73 +839,71 @@ impl FaultReport {
     }
 }
 
-/// The fault campaign: `episodes` seeds from `seed` on `workers` threads, each episode
-/// logged under `log_dir` and read back, its record written to `jsonl` as it finishes.
+/// The fault campaign: `episodes` seeds from `seed` on `workers` threads (the harness's
+/// pool), each episode logged under `log_dir` and read back, its record written to `jsonl` in
+/// seed order as it finishes. A stop ends it after the running episodes.
+#[allow(clippy::too_many_arguments)]
 pub fn campaign(
-    loaded: &crate::config::LoadedConfig,
+    loaded: &config::LoadedConfig,
     episodes: usize,
     seed: u64,
     workers: usize,
     log_dir: &std::path::Path,
     mut jsonl: Option<&mut (dyn std::io::Write + Send)>,
     progress: bool,
+    stop: &flight::StopToken,
 ) -> anyhow::Result<FaultReport> {
-    use std::sync::Mutex;
-    use std::sync::atomic::{AtomicUsize, Ordering};
+    use std::io::Write as _;
     std::fs::create_dir_all(log_dir)
         .map_err(|e| anyhow::anyhow!("cannot create {}: {e}", log_dir.display()))?;
     opencv::core::set_num_threads(1)?;
-    let next = AtomicUsize::new(0);
-    let report = Mutex::new(FaultReport::default());
-    let out = Mutex::new(jsonl.take());
-    let done = AtomicUsize::new(0);
+    let mut report = FaultReport::default();
+    let mut done = 0usize;
     let started = std::time::Instant::now();
-    let write_error: Mutex<Option<String>> = Mutex::new(None);
-    std::thread::scope(|scope| {
-        for _ in 0..workers.max(1) {
-            scope.spawn(|| {
-                loop {
-                    if crate::episode::interrupted().load(Ordering::Relaxed) {
-                        break;
-                    }
-                    let i = next.fetch_add(1, Ordering::Relaxed);
-                    if i >= episodes {
-                        break;
-                    }
-                    let e = run_episode(loaded, seed.wrapping_add(i as u64), log_dir);
-                    if e.reason == crate::episode::INTERRUPTED_REASON {
-                        break;
-                    }
-                    if let Ok(mut r) = report.lock() {
-                        r.add(&e);
-                    }
-                    if let Ok(mut o) = out.lock()
-                        && let Some(w) = o.as_mut()
-                    {
-                        let line = serde_json::to_string(&e).unwrap_or_default();
-                        if let Err(err) = writeln!(w, "{line}").and_then(|()| w.flush())
-                            && let Ok(mut slot) = write_error.lock()
-                        {
-                            *slot = Some(err.to_string());
-                        }
-                    }
-                    let n = done.fetch_add(1, Ordering::Relaxed) + 1;
-                    if progress && (n.is_multiple_of(25) || n == episodes) {
-                        eprintln!(
-                            "faults: {n}/{episodes} episodes, {:.0} s",
-                            started.elapsed().as_secs_f64()
-                        );
-                    }
+    let mut write_error: Option<String> = None;
+    let job = {
+        let (loaded, log_dir, stop) = (loaded.clone(), log_dir.to_path_buf(), stop.clone());
+        move |i: usize| run_episode(&loaded, seed.wrapping_add(i as u64), &log_dir, &stop)
+    };
+    let options = PoolOptions {
+        workers,
+        jobs: episodes,
+        reorder_window: 256,
+        abandon_after: None,
+    };
+    crate::pool::run(
+        options,
+        stop,
+        job,
+        |_, outcome| {
+            // run_episode catches its own panics: a panic here is outside the episode.
+            let Outcome::Done(e) = outcome else {
+                write_error.get_or_insert_with(|| "a fault episode's worker panicked".into());
+                return;
+            };
+            if e.reason == crate::episode::INTERRUPTED_REASON {
+                return;
+            }
+            report.add(&e);
+            if let Some(w) = jsonl.as_mut() {
+                let line = serde_json::to_string(&e).unwrap_or_default();
+                if let Err(err) = writeln!(w, "{line}").and_then(|()| w.flush()) {
+                    write_error = Some(err.to_string());
                 }
-            });
-        }
-    });
-    let mut report = report
-        .into_inner()
-        .map_err(|_| anyhow::anyhow!("a fault campaign worker panicked"))?;
+            }
+            done += 1;
+            if progress && (done.is_multiple_of(25) || done == episodes) {
+                eprintln!(
+                    "faults: {done}/{episodes} episodes, {:.0} s",
+                    started.elapsed().as_secs_f64()
+                );
+            }
+        },
+        || {},
+    )?;
     report.wall_s = started.elapsed().as_secs_f64();
     report.broken_seeds.sort_unstable();
-    if let Some(e) = write_error.into_inner().ok().flatten() {
+    if let Some(e) = write_error {
         anyhow::bail!("writing the episodes' records: {e}");
     }
     Ok(report)

@@ -612,6 +612,35 @@ pub struct PhaseEvent {
     pub reason: String,
 }
 
+/// What the daemon publishes on the events topic.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(tag = "kind", rename_all = "snake_case")]
+pub enum DaemonEvent {
+    Phase(PhaseEvent),
+    Link { what: String },
+}
+
+/// The ground truth of one rendered frame, for scoring and logs.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, JsonSchema)]
+pub struct Truth {
+    pub t_ns: u64,
+    pub sequence: u64,
+    /// The pad fully in view.
+    pub in_view: bool,
+    /// The pad's centre in the image, px.
+    pub centre_px: [f64; 2],
+    /// Body origin, NED, m.
+    pub position_ned_m: [f64; 3],
+    pub velocity_ned_mps: [f64; 3],
+    pub roll_rad: f64,
+    pub pitch_rad: f64,
+    pub yaw_rad: f64,
+    pub pad_centre_ned_m: [f64; 2],
+    pub pad_yaw_rad: f64,
+    /// Wind at the vehicle, NED, m/s.
+    pub wind_ned_mps: [f64; 3],
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

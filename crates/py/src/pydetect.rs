@@ -94,7 +94,7 @@ impl PyDetector {
                     }
                     PadTemplate::from_file(&path, side_m).map_err(value_error)?
                 }
-                None => PadTemplate::generated(touchdown::config::GENERATED_TEMPLATE_PX, side_m)
+                None => PadTemplate::generated(config::GENERATED_TEMPLATE_PX, side_m)
                     .map_err(value_error)?,
             };
             let config = DetectorConfig {

@@ -12,10 +12,13 @@ use numpy::{PyArray1, PyReadonlyArray1};
 use pyo3::exceptions::{PyFileNotFoundError, PyTypeError, PyValueError};
 use pyo3::prelude::*;
 use pyo3::types::{PyDict, PyInt, PyList, PyString};
-use touchdown::config::{Config, LoadedConfig};
-use touchdown::episode::{self, FrameSample, Summary};
-use touchdown::runlog::RunLog;
-use touchdown::sim_cmd::{EpisodeRow, mean_std, percentile};
+use config::{Config, LoadedConfig};
+use flight::stats::{mean_std, percentile};
+use flight::{RunLog, StopToken};
+use harness::campaign::EpisodeRow;
+use harness::episode::{self, FrameSample};
+use harness::pool::{self, Outcome, PoolOptions};
+use harness::Summary;
 
 use crate::convert::{anyhow_error, guard, py_to_toml, to_py, type_name};
 
@@ -364,6 +367,7 @@ pub fn run_episode(
         &loaded.base_dir(),
         &episode,
         log.as_mut(),
+        &StopToken::new(),
         |sample| {
             if let Some(s) = series.as_deref_mut() {
                 s.push(sample);
@@ -638,15 +642,7 @@ pub fn campaign<'py>(
     })
 }
 
-/// A panic's message.
-fn panic_text(payload: &(dyn std::any::Any + Send)) -> String {
-    payload
-        .downcast_ref::<String>()
-        .cloned()
-        .or_else(|| payload.downcast_ref::<&str>().map(|s| s.to_string()))
-        .unwrap_or_else(|| "unknown panic".into())
-}
-
+/// The campaign on the harness's worker pool; this thread watches for Ctrl-C meanwhile.
 fn run_campaign(
     py: Python<'_>,
     loaded: &LoadedConfig,
@@ -654,13 +650,9 @@ fn run_campaign(
     seed: u64,
     workers: usize,
 ) -> PyResult<Vec<EpisodeRow>> {
-    let next = AtomicUsize::new(0);
-    let stop = AtomicBool::new(false);
+    let stop = StopToken::new();
     let workers = workers.clamp(1, episodes.max(1));
-    let running = AtomicUsize::new(workers);
-    // Rows as they finish (grown as they come, not allocated for every episode up front),
-    // put in seed order at the end.
-    let results: Mutex<Vec<(usize, EpisodeRow)>> = Mutex::new(Vec::new());
+    let mut rows: Vec<EpisodeRow> = Vec::new();
     let mut interrupted: Option<PyErr> = None;
     // Each worker runs its own pipeline; OpenCV's own threads would only fight them (as
     // `touchdown campaign` does). Restored afterwards.
@@ -668,56 +660,50 @@ fn run_campaign(
     if workers > 1 {
         let _ = opencv::core::set_num_threads(1);
     }
-    py.detach(|| {
-        std::thread::scope(|scope| {
-            for _ in 0..workers {
-                scope.spawn(|| {
-                    loop {
-                        if stop.load(Ordering::Relaxed) {
-                            break;
-                        }
-                        let Ok(i) = next.fetch_update(Ordering::AcqRel, Ordering::Acquire, |n| {
-                            (n < episodes).then_some(n + 1)
-                        }) else {
-                            break;
-                        };
-                        let episode_seed = seed.wrapping_add(i as u64);
-                        // A panic is that episode's failure: it must neither cross into
-                        // Python nor leave this thread uncounted in `running`.
-                        let r = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
-                            run_episode(loaded, episode_seed, None, None, &mut || {
-                                stop.load(Ordering::Relaxed)
-                            })
-                        }));
-                        if stop.load(Ordering::Relaxed) {
-                            break;
-                        }
-                        let s = match r {
-                            Ok(Ok(s)) => s,
-                            Ok(Err(e)) => Summary::failed(episode_seed, &format!("{e:#}")),
-                            Err(p) => Summary::failed(
-                                episode_seed,
-                                &format!("panicked: {}", panic_text(p.as_ref())),
-                            ),
-                        };
-                        if let Ok(mut all) = results.lock() {
-                            all.push((i, EpisodeRow::from(&s)));
-                        }
-                    }
-                    running.fetch_sub(1, Ordering::Relaxed);
-                });
+    let job = {
+        let (loaded, stop) = (loaded.clone(), stop.clone());
+        move |i: usize| {
+            let episode_seed = seed.wrapping_add(i as u64);
+            let ran = run_episode(&loaded, episode_seed, None, None, &mut || stop.is_stopped());
+            match ran {
+                Ok(s) => s,
+                Err(e) => Summary::failed(episode_seed, &format!("{e:#}")),
             }
-            // This thread watches for Ctrl-C while the workers fly.
-            while running.load(Ordering::Relaxed) > 0 {
-                std::thread::sleep(Duration::from_millis(20));
+        }
+    };
+    let options = PoolOptions {
+        workers,
+        jobs: episodes,
+        reorder_window: episodes.max(1),
+        abandon_after: None,
+    };
+    let ran = py.detach(|| {
+        pool::run(
+            options,
+            &stop,
+            job,
+            |i, outcome| {
+                // A panic is that episode's failure: it must not cross into Python.
+                let s = match outcome {
+                    Outcome::Done(s) => s,
+                    Outcome::Panicked(what) => Summary::failed(
+                        seed.wrapping_add(i as u64),
+                        &format!("panicked: {what}"),
+                    ),
+                };
+                if !stop.is_stopped() {
+                    rows.push(EpisodeRow::from(&s));
+                }
+            },
+            || {
                 if interrupted.is_none()
                     && let Err(e) = Python::attach(|py| py.check_signals())
                 {
                     interrupted = Some(e);
-                    stop.store(true, Ordering::Relaxed);
+                    stop.stop();
                 }
-            }
-        });
+            },
+        )
     });
     if threads_before >= 0 && workers > 1 {
         let _ = opencv::core::set_num_threads(threads_before);
@@ -725,21 +711,15 @@ fn run_campaign(
     if let Some(e) = interrupted {
         return Err(e);
     }
-    let mut results = results
-        .into_inner()
-        .map_err(|_| PyValueError::new_err("a campaign worker failed"))?;
-    results.sort_unstable_by_key(|(i, _)| *i);
-    if let Some(missing) = results
-        .iter()
-        .enumerate()
-        .find_map(|(k, (i, _))| (k != *i).then_some(k))
-        .or_else(|| (results.len() < episodes).then_some(results.len()))
-    {
+    let end = ran.map_err(|e| PyValueError::new_err(format!("cannot start a campaign worker: {e}")))?;
+    if rows.len() < episodes {
         return Err(PyValueError::new_err(format!(
-            "episode {missing} did not run"
+            "episode {} did not run ({} of {episodes} finished)",
+            rows.len(),
+            end.finished
         )));
     }
-    Ok(results.into_iter().map(|(_, row)| row).collect())
+    Ok(rows)
 }
 
 fn column<'py, T: numpy::Element + Clone>(

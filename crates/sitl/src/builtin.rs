@@ -18,50 +18,15 @@ use serde::{Deserialize, Serialize};
 use sim::SimEventKind;
 use sim::mavlink_vehicle::{VehicleLink, VehicleLinkConfig};
 
-use crate::config::LoadedConfig;
-use crate::daemon::DaemonEvent;
-use crate::episode::{self, Scorer, Summary, Truth};
-use crate::runlog::RunLog;
+use config::LoadedConfig;
+use flight::{RunLog, StopToken};
+use harness::episode;
+use harness::scoring::{Scorer, Summary};
+use msgs::{DaemonEvent, Truth};
 
 /// How far the simulation may fall behind the clock before it slows down instead, ns of
 /// simulated time: a few physics steps.
 const MAX_LAG_NS: u64 = 20_000_000;
-
-/// `[sitl]`: the simulated vehicle as a process.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, default)]
-pub struct SitlConfig {
-    /// Where the simulated PX4 listens and sends (PX4 SITL's onboard link: 14580 → 14540).
-    pub mavlink: VehicleLinkConfig,
-    /// Simulated seconds per wall-clock second (1: real time).
-    pub speed: f64,
-    /// Name prefix of the iceoryx2 services it publishes (`<prefix>/camera`).
-    pub bus_prefix: String,
-    /// A real autopilot's SITL instead of the built-in vehicle (`--autopilot`).
-    pub autopilot: crate::autopilot_sitl::AutopilotSitlConfig,
-}
-
-impl Default for SitlConfig {
-    fn default() -> Self {
-        Self {
-            mavlink: VehicleLinkConfig::default(),
-            speed: 1.0,
-            bus_prefix: "touchdown".into(),
-            autopilot: Default::default(),
-        }
-    }
-}
-
-impl SitlConfig {
-    pub fn validate(&self) -> Result<()> {
-        if !(self.speed.is_finite() && (0.05..=20.0).contains(&self.speed)) {
-            bail!("sitl.speed = {} must be within [0.05, 20]", self.speed);
-        }
-        bus::validate_namespace(&self.bus_prefix).context("sitl.bus_prefix")?;
-        self.autopilot.validate()?;
-        Ok(())
-    }
-}
 
 /// Command-line options of `touchdown sim --sitl`.
 #[derive(Debug, Clone, Default)]
@@ -84,15 +49,10 @@ const LINGER_AFTER_LANDING_NS: u64 = 1_500_000_000;
 
 /// Runs the vehicle until it has landed and disarmed (and [`LINGER_AFTER_LANDING_NS`] more),
 /// the timeout, or a signal.
-pub fn run(loaded: &LoadedConfig, options: &SitlOptions) -> Result<Summary> {
+pub fn run(loaded: &LoadedConfig, options: &SitlOptions, stop: &StopToken) -> Result<Summary> {
     let config = &loaded.config;
     let sitl = &config.sitl;
     sitl.validate()?;
-    let stop = Arc::new(AtomicBool::new(false));
-    for signal in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
-        signal_hook::flag::register(signal, Arc::clone(&stop))
-            .context("installing the signal handler")?;
-    }
     let episode = config.scenario.sample(options.seed);
     let camera = config.camera;
     let template = config.pad.load_template(&loaded.base_dir())?;
@@ -155,7 +115,7 @@ pub fn run(loaded: &LoadedConfig, options: &SitlOptions) -> Result<Summary> {
     let mut slipped_ns = 0u64;
     let mut slips = 0u64;
     let reason = loop {
-        if stop.load(Ordering::Relaxed) {
+        if stop.is_stopped() {
             break "stopped by a signal".to_string();
         }
         let t_ns = vehicle.time_ns();

@@ -7,7 +7,7 @@ use anyhow::{Result, bail};
 use opencv::core::{self, Mat, Scalar};
 use opencv::prelude::*;
 
-use crate::detect_cmd::write_image;
+use crate::detect::write_image;
 
 /// Largest image side `touchdown pad` writes, margin included, px.
 const MAX_IMAGE_SIDE_PX: u32 = 32768;

@@ -1,87 +1,24 @@
 //! `touchdown camera`: captures a camera and publishes its frames on iceoryx2 for the daemon.
-//! A `/dev/videoN` device is read through V4L2 directly (`camera_v4l2`); a video file (for
+//! A `/dev/videoN` device is read through V4L2 directly ([`v4l2`]); a video file (for
 //! bench tests without a camera) through OpenCV's videoio, in builds with the `video-file`
 //! feature.
 
-use std::sync::Arc;
 use std::sync::atomic::AtomicBool;
 
-use anyhow::{Context, Result};
-use serde::Serialize;
+use anyhow::Result;
+use flight::StopToken;
 
-/// What to capture and how.
-#[derive(Debug, Clone)]
-pub struct CameraOptions {
-    /// `/dev/videoN` (V4L2), or a video file.
-    pub device: String,
-    /// Requested capture size. A device must deliver it (its intrinsics are calibrated at
-    /// one size); a file's frames are resized to it.
-    pub width_px: u32,
-    pub height_px: u32,
-    /// Requested rate; a file is played at this rate.
-    pub rate_hz: f64,
-    /// Publish gray (the detector's input; a third of the bytes) or BGR.
-    pub gray: bool,
-    /// Stop after this many frames.
-    pub max_frames: Option<u64>,
-    pub bus_prefix: String,
-}
+mod options;
+pub mod v4l2;
 
-impl CameraOptions {
-    /// What the frames are published as.
-    pub fn pixel_format(&self) -> msgs::PixelFormat {
-        if self.gray {
-            msgs::PixelFormat::Gray8
-        } else {
-            msgs::PixelFormat::Bgr8
-        }
-    }
+pub use options::{CameraOptions, CameraSummary};
 
-    /// The bus and the camera's frame publisher on it (the bus must outlive the publisher).
-    pub(crate) fn publisher(&self) -> Result<(bus::Bus, bus::FramePublisher)> {
-        let bus = bus::Bus::open_namespaced("touchdown-camera", &self.bus_prefix)
-            .context("opening the iceoryx2 bus")?;
-        let publisher = bus.frame_publisher(
-            bus::CAMERA,
-            self.width_px,
-            self.height_px,
-            self.pixel_format().bytes_per_pixel(),
-        )?;
-        Ok((bus, publisher))
-    }
-}
-
-/// How a capture run went.
-#[derive(Debug, Clone, Default, Serialize)]
-pub struct CameraSummary {
-    pub frames: u64,
-    /// Reads that gave no frame (a device hiccup).
-    pub failed_reads: u64,
-    /// The size the device delivered (before resizing).
-    pub native_size_px: [u32; 2],
-    /// The device's pixel format (a V4L2 fourcc), or "file".
-    pub format: String,
-    /// Frames stamped with the driver's capture time (the rest: when they were dequeued).
-    pub driver_stamped: u64,
-    /// Reads that failed since the last good frame (not in the summary's JSON).
-    #[serde(skip)]
-    pub failed_in_a_row: u32,
-    pub reason: String,
-}
-
-/// A device fails this many reads in a row: it is gone.
-pub(crate) const MAX_FAILED_READS_IN_A_ROW: u32 = 50;
-
-pub fn run(options: &CameraOptions) -> Result<CameraSummary> {
-    let stop = Arc::new(AtomicBool::new(false));
-    for signal in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
-        signal_hook::flag::register(signal, Arc::clone(&stop))
-            .context("installing the signal handler")?;
-    }
+/// Captures until `stop`, the frame limit, or the camera is gone.
+pub fn run(options: &CameraOptions, stop: &StopToken) -> Result<CameraSummary> {
     if options.device.starts_with("/dev/") {
-        crate::camera_v4l2::run(options, &stop)
+        v4l2::run(options, stop.flag())
     } else {
-        video_file(options, &stop)
+        video_file(options, stop.flag())
     }
 }
 
@@ -100,7 +37,7 @@ fn video_file(options: &CameraOptions, stop: &AtomicBool) -> Result<CameraSummar
 
     use std::sync::atomic::Ordering;
 
-    use anyhow::bail;
+    use anyhow::{Context, bail};
     use opencv::core::{Mat, Size};
     use opencv::prelude::*;
     use opencv::{imgproc, videoio};

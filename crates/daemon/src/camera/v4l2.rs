@@ -20,7 +20,7 @@ use v4l::video::Capture;
 use v4l::video::capture::Parameters;
 use v4l::{Device, FourCC};
 
-use crate::camera_cmd::{CameraOptions, CameraSummary, MAX_FAILED_READS_IN_A_ROW};
+use super::options::{CameraOptions, CameraSummary, MAX_FAILED_READS_IN_A_ROW};
 
 /// Driver buffers: one being filled, one being copied, two spare so that the driver never
 /// waits for us.

@@ -4,6 +4,8 @@
 //! (ArduPilot SITL's serial ports), and reconnects a TCP link that drops (ArduPilot re-executes
 //! itself on a reboot).
 
+use config::ClientUrl;
+use flight::sync::lock;
 use std::collections::VecDeque;
 use std::io::{Read, Write};
 use std::net::{SocketAddr, TcpStream, ToSocketAddrs, UdpSocket};
@@ -40,39 +42,6 @@ const MSG_STATUSTEXT: u32 = 253;
 
 /// MAV_RESULT_IN_PROGRESS: the command goes on; wait for the final answer.
 const RESULT_IN_PROGRESS: u8 = 5;
-
-/// Where a pilot's link goes.
-#[derive(Debug, Clone, PartialEq, Eq)]
-pub enum ClientUrl {
-    /// Bind this address and answer whoever sends (PX4 SITL's ground-station and
-    /// ground-truth links send to fixed ports).
-    UdpIn(SocketAddr),
-    /// Connect to this TCP address (ArduPilot SITL's SERIAL1 and SERIAL2: 5762, 5763).
-    Tcp(SocketAddr),
-}
-
-impl ClientUrl {
-    pub fn parse(url: &str) -> Result<Self> {
-        let (scheme, rest) = url
-            .split_once(':')
-            .with_context(|| format!("`{url}`: expected udpin:HOST:PORT or tcp:HOST:PORT"))?;
-        let tcp = match scheme {
-            "udpin" | "udp" => false,
-            "tcp" | "tcpout" => true,
-            other => bail!("`{url}`: unknown scheme `{other}` (udpin:HOST:PORT or tcp:HOST:PORT)"),
-        };
-        let addr = rest
-            .to_socket_addrs()
-            .with_context(|| format!("`{url}`: `{rest}` is not HOST:PORT"))?
-            .next()
-            .with_context(|| format!("`{url}`: `{rest}` resolves to no address"))?;
-        Ok(if tcp {
-            Self::Tcp(addr)
-        } else {
-            Self::UdpIn(addr)
-        })
-    }
-}
 
 /// A PARAM_VALUE as sent: the value field and MAV_PARAM_TYPE.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -200,9 +169,6 @@ struct Shared {
     heartbeat: bool,
 }
 
-fn lock<T>(m: &Mutex<T>) -> MutexGuard<'_, T> {
-    m.lock().unwrap_or_else(|poisoned| poisoned.into_inner())
-}
 
 /// One MAVLink link of the pilot's.
 pub struct Client {

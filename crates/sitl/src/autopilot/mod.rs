@@ -21,6 +21,7 @@ pub mod client;
 pub mod pilot;
 pub mod truth;
 
+use flight::sync::lock;
 use std::collections::BTreeMap;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
@@ -31,80 +32,14 @@ use mavlink_link::Autopilot;
 use msgs::{PadObservation, Phase, PhaseEvent, PixelFormat, TrackState};
 use serde::{Deserialize, Serialize};
 
-use crate::config::LoadedConfig;
-use crate::daemon::DaemonEvent;
-use crate::episode::{self, ScoredPose, Scorer, Summary, Truth};
-use crate::runlog::RunLog;
+use config::{AutopilotSitlConfig, LoadedConfig};
+use flight::{RunLog, StopToken};
+use harness::episode;
+use harness::scoring::{ScoredPose, Scorer, Summary};
+use msgs::{DaemonEvent, Truth};
 use client::Client;
 use pilot::{Pilot, StartReport};
 use truth::{LocalTangentPlane, Pose, PoseAt, PoseBuffer};
-
-/// `[sitl.autopilot]`: where a real autopilot's SITL is, for `touchdown sim --sitl --autopilot`.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, default)]
-pub struct AutopilotSitlConfig {
-    /// PX4's ground-station link (PX4 SITL sends to 14550 and listens on 18570); the pilot
-    /// arms, takes off and hears STATUSTEXT there. The daemon uses the offboard link (14540).
-    pub px4_gcs: String,
-    /// Where PX4 SIH sends its ground truth (HIL_STATE_QUATERNION, from 19450).
-    pub px4_truth: String,
-    /// An ArduPilot SITL MAVLink port for the pilot and the ground truth (SIM_STATE): SERIAL1
-    /// on TCP 5762 (SERIAL0, UDP 14550, is the daemon's).
-    pub ardupilot: String,
-    /// How long to wait for the autopilot's first heartbeat and ground truth, s.
-    pub connect_timeout_s: f64,
-    /// How long the autopilot may refuse to arm (PX4 is ready about 5 s after start,
-    /// ArduPilot about 30-40 s, once its EKF uses GPS), s.
-    pub ready_timeout_s: f64,
-    /// Ground truth older than this stops the camera, s.
-    pub pose_timeout_s: f64,
-    /// Parameters set before arming (ArduPilot is rebooted when one changed: PLND_* and
-    /// many others apply only then), e.g. `{ PLND_ENABLED = 1, PLND_TYPE = 1 }`.
-    pub params: BTreeMap<String, f64>,
-}
-
-impl Default for AutopilotSitlConfig {
-    fn default() -> Self {
-        Self {
-            px4_gcs: "udpin:0.0.0.0:14550".into(),
-            px4_truth: "udpin:0.0.0.0:19410".into(),
-            ardupilot: "tcp:127.0.0.1:5762".into(),
-            connect_timeout_s: 10.0,
-            ready_timeout_s: 120.0,
-            pose_timeout_s: 0.5,
-            params: BTreeMap::new(),
-        }
-    }
-}
-
-impl AutopilotSitlConfig {
-    pub fn validate(&self) -> Result<()> {
-        for (key, url) in [
-            ("px4_gcs", &self.px4_gcs),
-            ("px4_truth", &self.px4_truth),
-            ("ardupilot", &self.ardupilot),
-        ] {
-            client::ClientUrl::parse(url).with_context(|| format!("sitl.autopilot.{key}"))?;
-        }
-        for (key, v, min) in [
-            ("connect_timeout_s", self.connect_timeout_s, 0.1),
-            ("ready_timeout_s", self.ready_timeout_s, 0.1),
-            ("pose_timeout_s", self.pose_timeout_s, 0.05),
-        ] {
-            if !(v.is_finite() && v >= min) {
-                bail!("sitl.autopilot.{key} = {v} must be at least {min}");
-            }
-        }
-        for (name, v) in &self.params {
-            if name.is_empty() || name.len() > 16 || !v.is_finite() {
-                bail!(
-                    "sitl.autopilot.params: `{name}` = {v}: a parameter name has 1 to 16 characters and a finite value"
-                );
-            }
-        }
-        Ok(())
-    }
-}
 
 /// Command-line options of `touchdown sim --sitl --autopilot`.
 #[derive(Debug, Clone)]
@@ -135,9 +70,6 @@ const LAND_WAIT_S: f64 = 90.0;
 /// How long a new run waits for an autopilot found armed (a previous landing settling), s.
 const ARMED_AT_START_WAIT_S: f64 = 30.0;
 
-fn lock<T>(m: &Mutex<T>) -> std::sync::MutexGuard<'_, T> {
-    m.lock().unwrap_or_else(|poisoned| poisoned.into_inner())
-}
 
 /// One instance per autopilot link on this machine: a second `sim --sitl --autopilot` on the
 /// same ports would fight the first for the vehicle.
@@ -177,16 +109,11 @@ fn hint(autopilot: Autopilot) -> &'static str {
 }
 
 /// Flies one landing of a real autopilot's SITL (see the module documentation).
-pub fn run(loaded: &LoadedConfig, options: &Options) -> Result<Summary> {
+pub fn run(loaded: &LoadedConfig, options: &Options, stop: &StopToken) -> Result<Summary> {
     let config = &loaded.config;
     let ap_config = &config.sitl.autopilot;
     ap_config.validate()?;
     let autopilot = options.autopilot;
-    let stop = Arc::new(AtomicBool::new(false));
-    for signal in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
-        signal_hook::flag::register(signal, Arc::clone(&stop))
-            .context("installing the signal handler")?;
-    }
     let fcu_url = match autopilot {
         Autopilot::Px4 => ap_config.px4_gcs.clone(),
         Autopilot::ArduPilot => ap_config.ardupilot.clone(),
@@ -269,7 +196,7 @@ pub fn run(loaded: &LoadedConfig, options: &Options) -> Result<Summary> {
         );
         let deadline = Instant::now() + Duration::from_secs_f64(ARMED_AT_START_WAIT_S);
         while fcu.inbox().heartbeat.is_some_and(|(_, h)| h.armed()) {
-            if Instant::now() > deadline || stop.load(Ordering::Relaxed) {
+            if Instant::now() > deadline || stop.is_stopped() {
                 bail!(
                     "{autopilot} is still armed after {ARMED_AT_START_WAIT_S:.0} s: land and disarm it first (the pilot takes off from the ground)"
                 );
@@ -415,7 +342,7 @@ pub fn run(loaded: &LoadedConfig, options: &Options) -> Result<Summary> {
     let mut recent_vd: std::collections::VecDeque<(u64, f64)> = Default::default();
 
     let reason: String = loop {
-        if stop.load(Ordering::Relaxed) {
+        if stop.is_stopped() {
             break "stopped by a signal".into();
         }
         let now_ns = bus::monotonic_ns();
@@ -640,7 +567,7 @@ pub fn run(loaded: &LoadedConfig, options: &Options) -> Result<Summary> {
             sequence += 1;
         }
         // What the daemon made of the frames.
-        crate::sitl::score_daemon_outputs(
+        crate::builtin::score_daemon_outputs(
             &mut observations,
             &mut tracks,
             &mut truths,
@@ -770,7 +697,7 @@ pub fn run(loaded: &LoadedConfig, options: &Options) -> Result<Summary> {
                 let mut height_m = height_at_end;
                 let mut at_rest_since: Option<Instant> = None;
                 let mut forced_disarm = false;
-                while Instant::now() < deadline && !stop.load(Ordering::Relaxed) {
+                while Instant::now() < deadline && !stop.is_stopped() {
                     if let Some(s) = truth_source.take_truth().last() {
                         let pose = s.pose(&plane);
                         height_m = Some(pose.height_m());

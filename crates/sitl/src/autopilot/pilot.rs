@@ -3,6 +3,7 @@
 //! heading, and hold there (PX4 Hold; ArduPilot a GUIDED hover: LOITER would follow the
 //! simulated RC's throttle stick, which sits at its minimum, and sink).
 
+use flight::sync::lock;
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
@@ -56,9 +57,6 @@ impl std::fmt::Debug for Pilot {
     }
 }
 
-fn lock<T>(m: &Mutex<T>) -> std::sync::MutexGuard<'_, T> {
-    m.lock().unwrap_or_else(|poisoned| poisoned.into_inner())
-}
 
 fn wrap_pi(a: f64) -> f64 {
     let t = std::f64::consts::TAU;

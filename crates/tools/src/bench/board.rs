@@ -11,8 +11,9 @@ use detect::scene::{PadPose, SceneSpec, render};
 use msgs::{LandedState, Telemetry};
 use serde::Serialize;
 
-use crate::config::Config;
-use crate::pipeline::{FrameInput, Pipeline};
+use config::Config;
+use flight::pipeline::{FrameInput, Pipeline};
+use flight::stats::{percentile, proc_status_mb};
 
 /// The sizes a board is checked at.
 pub const BOARD_SIZES_PX: [(u32, u32); 2] = [(320, 240), (640, 480)];
@@ -61,13 +62,6 @@ pub struct BoardReport {
     pub results: Vec<BoardResult>,
 }
 
-fn proc_status_mb(key: &str) -> Option<f64> {
-    let status = std::fs::read_to_string("/proc/self/status").ok()?;
-    let line = status.lines().find(|l| l.starts_with(key))?;
-    let kb: f64 = line.split_whitespace().nth(1)?.parse().ok()?;
-    Some(kb / 1024.0)
-}
-
 /// Resets VmHWM to the current RSS (Linux ≥ 4.0); false where it cannot.
 fn reset_peak_rss() -> bool {
     std::fs::write("/proc/self/clear_refs", "5").is_ok()
@@ -87,14 +81,6 @@ fn pin_to_one_cpu() -> Option<usize> {
         (libc::sched_setaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &one) == 0)
             .then_some(cpu)
     }
-}
-
-fn percentile(sorted: &[f64], q: f64) -> f64 {
-    if sorted.is_empty() {
-        return f64::NAN;
-    }
-    let i = ((sorted.len() - 1) as f64 * q).round() as usize;
-    sorted[i.min(sorted.len() - 1)]
 }
 
 /// Frame `i` of a descent of `n` frames at `width × height`: the pad small and off-centre at
@@ -205,8 +191,8 @@ pub fn run(config: &Config, template: &PadTemplate, frames: usize) -> Result<Boa
         }
         ours_ms.sort_by(f64::total_cmp);
         base_ms.sort_by(f64::total_cmp);
-        let median_ms = percentile(&ours_ms, 0.5);
-        let p95_ms = percentile(&ours_ms, 0.95);
+        let median_ms = percentile(&ours_ms, 50.0);
+        let p95_ms = percentile(&ours_ms, 95.0);
         let frames_per_s_p95 = 1e3 / p95_ms;
         let headroom = frames_per_s_p95 / sized.camera.rate_hz;
         results.push(BoardResult {
@@ -223,7 +209,7 @@ pub fn run(config: &Config, template: &PadTemplate, frames: usize) -> Result<Boa
             camera_rate_hz: sized.camera.rate_hz,
             headroom,
             keeps_up: headroom >= 1.0,
-            baseline_median_ms: percentile(&base_ms, 0.5),
+            baseline_median_ms: percentile(&base_ms, 50.0),
             peak_rss_mb: proc_status_mb("VmHWM:").unwrap_or(f64::NAN),
             frame_path_peak_mb,
         });
@@ -325,13 +311,5 @@ mod tests {
                 .count(),
             4
         );
-    }
-
-    #[test]
-    fn percentiles_of_sorted_times() {
-        let v: Vec<f64> = (1..=100).map(f64::from).collect();
-        assert_eq!(percentile(&v, 0.5), 51.0);
-        assert_eq!(percentile(&v, 0.95), 95.0);
-        assert!(percentile(&[], 0.5).is_nan());
     }
 }

@@ -21,12 +21,14 @@ use record::{ImageEncoding, RecordConfig};
 use render::Renderer;
 use sim::{FlightMode, Simulator};
 
-use crate::bench::BenchResult;
-use crate::config::Config;
-use crate::episode;
-use crate::pipeline::{FrameInput, Pipeline};
-use crate::runlog::{self, RunLog};
-use crate::scenario::Episode;
+use config::Config;
+use config::scenario::Episode;
+use flight::pipeline::{FrameInput, Pipeline};
+use flight::runlog::{self, RunLog};
+use flight::stats::median;
+use harness::episode;
+
+use super::result::BenchResult;
 
 /// Setpoints per camera frame, as the lockstep runner streams them.
 const STREAM_SUBSTEPS: u32 = 2;
@@ -198,15 +200,6 @@ impl Drop for TempDir {
     }
 }
 
-fn median(mut v: Vec<f64>) -> f64 {
-    v.sort_by(f64::total_cmp);
-    match v.len() {
-        0 => f64::NAN,
-        n if n % 2 == 1 => v[n / 2],
-        n => 0.5 * (v[n / 2 - 1] + v[n / 2]),
-    }
-}
-
 fn mean(v: &[f64]) -> f64 {
     v.iter().sum::<f64>() / v.len().max(1) as f64
 }
@@ -278,9 +271,9 @@ pub fn bench_record_overhead(frames: usize, bar: &ProgressBar) -> Result<BenchRe
     };
     let file_mb = std::fs::metadata(&path).map_or(0.0, |m| m.len() as f64 / 1e6);
 
-    let (m, b) = (median(with_log.clone()), median(without.clone()));
-    let render_ms = median(render_ns) * 1e-6;
-    let log_ms = median(log_ns) * 1e-6;
+    let (m, b) = (median(&with_log), median(&without));
+    let render_ms = median(&render_ns) * 1e-6;
+    let log_ms = median(&log_ns) * 1e-6;
     Ok(BenchResult {
         name: "record_overhead",
         median_ns: m,

@@ -13,26 +13,19 @@ use opencv::calib3d;
 use opencv::core::{self, DMatch, KeyPoint, Mat, Point2f, Ptr, Vector};
 use opencv::features2d::{BFMatcher, Feature2D};
 use opencv::prelude::*;
+use flight::stats::median;
 use serde::Serialize;
+pub mod board;
+#[cfg(feature = "sim")]
+pub mod logging;
+mod result;
+
+pub use result::BenchResult;
+
 use track::{
     ConstantVelocityKalman, KalmanFilter, PAPER_P0_DIAG, PAPER_Q_DIAG, PAPER_R_DIAG,
     ReferenceKalman,
 };
-
-/// One benchmark's result.
-#[derive(Debug, Clone, Serialize)]
-pub struct BenchResult {
-    pub name: &'static str,
-    pub median_ns: f64,
-    pub baseline: &'static str,
-    pub baseline_median_ns: f64,
-    /// `median_ns / baseline_median_ns`: below 1 is faster than the baseline.
-    pub ratio: f64,
-    pub samples: usize,
-    /// What else was checked on the way (e.g. agreement with the baseline's answer).
-    #[serde(skip_serializing_if = "Option::is_none")]
-    pub note: Option<String>,
-}
 
 /// The benchmarks, in the order they run.
 pub const NAMES: [&str; 12] = [
@@ -70,19 +63,6 @@ impl Default for BenchOptions {
     }
 }
 
-fn median(mut v: Vec<f64>) -> f64 {
-    v.sort_by(f64::total_cmp);
-    let n = v.len();
-    if n == 0 {
-        return f64::NAN;
-    }
-    if n % 2 == 1 {
-        v[n / 2]
-    } else {
-        0.5 * (v[n / 2 - 1] + v[n / 2])
-    }
-}
-
 /// Times `ours` and `baseline` alternately, `samples` times each; returns both medians in ns.
 fn interleaved(
     samples: usize,
@@ -104,7 +84,7 @@ fn interleaved(
         b.push(t.elapsed().as_nanos() as f64);
         bar.inc(1);
     }
-    Ok((median(a), median(b)))
+    Ok((median(&a), median(&b)))
 }
 
 /// Runs the named benchmarks (all when `names` is empty).
@@ -167,7 +147,7 @@ pub fn run(names: &[String], options: &BenchOptions) -> Result<Vec<BenchResult>>
             "detect_marker_640" => bench_marker(options.frames, &bar)?,
             "frame_transport" => bench_frame_transport(options.frames, &bar)?,
             #[cfg(feature = "sim")]
-            "record_overhead" => crate::bench_log::bench_record_overhead(options.frames, &bar)?,
+            "record_overhead" => logging::bench_record_overhead(options.frames, &bar)?,
             #[cfg(not(feature = "sim"))]
             "record_overhead" => {
                 bail!("{name} needs the simulator: this build was made without the `sim` feature")

@@ -1,13 +1,17 @@
-//! `touchdown hard-set`: the detector on the hard set (see [`crate::hard_set`]), per condition:
+//! `touchdown hard-set`: the detector on the hard set (see [`scenes`]), per condition:
 //! how often it finds the pad within tolerance, how far off, and how often it reports a pad
 //! that is not there.
 
 use std::time::Instant;
 
-use crate::hard_set::{Condition, HardCase, hard_case};
 use anyhow::{Context, Result};
 use detect::{Detector, DetectorConfig, PadTemplate};
+use flight::stats::median;
 use serde::Serialize;
+
+mod scenes;
+
+pub use scenes::{Condition, HardCase, hard_case, wide_angle_camera};
 
 /// One condition's figures.
 #[derive(Debug, Clone, Serialize)]
@@ -34,14 +38,6 @@ pub struct HardSetReport {
     /// Over every pad condition but the easy one.
     pub overall_found_fraction: f64,
     pub false_positives: usize,
-}
-
-fn median(mut v: Vec<f64>) -> Option<f64> {
-    if v.is_empty() {
-        return None;
-    }
-    v.sort_by(f64::total_cmp);
-    Some(v[v.len() / 2])
 }
 
 /// Runs `seeds` cases of every condition (or of `only`).
@@ -128,7 +124,7 @@ pub fn run(
             } else {
                 1.0 - wrong as f64 / seeds.max(1) as f64
             },
-            median_error_px: median(errors),
+            median_error_px: (!errors.is_empty()).then(|| median(&errors)),
             mean_ms: ms / seeds.max(1) as f64,
             misses,
         });

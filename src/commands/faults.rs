@@ -1,0 +1,82 @@
+//! `touchdown faults`: the fault-injection campaign in lockstep.
+
+use std::io::Write;
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+use ::config::Config;
+use anyhow::{Context, Result, bail};
+use clap::Args;
+
+#[derive(Args, Debug)]
+pub struct FaultsArgs {
+    #[arg(long)]
+    config: Option<PathBuf>,
+    /// Number of landings.
+    #[arg(long, default_value_t = 1000)]
+    episodes: usize,
+    /// Seed of the first episode.
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
+    /// Worker threads (default: all cores).
+    #[arg(long)]
+    workers: Option<usize>,
+    /// Folder for the episodes' records (faults-seed<S>-n<N>.jsonl) and, while they are
+    /// checked, their logs.
+    #[arg(long, default_value = "runs")]
+    out: PathBuf,
+    /// End with the table as one JSON object.
+    #[arg(long)]
+    json: bool,
+}
+
+
+pub fn execute(args: FaultsArgs) -> Result<ExitCode> {
+    let mut loaded = Config::load(args.config.as_deref())?;
+    if args.episodes == 0 {
+        bail!("--episodes must be at least 1");
+    }
+    // Every episode is logged and read back; one frame a second keeps the logs small.
+    loaded.config.log.record.image_every_n = loaded.config.log.record.image_every_n.max(30);
+    let stop = crate::signals::install()?;
+    let workers = args
+        .workers
+        .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()));
+    std::fs::create_dir_all(&args.out)
+        .with_context(|| format!("cannot create {}", args.out.display()))?;
+    let records = args
+        .out
+        .join(format!("faults-seed{}-n{}.jsonl", args.seed, args.episodes));
+    let mut file = std::io::BufWriter::new(
+        std::fs::File::create(&records)
+            .with_context(|| format!("cannot write {}", records.display()))?,
+    );
+    let log_dir = args.out.join(format!("faults-logs-{}", std::process::id()));
+    let report = harness::faults::campaign(
+        &loaded,
+        args.episodes,
+        args.seed,
+        workers,
+        &log_dir,
+        Some(&mut file),
+        !args.json,
+        &stop,
+    );
+    let _ = std::fs::remove_dir_all(&log_dir);
+    let report = report?;
+    let stdout = std::io::stdout();
+    let mut out = stdout.lock();
+    if args.json {
+        writeln!(out, "{}", serde_json::to_string(&report)?)?;
+    } else {
+        report.print(&mut out)?;
+        writeln!(out, "every episode: {}", records.display())?;
+    }
+    Ok(
+        if report.broken_seeds.is_empty() && report.episodes == args.episodes {
+            ExitCode::SUCCESS
+        } else {
+            ExitCode::FAILURE
+        },
+    )
+}
