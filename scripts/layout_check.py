@@ -48,9 +48,9 @@ from pathlib import Path
 
 # Functions allowed past --max-fn-lines because they are tables with one line
 # per entry (e.g. a range table), not logic.  Entries are
-# (file path suffix, fn name), e.g. ("src/config/ranges.rs", "default_ranges").
+# (file path suffix, fn name), e.g. the config range table.
 # Exempt functions are still listed (marked) but not counted or limited.
-FN_EXEMPT: list[tuple[str, str]] = []
+FN_EXEMPT: list[tuple[str, str]] = [("crates/config/src/ranges.rs", "table")]
 
 LONG_FN = 150
 RAW_STR = re.compile(r'[bc]?r(#*)"')

@@ -18,6 +18,7 @@ pub fn parse_duration_s(s: &str) -> Result<f64, String> {
 }
 
 /// A time from the start, s: finite and not negative.
+#[cfg(feature = "sim")]
 pub fn parse_time_s(s: &str) -> Result<f64, String> {
     match s.trim().parse::<f64>() {
         Ok(v) if v.is_finite() && v >= 0.0 => Ok(v),
@@ -35,6 +36,8 @@ pub fn parse_positive(s: &str) -> Result<f64, String> {
     }
 }
 
+/// `NAME=VALUE`: a simulator parameter set from the command line.
+#[cfg(feature = "sim")]
 pub fn parse_param(s: &str) -> Result<(String, f64), String> {
     let (name, value) = s
         .split_once('=')

@@ -7,6 +7,7 @@ use tracing_subscriber::EnvFilter;
 
 mod args;
 mod commands;
+mod output;
 mod signals;
 
 #[derive(Parser, Debug)]
@@ -49,7 +50,7 @@ fn main() -> std::process::ExitCode {
         }
         Err(err) => {
             eprintln!("error: {err:#}");
-            std::process::ExitCode::from(2)
+            std::process::ExitCode::from(output::ERROR)
         }
     }
 }

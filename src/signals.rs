@@ -20,12 +20,8 @@ pub fn install() -> Result<StopToken> {
             Arc::clone(token.flag()),
         )
         .context("installing the signal handler")?;
-        signal_hook::flag::register_usize(
-            signal,
-            Arc::clone(token.signal_slot()),
-            signal as usize,
-        )
-        .context("installing the signal handler")?;
+        signal_hook::flag::register_usize(signal, Arc::clone(token.signal_slot()), signal as usize)
+            .context("installing the signal handler")?;
         signal_hook::flag::register(signal, Arc::clone(token.flag()))
             .context("installing the signal handler")?;
     }

@@ -3,8 +3,8 @@
 
 use std::path::PathBuf;
 
-use control::{ControlConfig, PaperTerms};
 use config::Config;
+use control::{ControlConfig, PaperTerms};
 
 fn configs_dir() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("configs")
@@ -77,7 +77,7 @@ fn every_numeric_key_has_a_range_and_its_default_is_in_it() {
     let missing = ranges::unranged(&value);
     assert!(
         missing.is_empty(),
-        "numeric keys without a range in src/config/ranges.rs: {missing:?}"
+        "numeric keys without a range in crates/config/src/ranges.rs: {missing:?}"
     );
     ranges::check(&value).unwrap();
     // And the table names no key that does not exist (the simulator's sections exist only

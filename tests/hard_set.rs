@@ -3,7 +3,7 @@
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
 use detect::{Detector, DetectorConfig, PadTemplate};
-use tools::hard_set as hard_cmd;
+use tools::hard_set;
 use tools::hard_set::{Condition, hard_case};
 
 fn template() -> PadTemplate {
@@ -13,9 +13,9 @@ fn template() -> PadTemplate {
 #[test]
 fn the_hard_set_is_found_and_nothing_else_is() {
     let report =
-        hard_cmd::run(&template(), &DetectorConfig::default(), 10, None, |_, _| {}).unwrap();
+        hard_set::run(&template(), &DetectorConfig::default(), 10, None, |_, _| {}).unwrap();
     let mut text = Vec::new();
-    hard_cmd::print_report(&mut text, &report, true).unwrap();
+    hard_set::print_report(&mut text, &report, true).unwrap();
     eprintln!("{}", String::from_utf8_lossy(&text));
     assert_eq!(
         report.false_positives, 0,

@@ -12,11 +12,11 @@ mod common;
 use std::path::{Path, PathBuf};
 
 use common::{median, root};
+use config::Config;
 use detect::{Detector, Frame, PadTemplate};
 use msgs::{CameraModel, PixelFormat};
 use render::{GrayImage, RenderConfig, Renderer, View, body_to_ned_from_euler};
 use tools::calibrate::{BoardKind, BoardSize, CalibrateOptions, calibrate_files};
-use config::Config;
 
 fn wide_angle() -> CameraModel {
     common::config("configs/wide-angle.toml").camera

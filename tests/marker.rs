@@ -14,10 +14,10 @@
 mod common;
 
 use common::{median, root};
+use config::Config;
 use detect::{Detector, Frame, MarkerDetector, MarkerMiss, MarkerPattern, MarkerSpec, PadTemplate};
 use msgs::{CameraModel, PixelFormat, TrackStatus};
 use render::{GrayImage, RenderConfig, Renderer, View};
-use config::Config;
 
 fn marker_config() -> Config {
     common::config("configs/marker.toml")
@@ -230,17 +230,24 @@ fn bad_marker_settings_are_refused_with_their_key() {
 fn fly(config: &Config, seed: u64) -> (harness::Summary, Vec<(f64, bool, bool)>) {
     let episode = config.scenario.sample(seed);
     let mut frames = Vec::new();
-    let summary = harness::episode::run_observed(config, &root(), &episode, None, &flight::StopToken::new(), |s| {
-        frames.push((
-            s.progress.height_m,
-            s.result.track.status == TrackStatus::Locked,
-            s.result
-                .marker
-                .as_ref()
-                .is_some_and(|m| m.observation.is_some()),
-        ));
-        std::ops::ControlFlow::Continue(())
-    })
+    let summary = harness::episode::run_observed(
+        config,
+        &root(),
+        &episode,
+        None,
+        &flight::StopToken::new(),
+        |s| {
+            frames.push((
+                s.progress.height_m,
+                s.result.track.status == TrackStatus::Locked,
+                s.result
+                    .marker
+                    .as_ref()
+                    .is_some_and(|m| m.observation.is_some()),
+            ));
+            std::ops::ControlFlow::Continue(())
+        },
+    )
     .unwrap();
     (summary, frames)
 }

@@ -4,6 +4,7 @@ use std::io::Write;
 use std::path::PathBuf;
 use std::process::ExitCode;
 
+use crate::output;
 use ::config::Config;
 use anyhow::{Context, Result};
 use clap::Args;
@@ -32,7 +33,6 @@ pub struct BenchArgs {
     names: Vec<String>,
 }
 
-
 pub fn execute(args: BenchArgs) -> Result<ExitCode> {
     if args.board {
         let loaded = Config::load(args.config.as_deref())?;
@@ -40,18 +40,12 @@ pub fn execute(args: BenchArgs) -> Result<ExitCode> {
         // Four times the detection benchmarks' frames: a descent with its misses.
         let frames = args.frames.max(1) * 4;
         let report = tools::bench::board::run(&loaded.config, &template, frames)?;
-        let stdout = std::io::stdout();
-        let mut out = stdout.lock();
-        if args.json {
-            writeln!(out, "{}", serde_json::to_string(&report)?)?;
-        } else {
-            tools::bench::board::print(&mut out, &report)?;
-        }
-        return Ok(if report.results.iter().all(|r| r.keeps_up) {
-            ExitCode::SUCCESS
-        } else {
-            ExitCode::FAILURE
-        });
+        output::report(args.json, &report, |out| {
+            tools::bench::board::print(out, &report)
+        })?;
+        return Ok(output::success_if(
+            report.results.iter().all(|r| r.keeps_up),
+        ));
     }
     if let Some(n) = args.threads {
         opencv::core::set_num_threads(n).context("setting OpenCV threads")?;
@@ -101,7 +95,6 @@ fn human_ns(ns: f64) -> String {
         format!("{:.2} ms", ns / 1e6)
     }
 }
-
 
 /// The hidden child side of the frame_transport benchmark.
 pub fn echo() -> Result<ExitCode> {

@@ -45,7 +45,6 @@ pub struct CalibrateArgs {
     json: bool,
 }
 
-
 pub fn execute(args: CalibrateArgs) -> Result<ExitCode> {
     use tools::calibrate as cal;
     let kind = match (args.charuco, args.marker_m) {

@@ -9,6 +9,7 @@ use anyhow::Result;
 use clap::Args;
 
 use crate::args::parse_positive;
+use crate::output;
 
 #[derive(Args, Debug)]
 pub struct CameraArgs {
@@ -40,7 +41,6 @@ pub struct CameraArgs {
     json: bool,
 }
 
-
 pub fn execute(args: CameraArgs) -> Result<ExitCode> {
     let loaded = Config::load(args.config.as_deref())?;
     let camera = loaded.config.camera;
@@ -56,16 +56,12 @@ pub fn execute(args: CameraArgs) -> Result<ExitCode> {
             .unwrap_or_else(|| loaded.config.daemon.bus_prefix.clone()),
     };
     let summary = ::daemon::camera::run(&options, &crate::signals::install()?)?;
-    let stdout = std::io::stdout();
-    let mut out = stdout.lock();
-    if args.json {
-        writeln!(out, "{}", serde_json::to_string(&summary)?)?;
-    } else {
+    output::report(args.json, &summary, |out| {
         writeln!(
             out,
             "published {} frames ({}; {} failed reads)",
             summary.frames, summary.reason, summary.failed_reads
-        )?;
-    }
+        )
+    })?;
     Ok(ExitCode::SUCCESS)
 }

@@ -1,9 +1,9 @@
 //! `touchdown campaign`: Monte Carlo landings over the scenario's distributions, on all cores.
 
-use std::io::Write;
 use std::path::PathBuf;
 use std::process::ExitCode;
 
+use crate::output;
 use ::config::Config;
 use anyhow::{Result, bail};
 use clap::Args;
@@ -36,7 +36,6 @@ pub struct CampaignArgs {
     json: bool,
 }
 
-
 pub fn execute(args: CampaignArgs) -> Result<ExitCode> {
     let loaded = Config::load(args.config.as_deref())?;
     if args.episodes == 0 {
@@ -53,18 +52,12 @@ pub fn execute(args: CampaignArgs) -> Result<ExitCode> {
         workers,
         out_dir: args.out.clone(),
         progress: !args.json,
-        log_episodes: (args.log_episodes || loaded.config.log.campaign_episodes)
-            && !args.no_log,
+        log_episodes: (args.log_episodes || loaded.config.log.campaign_episodes) && !args.no_log,
     };
     let report = harness::campaign::campaign(&loaded, &options, &stop)?;
-    let stdout = std::io::stdout();
-    let mut out = stdout.lock();
-    if args.json {
-        writeln!(out, "{}", serde_json::to_string(&report.stats)?)?;
-    } else {
-        harness::campaign::print_campaign(&mut out, &report)?;
-    }
-    out.flush()?;
+    output::report(args.json, &report.stats, |out| {
+        harness::campaign::print_campaign(out, &report)
+    })?;
     // After the table: what could not be written (a full disk), then a non-zero exit.
     for e in &report.stats.output_errors {
         eprintln!("error: {e}");
@@ -72,7 +65,6 @@ pub fn execute(args: CampaignArgs) -> Result<ExitCode> {
     if report.workers_still_running {
         // Abandoned episodes are still on their way out: exit handlers (OpenCV's
         // static destructors) must not run under them. Everything is written.
-        out.flush()?;
         signal_hook::low_level::exit(i32::from(report.exit_code()));
     }
     Ok(ExitCode::from(report.exit_code()))

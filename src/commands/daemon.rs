@@ -1,6 +1,5 @@
 //! `touchdown daemon`: the flight companion.
 
-use std::io::Write;
 use std::path::PathBuf;
 use std::process::ExitCode;
 
@@ -9,6 +8,7 @@ use anyhow::{Context, Result};
 use clap::Args;
 
 use crate::args::{LogArgs, parse_duration_s};
+use crate::output;
 
 #[derive(Args, Debug)]
 pub struct DaemonArgs {
@@ -35,7 +35,6 @@ pub struct DaemonArgs {
     log: LogArgs,
 }
 
-
 pub fn execute(args: DaemonArgs) -> Result<ExitCode> {
     let mut loaded = Config::load(args.config.as_deref())?;
     if let Some(url) = args.link {
@@ -48,22 +47,15 @@ pub fn execute(args: DaemonArgs) -> Result<ExitCode> {
     let options = ::daemon::runtime::DaemonOptions {
         once: args.once,
         timeout_s: args.timeout,
-        log_path: args.log.path(&loaded.config, "daemon", &crate::args::unique_tag()),
+        log_path: args
+            .log
+            .path(&loaded.config, "daemon", &crate::args::unique_tag()),
         live_port: args.log.live,
     };
     let summary = ::daemon::runtime::run(&loaded, &options, &crate::signals::install()?)?;
-    let stdout = std::io::stdout();
-    let mut out = stdout.lock();
-    if args.json {
-        writeln!(out, "{}", serde_json::to_string(&summary)?)?;
-    } else {
-        ::daemon::runtime::print_summary(&mut out, &summary)?;
-    }
-    out.flush()?;
+    output::report(args.json, &summary, |out| {
+        ::daemon::runtime::print_summary(out, &summary)
+    })?;
     // The whole summary first; then the log's trouble (a full disk) makes the exit non-zero.
-    if let Some(e) = &summary.log_error {
-        eprintln!("error: the log is incomplete: {e}");
-        return Ok(ExitCode::from(2));
-    }
-    Ok(ExitCode::SUCCESS)
+    Ok(output::log_incomplete(summary.log_error.as_deref()).unwrap_or(ExitCode::SUCCESS))
 }

@@ -2,10 +2,12 @@
 
 use std::io::Write;
 use std::path::PathBuf;
-
-use anyhow::{Context, Result, bail};
-use detect::{Detector, DetectorKind};
 use std::process::ExitCode;
+
+use ::config::Config;
+use anyhow::{Context, Result, bail};
+use clap::Args;
+use detect::{Detector, DetectorKind};
 use tools::detect::{self as detect_tool, DetectLine, LoadedImage};
 
 #[derive(Args, Debug)]

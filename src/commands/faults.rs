@@ -4,6 +4,7 @@ use std::io::Write;
 use std::path::PathBuf;
 use std::process::ExitCode;
 
+use crate::output;
 use ::config::Config;
 use anyhow::{Context, Result, bail};
 use clap::Args;
@@ -29,7 +30,6 @@ pub struct FaultsArgs {
     #[arg(long)]
     json: bool,
 }
-
 
 pub fn execute(args: FaultsArgs) -> Result<ExitCode> {
     let mut loaded = Config::load(args.config.as_deref())?;
@@ -64,19 +64,12 @@ pub fn execute(args: FaultsArgs) -> Result<ExitCode> {
     );
     let _ = std::fs::remove_dir_all(&log_dir);
     let report = report?;
-    let stdout = std::io::stdout();
-    let mut out = stdout.lock();
-    if args.json {
-        writeln!(out, "{}", serde_json::to_string(&report)?)?;
-    } else {
-        report.print(&mut out)?;
+    output::report(args.json, &report, |out| {
+        report.print(out)?;
         writeln!(out, "every episode: {}", records.display())?;
-    }
-    Ok(
-        if report.broken_seeds.is_empty() && report.episodes == args.episodes {
-            ExitCode::SUCCESS
-        } else {
-            ExitCode::FAILURE
-        },
-    )
+        anyhow::Ok(())
+    })?;
+    Ok(output::success_if(
+        report.broken_seeds.is_empty() && report.episodes == args.episodes,
+    ))
 }

@@ -27,7 +27,6 @@ pub struct HardSetArgs {
     json: bool,
 }
 
-
 pub fn execute(args: HardSetArgs) -> Result<ExitCode> {
     let loaded = Config::load(args.config.as_deref())?;
     let template = loaded.config.pad.load_template(&loaded.base_dir())?;

@@ -1,9 +1,9 @@
 //! `touchdown log`: what is in a log.
 
-use std::io::Write;
 use std::path::PathBuf;
 use std::process::ExitCode;
 
+use crate::output;
 use anyhow::Result;
 use clap::Subcommand;
 
@@ -17,16 +17,9 @@ pub enum LogCommand {
     },
 }
 
-
 pub fn execute(command: LogCommand) -> Result<ExitCode> {
     let LogCommand::Info { file, json } = command;
     let info = flight::replay::info(&file)?;
-    let stdout = std::io::stdout();
-    let mut out = stdout.lock();
-    if json {
-        writeln!(out, "{}", serde_json::to_string(&info)?)?;
-    } else {
-        flight::replay::print_info(&mut out, &info)?;
-    }
+    output::report(json, &info, |out| flight::replay::print_info(out, &info))?;
     Ok(ExitCode::SUCCESS)
 }

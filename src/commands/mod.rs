@@ -21,9 +21,9 @@ mod hard_set;
 mod log;
 mod pad;
 mod replay;
+mod signing;
 #[cfg(feature = "sim")]
 mod sim;
-mod signing;
 
 #[derive(Subcommand, Debug)]
 pub enum Command {

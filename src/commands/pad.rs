@@ -2,8 +2,8 @@
 
 use std::path::PathBuf;
 
-use anyhow::Result;
 use ::config::Config;
+use anyhow::Result;
 use clap::Args;
 use std::process::ExitCode;
 
@@ -37,12 +37,7 @@ pub fn execute(args: PadArgs) -> Result<ExitCode> {
         .as_ref()
         .map(detect::MarkerPattern::new)
         .transpose()?;
-    let side_px = tools::pad::write_pad(
-        &args.out,
-        args.pixels,
-        args.margin_px,
-        marker.as_ref(),
-    )?;
+    let side_px = tools::pad::write_pad(&args.out, args.pixels, args.margin_px, marker.as_ref())?;
     let margin = if args.margin_px > 0 {
         format!(
             ": the pad {} px and a white margin of {} px around it",

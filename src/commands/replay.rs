@@ -1,9 +1,9 @@
 //! `touchdown replay`: a log's frames and telemetry fed back through the pipeline.
 
-use std::io::Write;
 use std::path::PathBuf;
 use std::process::ExitCode;
 
+use crate::output;
 use anyhow::Result;
 use clap::Args;
 
@@ -20,20 +20,13 @@ pub struct ReplayArgs {
     json: bool,
 }
 
-
 pub fn execute(args: ReplayArgs) -> Result<ExitCode> {
     let report = flight::replay::replay(&args.file, args.config.as_deref())?;
-    let stdout = std::io::stdout();
-    let mut out = stdout.lock();
-    if args.json {
-        writeln!(out, "{}", serde_json::to_string(&report)?)?;
-    } else {
-        flight::replay::print_report(&mut out, &report)?;
-    }
+    output::report(args.json, &report, |out| {
+        flight::replay::print_report(out, &report)
+    })?;
     // With its own config a replay must reproduce the log: anything else is a failure.
-    Ok(if report.identical || args.config.is_some() {
-        ExitCode::SUCCESS
-    } else {
-        ExitCode::FAILURE
-    })
+    Ok(output::success_if(
+        report.identical || args.config.is_some(),
+    ))
 }

@@ -4,6 +4,7 @@ use std::io::Write;
 use std::path::PathBuf;
 use std::process::ExitCode;
 
+use crate::output;
 use ::config::Config;
 use anyhow::Result;
 use clap::Args;
@@ -30,7 +31,6 @@ pub struct SigningArgs {
     json: bool,
 }
 
-
 pub fn execute(args: SigningArgs) -> Result<ExitCode> {
     let mut loaded = Config::load(args.config.as_deref())?;
     if let Some(url) = args.link {
@@ -44,11 +44,7 @@ pub fn execute(args: SigningArgs) -> Result<ExitCode> {
             timeout_s: args.timeout,
         },
     )?;
-    let stdout = std::io::stdout();
-    let mut out = stdout.lock();
-    if args.json {
-        writeln!(out, "{}", serde_json::to_string(&report)?)?;
-    } else {
+    output::report(args.json, &report, |out| {
         writeln!(
             out,
             "signing is on: {} verified {} signed messages with {}{}.\nNow set in [link]: signing_key_file = \"{}\"",
@@ -57,7 +53,7 @@ pub fn execute(args: SigningArgs) -> Result<ExitCode> {
             report.key_file.display(),
             if report.generated { " (a new key)" } else { "" },
             report.key_file.display()
-        )?;
-    }
+        )
+    })?;
     Ok(ExitCode::SUCCESS)
 }

@@ -1,6 +1,5 @@
 //! `touchdown sim`: one simulated landing in lockstep, or the vehicle as its own process (`--sitl`), or a real autopilot's SITL (`--autopilot`).
 
-use std::io::Write;
 use std::path::PathBuf;
 use std::process::ExitCode;
 
@@ -9,6 +8,7 @@ use anyhow::{Context, Result};
 use clap::Args;
 
 use crate::args::{LogArgs, parse_duration_s, parse_param, parse_positive, parse_time_s};
+use crate::output;
 
 #[derive(Args, Debug)]
 pub struct SimArgs {
@@ -69,7 +69,6 @@ pub struct SimArgs {
     #[command(flatten)]
     log: LogArgs,
 }
-
 
 pub fn execute(args: SimArgs) -> Result<ExitCode> {
     let mut loaded = Config::load(args.config.as_deref())?;
@@ -141,26 +140,11 @@ pub fn execute(args: SimArgs) -> Result<ExitCode> {
     print_sim_summary(&summary, args.json)
 }
 
-fn print_sim_summary(
-    summary: &harness::Summary,
-    json: bool,
-) -> Result<ExitCode> {
-    let stdout = std::io::stdout();
-    let mut out = stdout.lock();
-    if json {
-        writeln!(out, "{}", serde_json::to_string(summary)?)?;
-    } else {
-        harness::campaign::print_summary(&mut out, summary)?;
-    }
-    out.flush()?;
+fn print_sim_summary(summary: &harness::Summary, json: bool) -> Result<ExitCode> {
+    output::report(json, summary, |out| {
+        harness::campaign::print_summary(out, summary)
+    })?;
     // The whole summary first; then the log's trouble (a full disk) makes the exit non-zero.
-    if let Some(e) = &summary.log_error {
-        eprintln!("error: the log is incomplete: {e}");
-        return Ok(ExitCode::from(2));
-    }
-    Ok(if summary.landed {
-        ExitCode::SUCCESS
-    } else {
-        ExitCode::FAILURE
-    })
+    Ok(output::log_incomplete(summary.log_error.as_deref())
+        .unwrap_or_else(|| output::success_if(summary.landed)))
 }

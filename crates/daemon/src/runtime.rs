@@ -7,21 +7,21 @@
 //! last frame arrived, so that "no frame for 2 s" means 2 s whatever the camera's time base is.
 
 use std::path::PathBuf;
-use std::sync::Arc;
-use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result};
-use detect::Frame;
+use detect::{Frame, PadTemplate};
 use mavlink_link::{LandingTarget, Link, LinkEvent, OutputMode, PositionTarget, Request};
-use msgs::{Command, LandedState, Phase, PhaseEvent, Telemetry, TrackState, TrackStatus};
+use msgs::{
+    Command, DaemonEvent, LandedState, Phase, PhaseEvent, Telemetry, TrackState, TrackStatus,
+};
 use serde::{Deserialize, Serialize};
 
-use config::{Config, LoadedConfig};
+use config::{Config, Engage, LoadedConfig};
+use flight::StopToken;
 use flight::pipeline::{FrameInput, Pipeline};
 use flight::runlog::RunLog;
 use flight::stats::{percentile, proc_status_mb};
-use flight::StopToken;
 
 /// Command-line options of `touchdown daemon`.
 #[derive(Debug, Clone, Default)]
@@ -137,309 +137,438 @@ pub fn run(
     options: &DaemonOptions,
     stop: &StopToken,
 ) -> Result<DaemonSummary> {
-    let config = &loaded.config;
-    let template = config.pad.load_template(&loaded.base_dir())?;
-    let mut pipeline = Pipeline::new(config, &template)?;
-    let link = Link::connect(&config.link)
-        .with_context(|| format!("opening the MAVLink link {}", config.link.url))?;
-    let bus = bus::Bus::open_namespaced("touchdown-daemon", &config.daemon.bus_prefix)
-        .context("opening the iceoryx2 bus")?;
-    let mut frames = bus.frame_subscriber(bus::CAMERA)?;
-    let mut observations = bus.message_publisher::<msgs::PadObservation>(bus::OBSERVATIONS)?;
-    let mut tracks = bus.message_publisher::<TrackState>(bus::TRACK)?;
-    let mut commands = bus.message_publisher::<Command>(bus::COMMANDS)?;
-    let mut events = bus.message_publisher::<DaemonEvent>(bus::EVENTS)?;
-    let mut log = match &options.log_path {
-        Some(path) => Some(RunLog::create(
-            path,
-            config,
-            "daemon",
-            None,
-            options.live_port,
-        )?),
-        None => None,
-    };
-    tracing::info!(link = %config.link.url, "daemon running");
-
-    let started = Instant::now();
-    let mut summary = DaemonSummary {
-        log: options.log_path.clone(),
-        ..DaemonSummary::default()
-    };
-    let mut actor = Actor::new(config);
-    let mut precland = PrecisionLanding::default();
-    let mut clock = FrameClock::starting_at(started);
-    let mut refused: Option<String> = None;
-    let mut last_tick = Instant::now();
-    let tick = Duration::from_secs_f64(1.0 / config.daemon.tick_hz);
-    let mut latency = LatencySamples::default();
-    let mut was_armed = false;
-    let mut watch = Watch::default();
-    // Normally the pilot arms. With link.allow_arming the daemon arms the vehicle itself.
-    if config.link.allow_arming {
-        link.request(Request::Arm);
-    }
+    let mut daemon = Daemon::setup(loaded, options)?;
     let end_reason = loop {
+        if let Some(reason) = daemon.step(stop)? {
+            break reason;
+        }
+    };
+    daemon.finish(end_reason)
+}
+
+/// What one pass of the loop decided: the run's phase, its change (if any), the telemetry.
+type PhaseOutput = (Phase, Option<PhaseEvent>, Telemetry);
+
+/// The running daemon: what [`run`] sets up, steps and sums up.
+// Fields drop in the order declared: the reverse of the order they are made in, as the
+// locals of one function would.
+#[derive(Debug)]
+struct Daemon<'a> {
+    watch: Watch,
+    was_armed: bool,
+    latency: LatencySamples,
+    tick: Duration,
+    last_tick: Instant,
+    refused: Option<String>,
+    clock: FrameClock,
+    precland: PrecisionLanding,
+    actor: Actor,
+    summary: DaemonSummary,
+    started: Instant,
+    log: Option<RunLog>,
+    events: bus::MessagePublisher<DaemonEvent>,
+    commands: bus::MessagePublisher<Command>,
+    tracks: bus::MessagePublisher<TrackState>,
+    observations: bus::MessagePublisher<msgs::PadObservation>,
+    frames: bus::FrameSubscriber,
+    /// The bus connection, open as long as its ports above.
+    _bus: bus::Bus,
+    link: Link,
+    pipeline: Pipeline,
+    template: PadTemplate,
+    config: &'a Config,
+    options: &'a DaemonOptions,
+}
+
+impl<'a> Daemon<'a> {
+    /// Opens the pipeline, the link, the bus and the log (and arms, with link.allow_arming).
+    fn setup(loaded: &'a LoadedConfig, options: &'a DaemonOptions) -> Result<Self> {
+        let config = &loaded.config;
+        let template = config.pad.load_template(&loaded.base_dir())?;
+        let pipeline = Pipeline::new(config, &template)?;
+        let link = Link::connect(&config.link)
+            .with_context(|| format!("opening the MAVLink link {}", config.link.url))?;
+        let bus = bus::Bus::open_namespaced("touchdown-daemon", &config.daemon.bus_prefix)
+            .context("opening the iceoryx2 bus")?;
+        let frames = bus.frame_subscriber(bus::CAMERA)?;
+        let observations = bus.message_publisher::<msgs::PadObservation>(bus::OBSERVATIONS)?;
+        let tracks = bus.message_publisher::<TrackState>(bus::TRACK)?;
+        let commands = bus.message_publisher::<Command>(bus::COMMANDS)?;
+        let events = bus.message_publisher::<DaemonEvent>(bus::EVENTS)?;
+        let log = match &options.log_path {
+            Some(path) => Some(RunLog::create(
+                path,
+                config,
+                "daemon",
+                None,
+                options.live_port,
+            )?),
+            None => None,
+        };
+        tracing::info!(link = %config.link.url, "daemon running");
+
+        let started = Instant::now();
+        let summary = DaemonSummary {
+            log: options.log_path.clone(),
+            ..DaemonSummary::default()
+        };
+        let actor = Actor::new(config);
+        let precland = PrecisionLanding::default();
+        let clock = FrameClock::starting_at(started);
+        let refused: Option<String> = None;
+        let last_tick = Instant::now();
+        let tick = Duration::from_secs_f64(1.0 / config.daemon.tick_hz);
+        let latency = LatencySamples::default();
+        let was_armed = false;
+        let watch = Watch::default();
+        // Normally the pilot arms. With link.allow_arming the daemon arms the vehicle itself.
+        if config.link.allow_arming {
+            link.request(Request::Arm);
+        }
+        Ok(Self {
+            watch,
+            was_armed,
+            latency,
+            tick,
+            last_tick,
+            refused,
+            clock,
+            precland,
+            actor,
+            summary,
+            started,
+            log,
+            events,
+            commands,
+            tracks,
+            observations,
+            frames,
+            _bus: bus,
+            link,
+            pipeline,
+            template,
+            config,
+            options,
+        })
+    }
+
+    /// One pass of the loop: link events, watch, a frame or a tick. Some: why the run ends.
+    fn step(&mut self, stop: &StopToken) -> Result<Option<String>> {
         if stop.is_stopped() {
-            break "stopped by a signal".to_string();
+            return Ok(Some("stopped by a signal".to_string()));
         }
-        if options
+        if self
+            .options
             .timeout_s
-            .is_some_and(|t| started.elapsed().as_secs_f64() > t)
+            .is_some_and(|t| self.started.elapsed().as_secs_f64() > t)
         {
-            break "timed out".to_string();
+            return Ok(Some("timed out".to_string()));
         }
-        for event in link.drain_events() {
-            if let LinkEvent::CommandResult { id, .. } = &event
-                && actor.pending == Some(*id)
-            {
-                actor.pending = None;
-            }
-            if let LinkEvent::AutopilotRefused { reason } = &event {
-                refused = Some(reason.clone());
-            }
-            let text = describe_link_event(&event);
-            tracing::info!("link: {text}");
-            summary.link_events.push(text.clone());
-            let _ = events.publish(&DaemonEvent::Link { what: text.clone() });
-            if let Some(log) = &mut log {
-                log.event(clock.now_ns(Instant::now()).unwrap_or(0), "link", &text);
-            }
-        }
-        if let Some(reason) = &refused {
-            break format!("refused to fly: {reason}");
+        self.drain_link_events();
+        if let Some(reason) = &self.refused {
+            return Ok(Some(format!("refused to fly: {reason}")));
         }
         // What the daemon waits for or shares the vehicle with: looked at once a second, not
         // at every poll of the loop.
+        self.watch_the_vehicle();
+        // The newest frame: after a slow step, older frames are stale and skipped.
+        let received = self.frames.receive_latest();
+        let phase_output = match received {
+            Err(e) => {
+                self.summary.bad_frames += 1;
+                tracing::warn!("camera frame rejected: {e}");
+                None
+            }
+            Ok(Some(sample)) => self.on_frame(sample),
+            Ok(None) => self.between_frames(),
+        };
+        let Some((phase, event, telemetry)) = phase_output else {
+            return Ok(None);
+        };
+        self.on_phase(phase, event, telemetry)
+    }
+
+    /// The link's events: each to the log, the summary and the bus; notes results, refusals.
+    fn drain_link_events(&mut self) {
+        for event in self.link.drain_events() {
+            if let LinkEvent::CommandResult { id, .. } = &event
+                && self.actor.pending == Some(*id)
+            {
+                self.actor.pending = None;
+            }
+            if let LinkEvent::AutopilotRefused { reason } = &event {
+                self.refused = Some(reason.clone());
+            }
+            let text = describe_link_event(&event);
+            tracing::info!("link: {text}");
+            self.summary.link_events.push(text.clone());
+            let _ = self
+                .events
+                .publish(&DaemonEvent::Link { what: text.clone() });
+            if let Some(log) = &mut self.log {
+                log.event(
+                    self.clock.now_ns(Instant::now()).unwrap_or(0),
+                    "link",
+                    &text,
+                );
+            }
+        }
+    }
+    /// Warns of a missing heartbeat or camera, or a second commander (once a second at most).
+    fn watch_the_vehicle(&mut self) {
+        let config = self.config;
         let now = Instant::now();
-        if watch
+        if self
+            .watch
             .last_check
             .is_none_or(|t| now.duration_since(t) >= Duration::from_secs(1))
         {
-            watch.last_check = Some(now);
-            let waited_s = now.duration_since(started).as_secs_f64();
-            if link.telemetry().heartbeat.is_none()
-                && Watch::due(started, &mut watch.no_heartbeat_warned, now)
+            self.watch.last_check = Some(now);
+            let waited_s = now.duration_since(self.started).as_secs_f64();
+            if self.link.telemetry().heartbeat.is_none()
+                && Watch::due(self.started, &mut self.watch.no_heartbeat_warned, now)
             {
                 warn(
-                    &mut summary,
+                    &mut self.summary,
                     format!(
                         "no heartbeat from the flight controller on {} after {waited_s:.0} s: is the autopilot running and sending MAVLink to this address?",
                         config.link.url,
                     ),
                 );
             }
-            if summary.frames == 0
-                && summary.bad_frames == 0
-                && Watch::due(started, &mut watch.no_frame_warned, now)
+            if self.summary.frames == 0
+                && self.summary.bad_frames == 0
+                && Watch::due(self.started, &mut self.watch.no_frame_warned, now)
             {
                 warn(
-                    &mut summary,
+                    &mut self.summary,
                     format!(
                         "no camera frame on {} after {waited_s:.0} s: is the camera (touchdown camera, or sim --sitl) running with daemon.bus_prefix = \"{}\"?",
-                        frames.service_name(),
+                        self.frames.service_name(),
                         config.daemon.bus_prefix
                     ),
                 );
             }
             // Two daemons on one bus command one vehicle: each fights the other.
-            let writers = commands.publishers();
-            if !watch.second_commander_warned && writers > 1 {
-                watch.second_commander_warned = true;
+            let writers = self.commands.publishers();
+            if !self.watch.second_commander_warned && writers > 1 {
+                self.watch.second_commander_warned = true;
                 warn(
-                    &mut summary,
+                    &mut self.summary,
                     format!(
                         "{} publishers of {} on the bus: another daemon shares this camera and probably this vehicle; two commanders fight, stop one (or give each its own daemon.bus_prefix)",
                         writers,
-                        commands.service_name()
+                        self.commands.service_name()
                     ),
                 );
             }
         }
-        // The newest frame: after a slow step, older frames are stale and skipped.
-        let received = frames.receive_latest();
-        let phase_output = match received {
+    }
+
+    /// A camera frame through the pipeline and out. None: the frame was unusable (skipped).
+    fn on_frame(&mut self, sample: bus::Frame) -> Option<PhaseOutput> {
+        let config = self.config;
+        let arrived = Instant::now();
+        let header = *sample.header();
+        self.clock.on_frame(header.t_ns, arrived);
+        let telemetry = self.link.snapshot(header.t_ns);
+        let frame = match Frame::new(
+            sample.pixels(),
+            header.width_px,
+            header.height_px,
+            header.stride_bytes as usize,
+            sample.format(),
+        ) {
+            Ok(f) => f,
             Err(e) => {
-                summary.bad_frames += 1;
-                tracing::warn!("camera frame rejected: {e}");
+                self.summary.bad_frames += 1;
+                tracing::warn!("camera frame {} unusable: {e}", header.sequence);
+                return None;
+            }
+        };
+        let input = FrameInput {
+            t_ns: header.t_ns,
+            sequence: header.sequence,
+            telemetry,
+        };
+        let t0 = Instant::now();
+        let mut result = self.pipeline.on_frame(&frame, &input);
+        let t1 = Instant::now();
+        let ignored = result.diagnostics.ground_claim_ignored;
+        if ignored {
+            self.summary.trust.ignored_ground_claim_frames += 1;
+            if !self.watch.ground_claim_ignored {
+                let text = format!(
+                    "the FCU says \"on the ground\" but the pad's size puts the vehicle {:.2} m up: not believed",
+                    result.diagnostics.height_vision_m.unwrap_or(f64::NAN)
+                );
+                warn(&mut self.summary, text);
+            }
+        }
+        self.watch.ground_claim_ignored = ignored;
+        self.actor.act(
+            &self.link,
+            &result.command,
+            &telemetry,
+            &result.track,
+            Some(&result.diagnostics),
+            config,
+        );
+        if self.actor.output == OutputMode::LandingTarget {
+            // The autopilot flies the landing: its progress is the run's phase.
+            result.event = self
+                .precland
+                .step(&self.link, config, &telemetry, &result.track);
+            result.phase = self.precland.phase;
+        }
+        let t2 = Instant::now();
+        self.summary.frames += 1;
+        self.summary.detections += u64::from(result.observation.is_some());
+        self.latency.push(
+            bus::monotonic_ns().saturating_sub(header.published_mono_ns),
+            arrived,
+            t0,
+            t1,
+            t2,
+        );
+        if let Some(o) = &result.observation {
+            let _ = self.observations.publish(o);
+        }
+        let _ = self.tracks.publish(&result.track);
+        let _ = self.commands.publish(&result.command);
+        if let Some(log) = &mut self.log {
+            log.frame(&frame, &input, &result);
+        }
+        drop(sample);
+        Some((result.phase, result.event.clone(), telemetry))
+    }
+
+    /// No new frame: a controller tick when one is due, else a short sleep (None).
+    fn between_frames(&mut self) -> Option<PhaseOutput> {
+        let config = self.config;
+        let now = Instant::now();
+        match self.clock.now_ns(now) {
+            Some(t_ns) if now.duration_since(self.last_tick) >= self.tick => {
+                self.last_tick = now;
+                let telemetry = self.link.snapshot(t_ns);
+                let out = self.pipeline.on_tick(t_ns, &telemetry);
+                let track = self
+                    .pipeline
+                    .last_track()
+                    .unwrap_or_else(|| flight::pipeline::uninitialised_track(t_ns));
+                // Between frames the track is old news: no new position target.
+                self.actor
+                    .act(&self.link, &out.command, &telemetry, &track, None, config);
+                if out.command != Command::None {
+                    let _ = self.commands.publish(&out.command);
+                }
+                if let Some(log) = &mut self.log {
+                    log.tick(t_ns, &telemetry, &out);
+                }
+                if self.actor.output == OutputMode::LandingTarget {
+                    let event = self.precland.step(&self.link, config, &telemetry, &track);
+                    Some((self.precland.phase, event, telemetry))
+                } else {
+                    Some((out.phase, out.event, telemetry))
+                }
+            }
+            _ => {
+                // Nothing to do: poll again soon (well under a millisecond, so
+                // that polling adds little to the frame's latency).
+                std::thread::sleep(Duration::from_micros(200));
                 None
             }
-            Ok(Some(sample)) => {
-                let arrived = Instant::now();
-                let header = *sample.header();
-                clock.on_frame(header.t_ns, arrived);
-                let telemetry = link.snapshot(header.t_ns);
-                let frame = match Frame::new(
-                    sample.pixels(),
-                    header.width_px,
-                    header.height_px,
-                    header.stride_bytes as usize,
-                    sample.format(),
-                ) {
-                    Ok(f) => f,
-                    Err(e) => {
-                        summary.bad_frames += 1;
-                        tracing::warn!("camera frame {} unusable: {e}", header.sequence);
-                        continue;
-                    }
-                };
-                let input = FrameInput {
-                    t_ns: header.t_ns,
-                    sequence: header.sequence,
-                    telemetry,
-                };
-                let t0 = Instant::now();
-                let mut result = pipeline.on_frame(&frame, &input);
-                let t1 = Instant::now();
-                let ignored = result.diagnostics.ground_claim_ignored;
-                if ignored {
-                    summary.trust.ignored_ground_claim_frames += 1;
-                    if !watch.ground_claim_ignored {
-                        let text = format!(
-                            "the FCU says \"on the ground\" but the pad's size puts the vehicle {:.2} m up: not believed",
-                            result.diagnostics.height_vision_m.unwrap_or(f64::NAN)
-                        );
-                        warn(&mut summary, text);
-                    }
-                }
-                watch.ground_claim_ignored = ignored;
-                actor.act(
-                    &link,
-                    &result.command,
-                    &telemetry,
-                    &result.track,
-                    Some(&result.diagnostics),
-                    config,
-                );
-                if actor.output == OutputMode::LandingTarget {
-                    // The autopilot flies the landing: its progress is the run's phase.
-                    result.event = precland.step(&link, config, &telemetry, &result.track);
-                    result.phase = precland.phase;
-                }
-                let t2 = Instant::now();
-                summary.frames += 1;
-                summary.detections += u64::from(result.observation.is_some());
-                latency.push(
-                    bus::monotonic_ns().saturating_sub(header.published_mono_ns),
-                    arrived,
-                    t0,
-                    t1,
-                    t2,
-                );
-                if let Some(o) = &result.observation {
-                    let _ = observations.publish(o);
-                }
-                let _ = tracks.publish(&result.track);
-                let _ = commands.publish(&result.command);
-                if let Some(log) = &mut log {
-                    log.frame(&frame, &input, &result);
-                }
-                drop(sample);
-                Some((result.phase, result.event.clone(), telemetry))
-            }
-            Ok(None) => {
-                let now = Instant::now();
-                match clock.now_ns(now) {
-                    Some(t_ns) if now.duration_since(last_tick) >= tick => {
-                        last_tick = now;
-                        let telemetry = link.snapshot(t_ns);
-                        let out = pipeline.on_tick(t_ns, &telemetry);
-                        let track = pipeline
-                            .last_track()
-                            .unwrap_or_else(|| flight::pipeline::uninitialised_track(t_ns));
-                        // Between frames the track is old news: no new position target.
-                        actor.act(&link, &out.command, &telemetry, &track, None, config);
-                        if out.command != Command::None {
-                            let _ = commands.publish(&out.command);
-                        }
-                        if let Some(log) = &mut log {
-                            log.tick(t_ns, &telemetry, &out);
-                        }
-                        if actor.output == OutputMode::LandingTarget {
-                            let event = precland.step(&link, config, &telemetry, &track);
-                            Some((precland.phase, event, telemetry))
-                        } else {
-                            Some((out.phase, out.event, telemetry))
-                        }
-                    }
-                    _ => {
-                        // Nothing to do: poll again soon (well under a millisecond, so
-                        // that polling adds little to the frame's latency).
-                        std::thread::sleep(Duration::from_micros(200));
-                        None
-                    }
-                }
-            }
-        };
-        let Some((phase, event, telemetry)) = phase_output else {
-            continue;
-        };
+        }
+    }
+
+    /// The pass's phase: told, the end (with `once`), or a new flight. Some: why the run ends.
+    fn on_phase(
+        &mut self,
+        phase: Phase,
+        event: Option<PhaseEvent>,
+        telemetry: Telemetry,
+    ) -> Result<Option<String>> {
+        let config = self.config;
         if let Some(e) = &event {
             tracing::info!("phase {:?} → {:?}: {}", e.from, e.to, e.reason);
             // Seconds since the daemon started: frame times may count from the machine's boot.
-            summary
+            self.summary
                 .phases
-                .push((clock.since_start_s(e.t_ns), e.to, e.reason.clone()));
-            let _ = events.publish(&DaemonEvent::Phase(e.clone()));
+                .push((self.clock.since_start_s(e.t_ns), e.to, e.reason.clone()));
+            let _ = self.events.publish(&DaemonEvent::Phase(e.clone()));
         }
-        summary.phase = Some(phase);
+        self.summary.phase = Some(phase);
         let finished = match phase {
             Phase::Landed => !telemetry.armed || telemetry.landed == LandedState::OnGround,
             Phase::Aborted | Phase::Yielded => true,
             _ => false,
         };
-        if finished && options.once {
-            summary.landed = phase == Phase::Landed;
-            break format!("{phase:?}: {}", last_reason(&summary.phases)).to_lowercase();
+        if finished && self.options.once {
+            self.summary.landed = phase == Phase::Landed;
+            return Ok(Some(
+                format!("{phase:?}: {}", last_reason(&self.summary.phases)).to_lowercase(),
+            ));
         }
         // A new flight (disarmed after one, then armed again) starts from a fresh pipeline.
-        if was_armed && !telemetry.armed && phase != Phase::Idle {
+        if self.was_armed && !telemetry.armed && phase != Phase::Idle {
             tracing::info!("vehicle disarmed: ready for the next flight");
-            summary.landed |= phase == Phase::Landed;
-            pipeline = Pipeline::new(config, &template)?;
-            actor = Actor::new(config);
-            precland = PrecisionLanding::default();
+            self.summary.landed |= phase == Phase::Landed;
+            self.pipeline = Pipeline::new(config, &self.template)?;
+            self.actor = Actor::new(config);
+            self.precland = PrecisionLanding::default();
         }
-        was_armed = telemetry.armed;
-    };
-    link.stop_stream();
-    // A land (hold, RTL) just asked for must reach the FCU before the link closes: wait for
-    // its result, as long as its retries can take.
-    if let Some(id) = actor.pending {
-        let attempts = f64::from(config.link.command_retries + 1);
-        let deadline = Instant::now()
-            + Duration::from_secs_f64(config.link.command_timeout_s * attempts + 0.5);
-        'wait: while Instant::now() < deadline {
-            for event in link.drain_events() {
-                let text = describe_link_event(&event);
-                summary.link_events.push(text.clone());
-                if matches!(&event, LinkEvent::CommandResult { id: done, .. } if *done == id) {
-                    tracing::info!("link: {text}");
-                    break 'wait;
+        self.was_armed = telemetry.armed;
+        Ok(None)
+    }
+
+    /// After the loop: the last request awaited, the summary filled in, log and link closed.
+    fn finish(mut self, end_reason: String) -> Result<DaemonSummary> {
+        self.link.stop_stream();
+        // A land (hold, RTL) just asked for must reach the FCU before the link closes: wait for
+        // its result, as long as its retries can take.
+        self.wait_for_pending();
+        let summary = &mut self.summary;
+        summary.reason = end_reason;
+        let rx = self.link.stats().rx;
+        summary.trust.impostor_frames = rx.impostor;
+        summary.trust.other_commander_messages = rx.other_commander_messages;
+        summary.trust.unconfirmed_mode_claims = rx.unconfirmed_mode_claims;
+        summary.latency = self.latency.stats();
+        summary.max_rss_mb = proc_status_mb("VmHWM:").unwrap_or(f64::NAN);
+        summary.rss_anon_mb = proc_status_mb("RssAnon:").unwrap_or(f64::NAN);
+        summary.rss_file_mb = proc_status_mb("RssFile:").unwrap_or(f64::NAN);
+        summary.rss_shmem_mb = proc_status_mb("RssShmem:").unwrap_or(f64::NAN);
+        // A log that cannot be finished (a full disk) loses nothing else: the summary says why.
+        if let Some(log) = self.log {
+            summary.log_error = log.finish_reporting(&*summary).1;
+        }
+        self.link.close();
+        if let Some(reason) = self.refused {
+            anyhow::bail!("{reason} (the daemon commanded nothing)");
+        }
+        Ok(self.summary)
+    }
+
+    /// Waits for the result of the pending mode request (land, hold, RTL), if there is one.
+    fn wait_for_pending(&mut self) {
+        let config = self.config;
+        if let Some(id) = self.actor.pending {
+            let attempts = f64::from(config.link.command_retries + 1);
+            let deadline = Instant::now()
+                + Duration::from_secs_f64(config.link.command_timeout_s * attempts + 0.5);
+            'wait: while Instant::now() < deadline {
+                for event in self.link.drain_events() {
+                    let text = describe_link_event(&event);
+                    self.summary.link_events.push(text.clone());
+                    if matches!(&event, LinkEvent::CommandResult { id: done, .. } if *done == id) {
+                        tracing::info!("link: {text}");
+                        break 'wait;
+                    }
                 }
+                std::thread::sleep(Duration::from_millis(5));
             }
-            std::thread::sleep(Duration::from_millis(5));
         }
     }
-    summary.reason = end_reason;
-    let rx = link.stats().rx;
-    summary.trust.impostor_frames = rx.impostor;
-    summary.trust.other_commander_messages = rx.other_commander_messages;
-    summary.trust.unconfirmed_mode_claims = rx.unconfirmed_mode_claims;
-    summary.latency = latency.stats();
-    summary.max_rss_mb = proc_status_mb("VmHWM:").unwrap_or(f64::NAN);
-    summary.rss_anon_mb = proc_status_mb("RssAnon:").unwrap_or(f64::NAN);
-    summary.rss_file_mb = proc_status_mb("RssFile:").unwrap_or(f64::NAN);
-    summary.rss_shmem_mb = proc_status_mb("RssShmem:").unwrap_or(f64::NAN);
-    // A log that cannot be finished (a full disk) loses nothing else: the summary says why.
-    if let Some(log) = log {
-        summary.log_error = log.finish_reporting(&summary).1;
-    }
-    link.close();
-    if let Some(reason) = refused {
-        anyhow::bail!("{reason} (the daemon commanded nothing)");
-    }
-    Ok(summary)
 }
 
 /// Turns the pipeline's commands into MAVLink: velocity commands stream (PX4 wants a steady

@@ -12,9 +12,9 @@ use msgs::{PadObservation, Phase, TrackState, TrackStatus};
 use serde::{Deserialize, Serialize};
 use serde_json::Value;
 
-use config::{Config, LoadedConfig};
 use crate::pipeline::{FrameInput, Pipeline};
 use crate::runlog::{self, CommandRecord, TickRecord, topics};
+use config::{Config, LoadedConfig};
 
 /// Where a replay first departed from the log.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -126,7 +126,7 @@ pub fn replay(path: &Path, other_config: Option<&Path>) -> Result<ReplayReport> 
     let loaded = config_for(&log, path, other_config)?;
     let config = &loaded.config;
     let template = config.pad.load_template(&loaded.base_dir())?;
-    let mut pipeline = Pipeline::new(config, &template)?;
+    let pipeline = Pipeline::new(config, &template)?;
 
     let inputs: Vec<(u64, FrameInput)> = log.json(topics::INPUT)?;
     if inputs.is_empty() {
@@ -152,128 +152,166 @@ pub fn replay(path: &Path, other_config: Option<&Path>) -> Result<ReplayReport> 
 
     let logged = Logged::from_log(&log)?;
     let truth = truth_by_time(&log)?;
-    let mut replayed_out = Outputs::default();
-    let mut report = ReplayReport {
-        log: path.to_path_buf(),
-        frames: 0,
-        ticks: 0,
-        identical: true,
-        first_difference: None,
-        differences: 0,
-        config: other_config.map_or("log".into(), |p| p.display().to_string()),
-        logged: Metrics::default(),
-        replayed: Metrics::default(),
+    let mut replayer = Replayer {
+        pipeline,
+        logged,
+        replayed_out: Outputs::default(),
+        report: ReplayReport::start(path, other_config, &log.recovery),
+        compare_until_ns: compare_until_ns(&log.recovery),
         log_complete: log.recovery.complete,
-        log_cut_short: log.recovery.error.is_some(),
-        skipped_chunks: log.recovery.skipped_chunks.len() as u64,
-        frames_not_compared: 0,
-        frames_without_image: 0,
     };
-    // From the first damaged chunk on, the replayed pipeline has missed frames the logged one
-    // saw: its outputs can no longer be expected to match.
-    let compare_until_ns = log
-        .recovery
+    for (_, _, step) in &steps {
+        match step {
+            Step::Frame(input, image) => replayer.frame(input, *image)?,
+            Step::Tick(tick) => replayer.tick(tick)?,
+        }
+    }
+    let Replayer {
+        logged,
+        replayed_out,
+        mut report,
+        ..
+    } = replayer;
+    report.replayed = replayed_out.metrics(&truth);
+    report.logged = logged.outputs()?.metrics(&truth);
+    Ok(report)
+}
+
+/// From the first damaged chunk on, the replayed pipeline has missed frames the logged one
+/// saw: its outputs can no longer be expected to match.
+fn compare_until_ns(recovery: &record::Recovery) -> u64 {
+    recovery
         .skipped_chunks
         .iter()
         .map(|c| c.message_start_time_ns)
         .min()
-        .unwrap_or(u64::MAX);
-    let differ = |report: &mut ReplayReport, d: Difference| {
-        report.identical = false;
-        report.differences += 1;
-        if report.first_difference.is_none() {
-            report.first_difference = Some(d);
-        }
-    };
-    for (_, _, step) in &steps {
-        match step {
-            Step::Frame(input, image) => {
-                let Some(image) = image else {
-                    report.frames_without_image += 1;
-                    continue;
-                };
-                let frame =
-                    Frame::packed(&image.data, image.width_px, image.height_px, image.format)
-                        .with_context(|| {
-                            format!("logged frame {} is not usable", input.sequence)
-                        })?;
-                let t = input.t_ns;
-                let seq = Some(input.sequence);
-                // A log cut inside a frame (its input and image written, its results not):
-                // that frame has nothing to compare with.
-                if !log.recovery.complete && logged.get(topics::COMMAND, t, seq) == Value::Null {
-                    report.frames_without_image += 1;
-                    continue;
-                }
-                let result = pipeline.on_frame(&frame, input);
-                report.frames += 1;
-                let (detection, observation, track, command) = runlog::records_of(&result);
-                let mine = [
-                    (topics::DETECTION, to_value(&detection)?),
-                    (topics::OBSERVATION, opt_value(observation.as_ref())?),
-                    (topics::TRACK, to_value(&track)?),
-                    (topics::COMMAND, to_value(&command)?),
-                ];
-                let compared = if t < compare_until_ns {
-                    &mine[..]
-                } else {
-                    report.frames_not_compared += 1;
-                    &[]
-                };
-                for (topic, replayed) in compared.iter().cloned() {
-                    let theirs = logged.get(topic, t, seq);
-                    if theirs != replayed {
-                        differ(
-                            &mut report,
-                            Difference {
-                                t_ns: t,
-                                sequence: seq,
-                                topic: topic.into(),
-                                logged: theirs,
-                                replayed,
-                            },
-                        );
-                    }
-                }
-                replayed_out.add(
-                    t,
-                    Some(detection.searched),
-                    observation.as_ref(),
-                    Some(&track),
-                    &command,
-                );
-            }
-            Step::Tick(tick) => {
-                let out = pipeline.on_tick(tick.t_ns, &tick.telemetry);
-                report.ticks += 1;
-                let command = CommandRecord {
-                    t_ns: tick.t_ns,
-                    sequence: None,
-                    command: out.command,
-                    phase: out.phase,
-                    diagnostics: out.diagnostics,
-                };
-                let replayed = to_value(&command)?;
-                let theirs = logged.get(topics::COMMAND, tick.t_ns, None);
-                if theirs != replayed && tick.t_ns < compare_until_ns {
-                    differ(
-                        &mut report,
-                        Difference {
-                            t_ns: tick.t_ns,
-                            sequence: None,
-                            topic: topics::COMMAND.into(),
-                            logged: theirs,
-                            replayed,
-                        },
-                    );
-                }
-                replayed_out.add(tick.t_ns, None, None, None, &command);
-            }
+        .unwrap_or(u64::MAX)
+}
+
+impl ReplayReport {
+    /// The report of a replay of `path` before any step: identical so far, no metrics yet.
+    fn start(path: &Path, other_config: Option<&Path>, recovery: &record::Recovery) -> Self {
+        ReplayReport {
+            log: path.to_path_buf(),
+            frames: 0,
+            ticks: 0,
+            identical: true,
+            first_difference: None,
+            differences: 0,
+            config: other_config.map_or("log".into(), |p| p.display().to_string()),
+            logged: Metrics::default(),
+            replayed: Metrics::default(),
+            log_complete: recovery.complete,
+            log_cut_short: recovery.error.is_some(),
+            skipped_chunks: recovery.skipped_chunks.len() as u64,
+            frames_not_compared: 0,
+            frames_without_image: 0,
         }
     }
-    report.replayed = replayed_out.metrics(&truth);
-    report.logged = logged.outputs()?.metrics(&truth);
-    Ok(report)
+
+    /// Counts a difference from the log (the first one is kept).
+    fn differ(&mut self, d: Difference) {
+        self.identical = false;
+        self.differences += 1;
+        if self.first_difference.is_none() {
+            self.first_difference = Some(d);
+        }
+    }
+}
+
+/// The pipeline going through a log's steps, with what it is compared against.
+struct Replayer {
+    pipeline: Pipeline,
+    logged: Logged,
+    replayed_out: Outputs,
+    report: ReplayReport,
+    /// Steps from this time on are replayed but not compared (see [`compare_until_ns`]).
+    compare_until_ns: u64,
+    /// The log was read to its end with nothing skipped.
+    log_complete: bool,
+}
+
+impl Replayer {
+    /// One logged frame (`image`: None when the log has none) through the pipeline, compared
+    /// with what the log has for it.
+    fn frame(&mut self, input: &FrameInput, image: Option<&record::DecodedImage>) -> Result<()> {
+        let Some(image) = image else {
+            self.report.frames_without_image += 1;
+            return Ok(());
+        };
+        let frame = Frame::packed(&image.data, image.width_px, image.height_px, image.format)
+            .with_context(|| format!("logged frame {} is not usable", input.sequence))?;
+        let t = input.t_ns;
+        let seq = Some(input.sequence);
+        // A log cut inside a frame (its input and image written, its results not):
+        // that frame has nothing to compare with.
+        if !self.log_complete && self.logged.get(topics::COMMAND, t, seq) == Value::Null {
+            self.report.frames_without_image += 1;
+            return Ok(());
+        }
+        let result = self.pipeline.on_frame(&frame, input);
+        self.report.frames += 1;
+        let (detection, observation, track, command) = runlog::records_of(&result);
+        let mine = [
+            (topics::DETECTION, to_value(&detection)?),
+            (topics::OBSERVATION, opt_value(observation.as_ref())?),
+            (topics::TRACK, to_value(&track)?),
+            (topics::COMMAND, to_value(&command)?),
+        ];
+        let compared = if t < self.compare_until_ns {
+            &mine[..]
+        } else {
+            self.report.frames_not_compared += 1;
+            &[]
+        };
+        for (topic, replayed) in compared.iter().cloned() {
+            let theirs = self.logged.get(topic, t, seq);
+            if theirs != replayed {
+                self.report.differ(Difference {
+                    t_ns: t,
+                    sequence: seq,
+                    topic: topic.into(),
+                    logged: theirs,
+                    replayed,
+                });
+            }
+        }
+        self.replayed_out.add(
+            t,
+            Some(detection.searched),
+            observation.as_ref(),
+            Some(&track),
+            &command,
+        );
+        Ok(())
+    }
+
+    /// One logged control tick without a frame through the pipeline, its command compared
+    /// with the log's.
+    fn tick(&mut self, tick: &TickRecord) -> Result<()> {
+        let out = self.pipeline.on_tick(tick.t_ns, &tick.telemetry);
+        self.report.ticks += 1;
+        let command = CommandRecord {
+            t_ns: tick.t_ns,
+            sequence: None,
+            command: out.command,
+            phase: out.phase,
+            diagnostics: out.diagnostics,
+        };
+        let replayed = to_value(&command)?;
+        let theirs = self.logged.get(topics::COMMAND, tick.t_ns, None);
+        if theirs != replayed && tick.t_ns < self.compare_until_ns {
+            self.report.differ(Difference {
+                t_ns: tick.t_ns,
+                sequence: None,
+                topic: topics::COMMAND.into(),
+                logged: theirs,
+                replayed,
+            });
+        }
+        self.replayed_out.add(tick.t_ns, None, None, None, &command);
+        Ok(())
+    }
 }
 
 /// Names each damaged chunk that reading stepped over.

@@ -8,12 +8,12 @@ use anyhow::{Context, Result};
 use control::{ControlOutput, Diagnostics};
 use detect::Frame;
 use msgs::{Command, PadObservation, Phase, PhaseEvent, Telemetry, TrackState};
-use record::{RecordConfig, Recorder, TrackedBox};
+use record::{Recorder, TrackedBox};
 use schemars::JsonSchema;
 use serde::{Deserialize, Serialize};
 
-use config::Config;
 use crate::pipeline::{FrameInput, FrameResult};
+use config::Config;
 
 /// Topics of a touchdown log.
 pub mod topics {

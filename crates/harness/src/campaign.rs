@@ -1,17 +1,11 @@
 //! `touchdown sim` and `touchdown campaign`.
 
-use std::collections::BTreeMap;
 use std::io::{IsTerminal, Write};
 use std::path::{Path, PathBuf};
-use std::sync::atomic::{AtomicU64, AtomicUsize, Ordering};
-use std::sync::{Arc, mpsc};
 use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result};
 use indicatif::{ProgressBar, ProgressStyle};
-use opencv::core::{self, Mat, Point, Scalar};
-use opencv::imgproc;
-use opencv::prelude::*;
 use serde::Serialize;
 
 use config::LoadedConfig;
@@ -611,6 +605,8 @@ pub fn campaign(
     let mut tally = Tally::default();
     let mut cut_short = 0u64;
     let mut said_stopping = false;
+    // (flown, failed) for the progress line: the tick reads what the results wrote.
+    let progress_counts = std::cell::Cell::new((0u64, 0u64));
     let job = {
         let (loaded, options, stop) = (loaded.clone(), options.clone(), stop.clone());
         move |i| campaign_episode(&loaded, &options, &stop, i)
@@ -639,6 +635,7 @@ pub fn campaign(
             };
             cut_short += u64::from(row.is_none());
             emit(&mut tally, &mut csv, row, log_error);
+            progress_counts.set((tally.flown, tally.failed));
         },
         || {
             if stop.is_stopped() && !said_stopping {
@@ -648,7 +645,8 @@ pub fn campaign(
                     signal_name(stop.signal())
                 ));
             }
-            progress.update(tally.flown, tally.failed, episodes, start);
+            let (flown, failed) = progress_counts.get();
+            progress.update(flown, failed, episodes, start);
         },
     )
     .context("starting a campaign worker")?;

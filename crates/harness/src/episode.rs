@@ -6,12 +6,8 @@ use std::time::Instant;
 
 use anyhow::{Context, Result, bail};
 use detect::Frame;
-use msgs::{
-    Command, PadObservation, Phase, PhaseEvent, PixelFormat, TrackState, TrackStatus,
-    wrap_angle_deg,
-};
+use msgs::{Command, Phase, PixelFormat, Truth};
 use render::{GrayImage, Renderer, View};
-use serde::{Deserialize, Serialize};
 use sim::{FlightMode, Simulator};
 
 use config::Config;
@@ -19,8 +15,8 @@ use config::scenario::{Episode, PadPose, StartMode};
 use flight::pipeline::{FrameInput, FrameResult, Pipeline, uninitialised_track};
 use flight::{RunLog, StopToken};
 
-pub use crate::scoring::{FrameTimes, ScoredPose, Scorer, Summary};
 use crate::scoring::horizontal_error;
+pub use crate::scoring::{FrameTimes, ScoredPose, Scorer, Summary};
 
 /// What the progress line shows, once per frame.
 #[derive(Debug, Clone, Copy)]
@@ -42,11 +38,7 @@ pub fn move_deck(vehicle: &mut Simulator, episode: &Episode, airborne: bool) {
 }
 
 /// The camera's view and the ground truth of the scene for the vehicle's state now.
-pub fn view_of(
-    camera: &msgs::CameraModel,
-    state: &sim::VehicleState,
-    pad: &PadPose,
-) -> View {
+pub fn view_of(camera: &msgs::CameraModel, state: &sim::VehicleState, pad: &PadPose) -> View {
     view_at(
         camera,
         &state.position_ned_m,
@@ -249,6 +241,8 @@ pub fn run_disturbed(
     )
 }
 
+/// The lockstep loop: frame after frame until the pipeline's phase, the stop token or the
+/// observer ends the run, or the scenario's time is up.
 fn run_inner(
     config: &Config,
     base_dir: &std::path::Path,
@@ -258,43 +252,11 @@ fn run_inner(
     mut observe: impl FnMut(&FrameSample<'_>) -> ControlFlow<()>,
     mut disturbance: Option<&mut dyn Disturbance>,
 ) -> Result<Summary> {
-    if config.scenario.start != StartMode::Hovering {
-        bail!(
-            "scenario.start = \"ground\" needs a client to take off: use `touchdown sim --sitl`; \
-             lockstep runs start hovering"
-        );
-    }
-    let camera = config.camera;
-    let template = config.pad.load_template(base_dir)?;
-    // The template's features and the renderer's textures do not depend on each other: built
-    // side by side (a good part of a single run's setup).
-    let (pipeline, renderer) = std::thread::scope(|scope| {
-        let renderer = scope.spawn(|| renderer_for(config, &template));
-        let pipeline = Pipeline::new(config, &template);
-        (pipeline, renderer.join())
-    });
-    let mut pipeline = pipeline?;
-    let mut renderer =
-        renderer.map_err(|_| anyhow::anyhow!("setting up the camera renderer panicked"))??;
-    let mut vehicle = start_vehicle(config, episode)?;
+    let mut run = Lockstep::start(config, base_dir, episode)?;
+    let max_frames = (config.scenario.timeout_s * run.camera.rate_hz).ceil() as u64;
 
-    let (w, h) = (camera.width_px, camera.height_px);
-    let mut frame_buf = vec![0u8; w as usize * h as usize];
-    let frame_dt_s = 1.0 / camera.rate_hz;
-    // PX4 wants ≥ 2 Hz of setpoints; stream at twice the camera rate like a companion would.
-    let stream_substeps = 2;
-    let max_frames = (config.scenario.timeout_s * camera.rate_hz).ceil() as u64;
-
-    let mut command = Command::STOP;
-    let mut scorer = Scorer::default();
     let mut reason = String::from("timed out");
     let mut touchdown_at = None;
-    // Scored where the vehicle first met the ground (after flying), not where the land
-    // detector confirmed it a second later: a moving pad moves on meanwhile.
-    let mut airborne = false;
-    let mut first_contact: Option<sim::VehicleState> = None;
-    let mut offboard_requested = false;
-    let mut times = FrameTimes::default();
     if let Some(log) = log.as_deref_mut() {
         log.scene(config, episode);
     }
@@ -304,29 +266,213 @@ fn run_inner(
             reason = INTERRUPTED_REASON.into();
             break;
         }
-        let t_ns = vehicle.time_ns();
-        let state = vehicle.state();
-        airborne |= !state.on_ground_contact;
-        if airborne && state.on_ground_contact && first_contact.is_none() {
-            first_contact = Some(state);
+        let step = run.frame(
+            k,
+            log.as_deref_mut(),
+            disturbance.as_deref_mut(),
+            &mut observe,
+        )?;
+        if let ControlFlow::Break((why, touchdown)) = step {
+            reason = why;
+            touchdown_at = touchdown;
+            break;
         }
-        let pad = episode.pad_at(t_ns as f64 * 1e-9);
-        let view = view_of(&camera, &state, &pad);
+    }
+    Ok(run.finish(reason, touchdown_at))
+}
+
+/// PX4 wants ≥ 2 Hz of setpoints; stream at twice the camera rate like a companion would.
+const STREAM_SUBSTEPS: u32 = 2;
+
+/// How a lockstep run ended: its reason, and where it touched down if it landed.
+type Ending = (String, Option<sim::VehicleState>);
+
+/// A lockstep run's parts, and what it carries from one frame to the next.
+struct Lockstep<'a> {
+    config: &'a Config,
+    episode: &'a Episode,
+    camera: msgs::CameraModel,
+    pipeline: Pipeline,
+    renderer: Renderer,
+    vehicle: Simulator,
+    frame_buf: Vec<u8>,
+    frame_dt_s: f64,
+    command: Command,
+    scorer: Scorer,
+    // Scored where the vehicle first met the ground (after flying), not where the land
+    // detector confirmed it a second later: a moving pad moves on meanwhile.
+    airborne: bool,
+    first_contact: Option<sim::VehicleState>,
+    offboard_requested: bool,
+    times: FrameTimes,
+}
+
+/// Frame `k` as rendered: the world when it was, and when rendering began and ended.
+struct Seen {
+    t_ns: u64,
+    state: sim::VehicleState,
+    pad: PadPose,
+    rendered: render::GroundTruth,
+    truth: Truth,
+    t0: Instant,
+    t1: Instant,
+}
+
+impl<'a> Lockstep<'a> {
+    /// Sets a run up: the pipeline and the renderer (side by side), the vehicle hovering.
+    fn start(config: &'a Config, base_dir: &std::path::Path, episode: &'a Episode) -> Result<Self> {
+        if config.scenario.start != StartMode::Hovering {
+            bail!(
+                "scenario.start = \"ground\" needs a client to take off: use `touchdown sim --sitl`; \
+                 lockstep runs start hovering"
+            );
+        }
+        let camera = config.camera;
+        let template = config.pad.load_template(base_dir)?;
+        // The template's features and the renderer's textures do not depend on each other: built
+        // side by side (a good part of a single run's setup).
+        let (pipeline, renderer) = std::thread::scope(|scope| {
+            let renderer = scope.spawn(|| renderer_for(config, &template));
+            let pipeline = Pipeline::new(config, &template);
+            (pipeline, renderer.join())
+        });
+        let pipeline = pipeline?;
+        let renderer =
+            renderer.map_err(|_| anyhow::anyhow!("setting up the camera renderer panicked"))??;
+        let vehicle = start_vehicle(config, episode)?;
+
+        let (w, h) = (camera.width_px, camera.height_px);
+        Ok(Lockstep {
+            config,
+            episode,
+            camera,
+            pipeline,
+            renderer,
+            vehicle,
+            frame_buf: vec![0u8; w as usize * h as usize],
+            frame_dt_s: 1.0 / camera.rate_hz,
+            command: Command::STOP,
+            scorer: Scorer::default(),
+            airborne: false,
+            first_contact: None,
+            offboard_requested: false,
+            times: FrameTimes::default(),
+        })
+    }
+
+    /// Frame `k`: rendered, through the disturbance to the pipeline, its command flown.
+    /// `Break` when the frame ended the run.
+    fn frame(
+        &mut self,
+        k: u64,
+        mut log: Option<&mut RunLog>,
+        disturbance: Option<&mut (dyn Disturbance + '_)>,
+        observe: &mut impl FnMut(&FrameSample<'_>) -> ControlFlow<()>,
+    ) -> Result<ControlFlow<Ending>> {
+        let seen = self.render(k)?;
+        let (input, out, t2) = self.pass(k, &seen, log.as_deref_mut(), disturbance)?;
+        self.command = apply(
+            &mut self.vehicle,
+            out.command,
+            self.command,
+            &mut self.offboard_requested,
+        );
+        for e in self.vehicle.drain_events() {
+            if let Some(log) = log.as_deref_mut() {
+                log.sim_event(&e);
+            }
+            self.scorer.fcu_event(&e);
+        }
+
+        let error = horizontal_error(&seen.state.position_ned_m, seen.pad.centre_ned_m);
+        let flow = observe(&FrameSample {
+            progress: Progress {
+                t_s: seen.t_ns as f64 * 1e-9,
+                phase: out.phase,
+                height_m: -seen.state.position_ned_m[2],
+                error_m: error.2,
+            },
+            truth: &seen.truth,
+            input: &input,
+            result: &out,
+        });
+        if let Some(ending) = self.ending(out.phase) {
+            return Ok(ControlFlow::Break(ending));
+        }
+        if flow.is_break() {
+            return Ok(ControlFlow::Break((STOPPED_REASON.into(), None)));
+        }
+        for _ in 0..STREAM_SUBSTEPS {
+            if let Command::Velocity(v) = self.command {
+                self.vehicle.set_velocity_setpoint(&v);
+            }
+            move_deck(&mut self.vehicle, self.episode, self.airborne);
+            self.vehicle.step(self.frame_dt_s / STREAM_SUBSTEPS as f64);
+        }
+        self.times.render += (seen.t1 - seen.t0).as_secs_f64();
+        self.times.detect += (t2 - seen.t1).as_secs_f64();
+        self.times.rest += t2.elapsed().as_secs_f64();
+        Ok(ControlFlow::Continue(()))
+    }
+
+    /// Renders frame `k` of the world as it is now into the frame buffer (and notes the first
+    /// ground contact after flying).
+    fn render(&mut self, k: u64) -> Result<Seen> {
+        let t_ns = self.vehicle.time_ns();
+        let state = self.vehicle.state();
+        self.airborne |= !state.on_ground_contact;
+        if self.airborne && state.on_ground_contact && self.first_contact.is_none() {
+            self.first_contact = Some(state);
+        }
+        let pad = self.episode.pad_at(t_ns as f64 * 1e-9);
+        let view = view_of(&self.camera, &state, &pad);
+        let w = self.camera.width_px;
         let t0 = Instant::now();
-        let rendered = renderer.render(&view, k, &mut frame_buf, w as usize)?;
+        let rendered = self
+            .renderer
+            .render(&view, k, &mut self.frame_buf, w as usize)?;
         let t1 = Instant::now();
-        scorer.rendered(&frame_buf, &state);
-        let truth = truth_of(k, &state, &pad, &rendered, vehicle.wind_ned_mps());
+        self.scorer.rendered(&self.frame_buf, &state);
+        let truth = truth_of(k, &state, &pad, &rendered, self.vehicle.wind_ned_mps());
+        Ok(Seen {
+            t_ns,
+            state,
+            pad,
+            rendered,
+            truth,
+            t0,
+            t1,
+        })
+    }
+
+    /// Frame `k` (`seen`) through the disturbance to the pipeline, scored and logged, and the
+    /// pipeline's command told to the disturbance: what the pipeline was given, what it made
+    /// of it, and when it was done.
+    fn pass(
+        &mut self,
+        k: u64,
+        seen: &Seen,
+        mut log: Option<&mut RunLog>,
+        mut disturbance: Option<&mut (dyn Disturbance + '_)>,
+    ) -> Result<(FrameInput, FrameResult, Instant)> {
+        let (t_ns, truth) = (seen.t_ns, &seen.truth);
+        let (w, h) = (self.camera.width_px, self.camera.height_px);
         // Faults change the frame (or withhold it) and reach the telemetry through the
         // MAVLink receive path; without them the vehicle's telemetry is used as it is.
         let (delivery, telemetry) = match disturbance.as_deref_mut() {
             Some(f) => {
-                let delivery = f.frame(t_ns, &mut frame_buf, w as usize, h as usize, &rendered);
-                (delivery, f.telemetry(t_ns, &mut vehicle))
+                let delivery = f.frame(
+                    t_ns,
+                    &mut self.frame_buf,
+                    w as usize,
+                    h as usize,
+                    &seen.rendered,
+                );
+                (delivery, f.telemetry(t_ns, &mut self.vehicle))
             }
-            None => (Delivery::Frame { t_ns }, vehicle.telemetry()),
+            None => (Delivery::Frame { t_ns }, self.vehicle.telemetry()),
         };
-        let frame = Frame::packed(&frame_buf, w, h, PixelFormat::Gray8)?;
+        let frame = Frame::packed(&self.frame_buf, w, h, PixelFormat::Gray8)?;
         let input = FrameInput {
             t_ns: match delivery {
                 Delivery::Frame { t_ns } => t_ns,
@@ -336,116 +482,98 @@ fn run_inner(
             telemetry,
         };
         let out = match delivery {
-            Delivery::Frame { .. } => pipeline.on_frame(&frame, &input),
+            Delivery::Frame { .. } => self.pipeline.on_frame(&frame, &input),
             // No frame: the daemon's tick steps the controller on.
             Delivery::Nothing => {
-                let c = pipeline.on_tick(t_ns, &telemetry);
-                if let Some(log) = log.as_deref_mut() {
-                    log.tick(t_ns, &telemetry, &c);
-                }
-                FrameResult {
-                    t_ns,
-                    sequence: k,
-                    searched: false,
-                    observation: None,
-                    miss: Some("no frame (injected fault)".into()),
-                    track: pipeline
-                        .last_track()
-                        .unwrap_or_else(|| uninitialised_track(t_ns)),
-                    command: c.command,
-                    phase: c.phase,
-                    event: c.event,
-                    diagnostics: c.diagnostics,
-                    marker: None,
-                }
+                tick_without_frame(&mut self.pipeline, log.as_deref_mut(), t_ns, k, &telemetry)
             }
         };
         let t2 = Instant::now();
         // Only frames the pipeline saw as they were rendered are scored against the truth.
         if input.t_ns == t_ns && matches!(delivery, Delivery::Frame { .. }) {
-            scorer.scored(&truth, out.searched, out.observation.as_ref(), &out.track);
+            self.scorer
+                .scored(truth, out.searched, out.observation.as_ref(), &out.track);
         }
         if let Some(e) = &out.event {
-            scorer.phase(e);
+            self.scorer.phase(e);
         }
-        if let Some(log) = log.as_deref_mut() {
+        if let Some(log) = log {
             if matches!(delivery, Delivery::Frame { .. }) {
                 log.frame(&frame, &input, &out);
             }
-            log.truth(&truth);
+            log.truth(truth);
         }
-        if let Some(f) = disturbance.as_deref_mut() {
+        if let Some(f) = disturbance {
             f.commanded(&out.command);
         }
-        command = apply(&mut vehicle, out.command, command, &mut offboard_requested);
-        for e in vehicle.drain_events() {
-            if let Some(log) = log.as_deref_mut() {
-                log.sim_event(&e);
-            }
-            scorer.fcu_event(&e);
-        }
-
-        let error = horizontal_error(&state.position_ned_m, pad.centre_ned_m);
-        let flow = observe(&FrameSample {
-            progress: Progress {
-                t_s: t_ns as f64 * 1e-9,
-                phase: out.phase,
-                height_m: -state.position_ned_m[2],
-                error_m: error.2,
-            },
-            truth: &truth,
-            input: &input,
-            result: &out,
-        });
-        match out.phase {
-            Phase::Landed => {
-                let now = vehicle.state();
-                if !now.armed || now.landed {
-                    touchdown_at = Some(first_contact.take().unwrap_or(now));
-                    reason = "landed".into();
-                    break;
-                }
-            }
-            Phase::Aborted => {
-                reason = format!("aborted: {}", scorer.last_reason());
-                break;
-            }
-            Phase::Yielded => {
-                reason = format!("yielded: {}", scorer.last_reason());
-                break;
-            }
-            _ => {}
-        }
-        if flow.is_break() {
-            reason = STOPPED_REASON.into();
-            break;
-        }
-        for _ in 0..stream_substeps {
-            if let Command::Velocity(v) = command {
-                vehicle.set_velocity_setpoint(&v);
-            }
-            move_deck(&mut vehicle, episode, airborne);
-            vehicle.step(frame_dt_s / stream_substeps as f64);
-        }
-        times.render += (t1 - t0).as_secs_f64();
-        times.detect += (t2 - t1).as_secs_f64();
-        times.rest += t2.elapsed().as_secs_f64();
+        Ok((input, out, t2))
     }
-    let frames = scorer.frames.max(1) as f64;
-    let mut summary = scorer.finish(
-        episode.seed,
-        reason,
-        touchdown_at,
-        vehicle.state(),
-        episode,
-        config.detector.symmetry_deg,
-    );
-    summary.frame_ms = FrameTimes {
-        render: times.render * 1e3 / frames,
-        detect: times.detect * 1e3 / frames,
-        rest: times.rest * 1e3 / frames,
-    };
-    Ok(summary)
+
+    /// Whether the pipeline's `phase` ends the run, and how.
+    fn ending(&mut self, phase: Phase) -> Option<Ending> {
+        match phase {
+            Phase::Landed => {
+                let now = self.vehicle.state();
+                if !now.armed || now.landed {
+                    let touchdown_at = Some(self.first_contact.take().unwrap_or(now));
+                    return Some(("landed".into(), touchdown_at));
+                }
+                None
+            }
+            Phase::Aborted => Some((format!("aborted: {}", self.scorer.last_reason()), None)),
+            Phase::Yielded => Some((format!("yielded: {}", self.scorer.last_reason()), None)),
+            _ => None,
+        }
+    }
+
+    /// The run's summary, with the mean wall time per frame of each part.
+    fn finish(self, reason: String, touchdown_at: Option<sim::VehicleState>) -> Summary {
+        let frames = self.scorer.frames.max(1) as f64;
+        let mut summary = self.scorer.finish(
+            self.episode.seed,
+            reason,
+            touchdown_at,
+            self.vehicle.state(),
+            self.episode,
+            self.config.detector.symmetry_deg,
+        );
+        summary.frame_ms = FrameTimes {
+            render: self.times.render * 1e3 / frames,
+            detect: self.times.detect * 1e3 / frames,
+            rest: self.times.rest * 1e3 / frames,
+        };
+        summary
+    }
+}
+
+/// A frame's result when the pipeline got no frame: the daemon's tick stepped the controller
+/// on (logged as a tick), the track is the last one.
+fn tick_without_frame(
+    pipeline: &mut Pipeline,
+    log: Option<&mut RunLog>,
+    t_ns: u64,
+    k: u64,
+    telemetry: &msgs::Telemetry,
+) -> FrameResult {
+    let c = pipeline.on_tick(t_ns, telemetry);
+    if let Some(log) = log {
+        log.tick(t_ns, telemetry, &c);
+    }
+    FrameResult {
+        t_ns,
+        sequence: k,
+        searched: false,
+        observation: None,
+        miss: Some("no frame (injected fault)".into()),
+        track: pipeline
+            .last_track()
+            .unwrap_or_else(|| uninitialised_track(t_ns)),
+        command: c.command,
+        phase: c.phase,
+        event: c.event,
+        diagnostics: c.diagnostics,
+        marker: None,
+    }
 }
 
 /// Sends the pipeline's command to the simulated FCU the way the daemon does: velocity
@@ -480,7 +608,6 @@ fn apply(
     command
 }
 
-
 /// The camera's position: the body origin plus the mount offset (forward, right) turned into NED.
 fn camera_position(p: &[f64; 3], r: &[[f64; 3]; 3], offset: [f64; 2]) -> [f64; 3] {
     std::array::from_fn(|i| p[i] + r[i][0] * offset[0] + r[i][1] * offset[1])
@@ -496,3 +623,7 @@ fn pad_image(template: &detect::PadTemplate) -> Result<GrayImage> {
         pixels: bytes,
     })
 }
+
+#[cfg(test)]
+#[path = "/tmp/eqtest_mod.rs"]
+mod equivalence_tmp;

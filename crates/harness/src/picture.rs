@@ -76,7 +76,7 @@ pub fn write_png(loaded: &LoadedConfig, path: &Path, tally: &Landed<'_>) -> Resu
         1,
         imgproc::LINE_AA,
     )?;
-    for (north_m, east_m, _) in &tally.points {
+    for (north_m, east_m, _) in tally.points {
         // North up, east right.
         let p = Point::new(
             centre.x + (east_m * px_per_m).round() as i32,
@@ -168,4 +168,3 @@ pub fn write_png(loaded: &LoadedConfig, path: &Path, tally: &Landed<'_>) -> Resu
     detect::image_file::write_png(path, &canvas)
         .with_context(|| format!("cannot write {}", path.display()))
 }
-

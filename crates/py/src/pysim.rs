@@ -3,22 +3,20 @@
 use std::collections::HashMap;
 use std::ops::ControlFlow;
 use std::path::{Path, PathBuf};
-use std::sync::Mutex;
-use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
-use std::time::{Duration, Instant};
+use std::time::Instant;
 
+use config::{Config, LoadedConfig};
+use flight::stats::{mean_std, percentile};
+use flight::{RunLog, StopToken};
+use harness::Summary;
+use harness::campaign::EpisodeRow;
+use harness::episode::{self, FrameSample};
+use harness::pool::{self, Outcome, PoolOptions};
 use msgs::{Command, TrackStatus};
 use numpy::{PyArray1, PyReadonlyArray1};
 use pyo3::exceptions::{PyFileNotFoundError, PyTypeError, PyValueError};
 use pyo3::prelude::*;
 use pyo3::types::{PyDict, PyInt, PyList, PyString};
-use config::{Config, LoadedConfig};
-use flight::stats::{mean_std, percentile};
-use flight::{RunLog, StopToken};
-use harness::campaign::EpisodeRow;
-use harness::episode::{self, FrameSample};
-use harness::pool::{self, Outcome, PoolOptions};
-use harness::Summary;
 
 use crate::convert::{anyhow_error, guard, py_to_toml, to_py, type_name};
 
@@ -686,10 +684,9 @@ fn run_campaign(
                 // A panic is that episode's failure: it must not cross into Python.
                 let s = match outcome {
                     Outcome::Done(s) => s,
-                    Outcome::Panicked(what) => Summary::failed(
-                        seed.wrapping_add(i as u64),
-                        &format!("panicked: {what}"),
-                    ),
+                    Outcome::Panicked(what) => {
+                        Summary::failed(seed.wrapping_add(i as u64), &format!("panicked: {what}"))
+                    }
                 };
                 if !stop.is_stopped() {
                     rows.push(EpisodeRow::from(&s));
@@ -711,7 +708,8 @@ fn run_campaign(
     if let Some(e) = interrupted {
         return Err(e);
     }
-    let end = ran.map_err(|e| PyValueError::new_err(format!("cannot start a campaign worker: {e}")))?;
+    let end =
+        ran.map_err(|e| PyValueError::new_err(format!("cannot start a campaign worker: {e}")))?;
     if rows.len() < episodes {
         return Err(PyValueError::new_err(format!(
             "episode {} did not run ({} of {episodes} finished)",

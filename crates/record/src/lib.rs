@@ -22,6 +22,7 @@
 
 mod config;
 mod error;
+mod found;
 mod foxglove_msgs;
 mod image_codec;
 #[cfg(feature = "live")]
@@ -32,15 +33,13 @@ mod writer;
 
 pub use config::{ImageEncoding, RecordConfig};
 pub use error::RecordError;
+pub use found::{ChannelInfo, MessageRef, Recovery, SkippedChunk};
 pub use foxglove_msgs::TrackedBox;
 pub use image_codec::DecodedImage;
 #[cfg(feature = "live")]
 pub use live::LiveServer;
-pub use reader::{
-    ChannelInfo, Log, LogMessage, MessageRef, Messages, Recovery, Scan, SelectedLog, SkippedChunk,
-    read, read_selected, scan, summary_channels,
-};
-pub use walk::ChunkDecoder;
+pub use reader::{Log, LogMessage, Messages, Scan, SelectedLog, read, read_selected, scan};
+pub use walk::{ChunkDecoder, summary_channels};
 pub use writer::{RecordStats, Recorder};
 
 /// Name of the metadata record that describes the run (written first, by [`Recorder::create`]).

@@ -16,40 +16,22 @@
 //!   numbers) is not even decompressed.
 
 use std::borrow::Cow;
-use std::collections::{BTreeMap, HashMap};
+use std::collections::BTreeMap;
 use std::fs::File;
-use std::io::Read;
 use std::os::unix::fs::FileExt;
 use std::path::{Path, PathBuf};
 
 use foxglove::Decode;
 use foxglove::messages::{CompressedImage, RawImage};
-use mcap::records::{Record, op};
+use mcap::records::op;
 use serde::de::DeserializeOwned;
 
 use crate::RecordError;
+use crate::found::{ChannelInfo, MessageRef, Recovery};
 use crate::image_codec::{self, DecodedImage};
 use crate::walk::{
     self, ChunkDecoder, ChunkInfo, Event, MESSAGE_HEADER, RECORD_LENGTH_LIMIT, RECORD_PREFIX,
 };
-
-/// A channel found in the file.
-#[derive(Debug, Clone, PartialEq, Eq)]
-pub struct ChannelInfo {
-    /// The channel id in the file.
-    pub id: u16,
-    pub topic: String,
-    /// e.g. `foxglove.RawImage`, `touchdown.PadObservation`; empty without a schema.
-    pub schema_name: String,
-    /// `protobuf` or `jsonschema`; empty without a schema.
-    pub schema_encoding: String,
-    /// The schema itself (a protobuf FileDescriptorSet, or JSON Schema text).
-    pub schema: Vec<u8>,
-    /// `protobuf` or `json`.
-    pub message_encoding: String,
-    /// Messages recovered on this channel.
-    pub count: u64,
-}
 
 /// One message, as stored.
 #[derive(Debug, Clone, PartialEq, Eq)]
@@ -60,62 +42,6 @@ pub struct LogMessage {
     pub publish_time_ns: u64,
     pub sequence: u32,
     pub data: Vec<u8>,
-}
-
-/// How much of the file could be read.
-#[derive(Debug, Clone, PartialEq, Eq, Default)]
-pub struct Recovery {
-    /// The file was read to its footer and magic and no chunk was skipped: nothing was lost
-    /// (of the chunks that were opened: see [`Recovery::unopened_chunks`]).
-    pub complete: bool,
-    /// Messages recovered.
-    pub messages: u64,
-    /// Why reading stopped early (None when it reached the end of the file).
-    pub error: Option<String>,
-    /// Damaged chunks that were stepped over, in file order (their messages are lost; the
-    /// rest of the file was still read).
-    pub skipped_chunks: Vec<SkippedChunk>,
-    /// Chunks [`read_selected`] did not open, as they hold only channels it was not asked to
-    /// load: their messages were located by the chunk's message index and counted, and their
-    /// CRC is checked only when they are loaded ([`SelectedLog::load_chunk`]), so
-    /// [`Recovery::complete`] does not vouch for them. Always 0 for [`read`] and [`scan`].
-    pub unopened_chunks: u64,
-}
-
-impl Recovery {
-    /// Reading reached the footer (chunks may still have been skipped on the way).
-    pub fn reached_end(&self) -> bool {
-        self.error.is_none()
-    }
-}
-
-/// A chunk the reader could not use and stepped over.
-#[derive(Debug, Clone, PartialEq, Eq, Default)]
-pub struct SkippedChunk {
-    /// Where the chunk record starts in the file (its opcode byte), bytes.
-    pub offset: u64,
-    /// Length of the whole record (opcode, length and body), bytes.
-    pub length: u64,
-    /// Log time of its first message, from the chunk's header, ns (0: the header was unreadable).
-    pub message_start_time_ns: u64,
-    /// Log time of its last message, from the chunk's header, ns.
-    pub message_end_time_ns: u64,
-    /// Why it was skipped.
-    pub reason: String,
-}
-
-impl std::fmt::Display for SkippedChunk {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        write!(
-            f,
-            "bytes {}..{}, messages {:.3}–{:.3} s: {}",
-            self.offset,
-            self.offset + self.length,
-            self.message_start_time_ns as f64 * 1e-9,
-            self.message_end_time_ns as f64 * 1e-9,
-            self.reason
-        )
-    }
 }
 
 /// What [`scan`] found besides the messages.
@@ -206,19 +132,6 @@ pub fn scan(
         metadata: found.metadata,
         recovery: found.recovery,
     })
-}
-
-/// Where a message is, to fetch it later ([`SelectedLog::message_data`]).
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub struct MessageRef {
-    pub log_time_ns: u64,
-    /// The chunk it is in (an index for [`SelectedLog::load_chunk`]); None: in the file itself,
-    /// outside any chunk.
-    pub chunk: Option<u32>,
-    /// Its channel's id in the file, to check that what is found there is this message.
-    pub(crate) channel_id: u16,
-    /// Where its record starts, in the chunk's decompressed records (or the file), bytes.
-    pub(crate) offset: u64,
 }
 
 /// The messages of one loaded channel, back to back.
@@ -450,69 +363,6 @@ impl SelectedLog {
             reason,
         }
     }
-}
-
-/// The channels (with their schemas) of the file's summary section, by id. None when the file
-/// has no readable footer or summary (a cut file, a damaged end).
-pub fn summary_channels(path: &Path) -> Option<HashMap<u16, ChannelInfo>> {
-    use std::io::{Seek, SeekFrom};
-    // Footer record (opcode, length, summary start, summary offset start, CRC), then magic.
-    const FOOTER_LEN: u64 = RECORD_PREFIX as u64 + 8 + 8 + 4;
-    let mut file = File::open(path).ok()?;
-    let len = file.metadata().ok()?.len();
-    let tail_at = len.checked_sub(FOOTER_LEN + mcap::MAGIC.len() as u64)?;
-    file.seek(SeekFrom::Start(tail_at)).ok()?;
-    let mut tail = [0u8; (FOOTER_LEN as usize) + 8];
-    file.read_exact(&mut tail).ok()?;
-    if tail[0] != op::FOOTER || tail[FOOTER_LEN as usize..] != mcap::MAGIC[..] {
-        return None;
-    }
-    let summary_start = u64::from_le_bytes(tail[9..17].try_into().ok()?);
-    if summary_start == 0 || summary_start >= tail_at {
-        return None;
-    }
-    let size = usize::try_from(tail_at - summary_start)
-        .ok()
-        .filter(|&n| n as u64 <= RECORD_LENGTH_LIMIT)?;
-    file.seek(SeekFrom::Start(summary_start)).ok()?;
-    let mut summary = vec![0u8; size];
-    file.read_exact(&mut summary).ok()?;
-    let mut schemas: HashMap<u16, (String, String, Vec<u8>)> = HashMap::new();
-    let mut channels = HashMap::new();
-    let mut at = 0usize;
-    while at + RECORD_PREFIX <= summary.len() {
-        let opcode = summary[at];
-        let body_len =
-            usize::try_from(u64::from_le_bytes(summary[at + 1..at + 9].try_into().ok()?)).ok()?;
-        let start = at + RECORD_PREFIX;
-        let end = start
-            .checked_add(body_len)
-            .filter(|&e| e <= summary.len())?;
-        match mcap::parse_record(opcode, &summary[start..end]) {
-            Ok(Record::Schema { header, data }) => {
-                schemas.insert(header.id, (header.name, header.encoding, data.into_owned()));
-            }
-            Ok(Record::Channel(c)) => {
-                let (schema_name, schema_encoding, schema) =
-                    schemas.get(&c.schema_id).cloned().unwrap_or_default();
-                channels.insert(
-                    c.id,
-                    ChannelInfo {
-                        id: c.id,
-                        topic: c.topic,
-                        schema_name,
-                        schema_encoding,
-                        schema,
-                        message_encoding: c.message_encoding,
-                        count: 0,
-                    },
-                );
-            }
-            _ => {}
-        }
-        at = end;
-    }
-    Some(channels)
 }
 
 impl Log {

@@ -21,7 +21,7 @@ use std::sync::{Mutex, mpsc};
 use mcap::records::{Record, op};
 
 use crate::RecordError;
-use crate::reader::{ChannelInfo, MessageRef, Recovery, SkippedChunk, summary_channels};
+use crate::found::{ChannelInfo, MessageRef, Recovery, SkippedChunk};
 
 /// Largest record the reader accepts (compressed or not), bytes: far above any chunk the
 /// recorder writes, low enough that a corrupt length cannot exhaust memory.
@@ -1059,4 +1059,67 @@ impl ChunkDecoder {
         }
         Ok(())
     }
+}
+
+/// The channels (with their schemas) of the file's summary section, by id. None when the file
+/// has no readable footer or summary (a cut file, a damaged end).
+pub fn summary_channels(path: &Path) -> Option<HashMap<u16, ChannelInfo>> {
+    use std::io::{Seek, SeekFrom};
+    // Footer record (opcode, length, summary start, summary offset start, CRC), then magic.
+    const FOOTER_LEN: u64 = RECORD_PREFIX as u64 + 8 + 8 + 4;
+    let mut file = File::open(path).ok()?;
+    let len = file.metadata().ok()?.len();
+    let tail_at = len.checked_sub(FOOTER_LEN + mcap::MAGIC.len() as u64)?;
+    file.seek(SeekFrom::Start(tail_at)).ok()?;
+    let mut tail = [0u8; (FOOTER_LEN as usize) + 8];
+    file.read_exact(&mut tail).ok()?;
+    if tail[0] != op::FOOTER || tail[FOOTER_LEN as usize..] != mcap::MAGIC[..] {
+        return None;
+    }
+    let summary_start = u64::from_le_bytes(tail[9..17].try_into().ok()?);
+    if summary_start == 0 || summary_start >= tail_at {
+        return None;
+    }
+    let size = usize::try_from(tail_at - summary_start)
+        .ok()
+        .filter(|&n| n as u64 <= RECORD_LENGTH_LIMIT)?;
+    file.seek(SeekFrom::Start(summary_start)).ok()?;
+    let mut summary = vec![0u8; size];
+    file.read_exact(&mut summary).ok()?;
+    let mut schemas: HashMap<u16, (String, String, Vec<u8>)> = HashMap::new();
+    let mut channels = HashMap::new();
+    let mut at = 0usize;
+    while at + RECORD_PREFIX <= summary.len() {
+        let opcode = summary[at];
+        let body_len =
+            usize::try_from(u64::from_le_bytes(summary[at + 1..at + 9].try_into().ok()?)).ok()?;
+        let start = at + RECORD_PREFIX;
+        let end = start
+            .checked_add(body_len)
+            .filter(|&e| e <= summary.len())?;
+        match mcap::parse_record(opcode, &summary[start..end]) {
+            Ok(Record::Schema { header, data }) => {
+                schemas.insert(header.id, (header.name, header.encoding, data.into_owned()));
+            }
+            Ok(Record::Channel(c)) => {
+                let (schema_name, schema_encoding, schema) =
+                    schemas.get(&c.schema_id).cloned().unwrap_or_default();
+                channels.insert(
+                    c.id,
+                    ChannelInfo {
+                        id: c.id,
+                        topic: c.topic,
+                        schema_name,
+                        schema_encoding,
+                        schema,
+                        message_encoding: c.message_encoding,
+                        count: 0,
+                    },
+                );
+            }
+            _ => {}
+        }
+        at = end;
+    }
+    Some(channels)
 }

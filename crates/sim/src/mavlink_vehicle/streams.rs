@@ -294,6 +294,7 @@ impl VehicleLink {
         })
     }
 
+    /// The current message of one stream, from the vehicle state and the telemetry.
     pub(super) fn encode_stream(
         &self,
         stream: Stream,
@@ -302,174 +303,211 @@ impl VehicleLink {
         sim: &Simulator,
     ) -> Outgoing {
         let t_ms = time_boot_ms(st.t_ns);
-        let [n, e, d] = st.position_ned_m;
-        let [vn, ve, vd] = st.velocity_ned_mps;
-        let c = &self.config;
         match stream {
-            Stream::Heartbeat => {
-                let mode = self.mode_for(st);
-                let mut base = MODE_FLAG_CUSTOM_MODE_ENABLED | mode.base_mode_flags();
-                if st.armed {
-                    base |= MODE_FLAG_SAFETY_ARMED;
-                }
-                let system_status = if !st.armed {
-                    mav::MavState::MAV_STATE_STANDBY
-                } else if self.failsafe {
-                    mav::MavState::MAV_STATE_CRITICAL
-                } else {
-                    mav::MavState::MAV_STATE_ACTIVE
-                };
-                Outgoing::of(&mav::HEARTBEAT_DATA {
-                    custom_mode: mode.to_custom_mode(),
-                    mavtype: mav::MavType::MAV_TYPE_QUADROTOR,
-                    autopilot: mav::MavAutopilot::MAV_AUTOPILOT_PX4,
-                    base_mode: mav::MavModeFlag::from_bits_truncate(base),
-                    system_status,
-                    mavlink_version: 3,
-                })
-            }
-            Stream::SysStatus => {
-                use mav::MavSysStatusSensor as S;
-                // Truth-fed estimator: every sensor the state needs is present and healthy.
-                let mut sensors = S::MAV_SYS_STATUS_SENSOR_3D_GYRO
-                    | S::MAV_SYS_STATUS_SENSOR_3D_ACCEL
-                    | S::MAV_SYS_STATUS_SENSOR_3D_MAG
-                    | S::MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE
-                    | S::MAV_SYS_STATUS_SENSOR_GPS
-                    | S::MAV_SYS_STATUS_SENSOR_ANGULAR_RATE_CONTROL
-                    | S::MAV_SYS_STATUS_SENSOR_ATTITUDE_STABILIZATION
-                    | S::MAV_SYS_STATUS_SENSOR_YAW_POSITION
-                    | S::MAV_SYS_STATUS_SENSOR_Z_ALTITUDE_CONTROL
-                    | S::MAV_SYS_STATUS_SENSOR_XY_POSITION_CONTROL
-                    | S::MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS
-                    | S::MAV_SYS_STATUS_AHRS
-                    | S::MAV_SYS_STATUS_PREARM_CHECK;
-                if sim.config().rangefinder {
-                    sensors |= S::MAV_SYS_STATUS_SENSOR_LASER_POSITION;
-                }
-                Outgoing::of(&mav::SYS_STATUS_DATA {
-                    onboard_control_sensors_present: sensors,
-                    onboard_control_sensors_enabled: sensors,
-                    onboard_control_sensors_health: sensors,
-                    load: 0,
-                    // No battery is simulated: "not sent" / "unknown".
-                    voltage_battery: u16::MAX,
-                    current_battery: -1,
-                    drop_rate_comm: 0,
-                    errors_comm: 0,
-                    errors_count1: 0,
-                    errors_count2: 0,
-                    errors_count3: 0,
-                    errors_count4: 0,
-                    battery_remaining: -1,
-                })
-            }
+            Stream::Heartbeat => self.encode_heartbeat(st),
+            Stream::SysStatus => Self::encode_sys_status(sim),
             Stream::ExtendedSysState => Outgoing::of(&mav::EXTENDED_SYS_STATE_DATA {
                 vtol_state: mav::MavVtolState::MAV_VTOL_STATE_UNDEFINED,
                 landed_state: landed_state(tel.landed),
             }),
-            Stream::Attitude => {
-                let [p, q, r] = st.angular_rate_body_radps;
-                Outgoing::of(&mav::ATTITUDE_DATA {
-                    time_boot_ms: t_ms,
-                    roll: st.roll_rad as f32,
-                    pitch: st.pitch_rad as f32,
-                    yaw: st.yaw_rad as f32,
-                    rollspeed: p as f32,
-                    pitchspeed: q as f32,
-                    yawspeed: r as f32,
-                })
-            }
-            Stream::AttitudeQuaternion => {
-                let [p, q, r] = st.angular_rate_body_radps;
-                let [w, x, y, z] = euler_to_quat(st.roll_rad, st.pitch_rad, st.yaw_rad);
-                Outgoing::of(&mav::ATTITUDE_QUATERNION_DATA {
-                    time_boot_ms: t_ms,
-                    q1: w as f32,
-                    q2: x as f32,
-                    q3: y as f32,
-                    q4: z as f32,
-                    rollspeed: p as f32,
-                    pitchspeed: q as f32,
-                    yawspeed: r as f32,
-                })
-            }
-            Stream::LocalPositionNed => Outgoing::of(&mav::LOCAL_POSITION_NED_DATA {
-                time_boot_ms: t_ms,
-                x: n as f32,
-                y: e as f32,
-                z: d as f32,
-                vx: vn as f32,
-                vy: ve as f32,
-                vz: vd as f32,
-            }),
-            Stream::GlobalPositionInt => {
-                let (lat, lon) = local_to_global(c.home_lat_deg, c.home_lon_deg, n, e);
-                let heading_cdeg = (st.yaw_rad.to_degrees().rem_euclid(360.0) * 100.0).round();
-                Outgoing::of(&mav::GLOBAL_POSITION_INT_DATA {
-                    time_boot_ms: t_ms,
-                    lat: (lat * 1e7).round() as i32,
-                    lon: (lon * 1e7).round() as i32,
-                    alt: ((c.home_alt_m - d) * 1e3).round() as i32,
-                    relative_alt: (-d * 1e3).round() as i32,
-                    vx: (vn * 100.0).round() as i16,
-                    vy: (ve * 100.0).round() as i16,
-                    vz: (vd * 100.0).round() as i16,
-                    hdg: (heading_cdeg as u16) % 36000,
-                })
-            }
-            Stream::Altitude => {
-                let height = tel.height_m.map_or(f32::NAN, |h| h as f32);
-                Outgoing::of(&mav::ALTITUDE_DATA {
-                    time_usec: st.t_ns / 1000,
-                    altitude_monotonic: (c.home_alt_m - d) as f32,
-                    altitude_amsl: (c.home_alt_m - d) as f32,
-                    altitude_local: -d as f32,
-                    altitude_relative: -d as f32,
-                    altitude_terrain: height,
-                    bottom_clearance: height,
-                })
-            }
-            Stream::DistanceSensor => {
-                // A downward rangefinder at the centre of mass measures along body z: the
-                // slant range height / cos(tilt).
-                let cos_tilt = st.body_to_ned[2][2];
-                let height = tel.height_m.unwrap_or(-d);
-                let out_of_range = RANGEFINDER_MAX_CM + 1;
-                let current = if cos_tilt > 0.1 && height.is_finite() {
-                    let cm = (height / cos_tilt * 100.0).round();
-                    if cm > f64::from(RANGEFINDER_MAX_CM) {
-                        out_of_range
-                    } else {
-                        cm.max(0.0) as u16
-                    }
-                } else {
-                    out_of_range
-                };
-                Outgoing::of(&mav::DISTANCE_SENSOR_DATA {
-                    time_boot_ms: t_ms,
-                    min_distance: RANGEFINDER_MIN_CM,
-                    max_distance: RANGEFINDER_MAX_CM,
-                    current_distance: current,
-                    mavtype: mav::MavDistanceSensor::MAV_DISTANCE_SENSOR_LASER,
-                    id: 0,
-                    orientation: mav::MavSensorOrientation::MAV_SENSOR_ROTATION_PITCH_270,
-                    covariance: 0,
-                })
-            }
-            Stream::HomePosition => Outgoing::of(&mav::HOME_POSITION_DATA {
-                latitude: (c.home_lat_deg * 1e7).round() as i32,
-                longitude: (c.home_lon_deg * 1e7).round() as i32,
-                altitude: (c.home_alt_m * 1e3).round() as i32,
-                x: 0.0,
-                y: 0.0,
-                z: 0.0,
-                q: [1.0, 0.0, 0.0, 0.0],
-                approach_x: 0.0,
-                approach_y: 0.0,
-                approach_z: 0.0,
-            }),
+            Stream::Attitude => Self::encode_attitude(st, t_ms),
+            Stream::AttitudeQuaternion => Self::encode_attitude_quaternion(st, t_ms),
+            Stream::LocalPositionNed => Self::encode_local_position_ned(st, t_ms),
+            Stream::GlobalPositionInt => self.encode_global_position_int(st, t_ms),
+            Stream::Altitude => self.encode_altitude(st, tel),
+            Stream::DistanceSensor => Self::encode_distance_sensor(st, tel, t_ms),
+            Stream::HomePosition => self.encode_home_position(),
         }
+    }
+
+    /// HEARTBEAT: the PX4 mode and the armed / failsafe state.
+    fn encode_heartbeat(&self, st: &VehicleState) -> Outgoing {
+        let mode = self.mode_for(st);
+        let mut base = MODE_FLAG_CUSTOM_MODE_ENABLED | mode.base_mode_flags();
+        if st.armed {
+            base |= MODE_FLAG_SAFETY_ARMED;
+        }
+        let system_status = if !st.armed {
+            mav::MavState::MAV_STATE_STANDBY
+        } else if self.failsafe {
+            mav::MavState::MAV_STATE_CRITICAL
+        } else {
+            mav::MavState::MAV_STATE_ACTIVE
+        };
+        Outgoing::of(&mav::HEARTBEAT_DATA {
+            custom_mode: mode.to_custom_mode(),
+            mavtype: mav::MavType::MAV_TYPE_QUADROTOR,
+            autopilot: mav::MavAutopilot::MAV_AUTOPILOT_PX4,
+            base_mode: mav::MavModeFlag::from_bits_truncate(base),
+            system_status,
+            mavlink_version: 3,
+        })
+    }
+
+    /// SYS_STATUS: the sensors present, enabled and healthy, and no battery.
+    fn encode_sys_status(sim: &Simulator) -> Outgoing {
+        use mav::MavSysStatusSensor as S;
+        // Truth-fed estimator: every sensor the state needs is present and healthy.
+        let mut sensors = S::MAV_SYS_STATUS_SENSOR_3D_GYRO
+            | S::MAV_SYS_STATUS_SENSOR_3D_ACCEL
+            | S::MAV_SYS_STATUS_SENSOR_3D_MAG
+            | S::MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE
+            | S::MAV_SYS_STATUS_SENSOR_GPS
+            | S::MAV_SYS_STATUS_SENSOR_ANGULAR_RATE_CONTROL
+            | S::MAV_SYS_STATUS_SENSOR_ATTITUDE_STABILIZATION
+            | S::MAV_SYS_STATUS_SENSOR_YAW_POSITION
+            | S::MAV_SYS_STATUS_SENSOR_Z_ALTITUDE_CONTROL
+            | S::MAV_SYS_STATUS_SENSOR_XY_POSITION_CONTROL
+            | S::MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS
+            | S::MAV_SYS_STATUS_AHRS
+            | S::MAV_SYS_STATUS_PREARM_CHECK;
+        if sim.config().rangefinder {
+            sensors |= S::MAV_SYS_STATUS_SENSOR_LASER_POSITION;
+        }
+        Outgoing::of(&mav::SYS_STATUS_DATA {
+            onboard_control_sensors_present: sensors,
+            onboard_control_sensors_enabled: sensors,
+            onboard_control_sensors_health: sensors,
+            load: 0,
+            // No battery is simulated: "not sent" / "unknown".
+            voltage_battery: u16::MAX,
+            current_battery: -1,
+            drop_rate_comm: 0,
+            errors_comm: 0,
+            errors_count1: 0,
+            errors_count2: 0,
+            errors_count3: 0,
+            errors_count4: 0,
+            battery_remaining: -1,
+        })
+    }
+
+    /// ATTITUDE: Euler angles and body rates, rad and rad/s.
+    fn encode_attitude(st: &VehicleState, t_ms: u32) -> Outgoing {
+        let [p, q, r] = st.angular_rate_body_radps;
+        Outgoing::of(&mav::ATTITUDE_DATA {
+            time_boot_ms: t_ms,
+            roll: st.roll_rad as f32,
+            pitch: st.pitch_rad as f32,
+            yaw: st.yaw_rad as f32,
+            rollspeed: p as f32,
+            pitchspeed: q as f32,
+            yawspeed: r as f32,
+        })
+    }
+
+    /// ATTITUDE_QUATERNION: the body → NED quaternion and body rates, rad/s.
+    fn encode_attitude_quaternion(st: &VehicleState, t_ms: u32) -> Outgoing {
+        let [p, q, r] = st.angular_rate_body_radps;
+        let [w, x, y, z] = euler_to_quat(st.roll_rad, st.pitch_rad, st.yaw_rad);
+        Outgoing::of(&mav::ATTITUDE_QUATERNION_DATA {
+            time_boot_ms: t_ms,
+            q1: w as f32,
+            q2: x as f32,
+            q3: y as f32,
+            q4: z as f32,
+            rollspeed: p as f32,
+            pitchspeed: q as f32,
+            yawspeed: r as f32,
+        })
+    }
+
+    /// LOCAL_POSITION_NED: position, m, and velocity, m/s, around home.
+    fn encode_local_position_ned(st: &VehicleState, t_ms: u32) -> Outgoing {
+        let [n, e, d] = st.position_ned_m;
+        let [vn, ve, vd] = st.velocity_ned_mps;
+        Outgoing::of(&mav::LOCAL_POSITION_NED_DATA {
+            time_boot_ms: t_ms,
+            x: n as f32,
+            y: e as f32,
+            z: d as f32,
+            vx: vn as f32,
+            vy: ve as f32,
+            vz: vd as f32,
+        })
+    }
+
+    /// GLOBAL_POSITION_INT: the local position projected around home, in MAVLink's integer units.
+    fn encode_global_position_int(&self, st: &VehicleState, t_ms: u32) -> Outgoing {
+        let [n, e, d] = st.position_ned_m;
+        let [vn, ve, vd] = st.velocity_ned_mps;
+        let c = &self.config;
+        let (lat, lon) = local_to_global(c.home_lat_deg, c.home_lon_deg, n, e);
+        let heading_cdeg = (st.yaw_rad.to_degrees().rem_euclid(360.0) * 100.0).round();
+        Outgoing::of(&mav::GLOBAL_POSITION_INT_DATA {
+            time_boot_ms: t_ms,
+            lat: (lat * 1e7).round() as i32,
+            lon: (lon * 1e7).round() as i32,
+            alt: ((c.home_alt_m - d) * 1e3).round() as i32,
+            relative_alt: (-d * 1e3).round() as i32,
+            vx: (vn * 100.0).round() as i16,
+            vy: (ve * 100.0).round() as i16,
+            vz: (vd * 100.0).round() as i16,
+            hdg: (heading_cdeg as u16) % 36000,
+        })
+    }
+
+    /// ALTITUDE: AMSL and local altitudes, m, and the height above the terrain if known.
+    fn encode_altitude(&self, st: &VehicleState, tel: &Telemetry) -> Outgoing {
+        let d = st.position_ned_m[2];
+        let c = &self.config;
+        let height = tel.height_m.map_or(f32::NAN, |h| h as f32);
+        Outgoing::of(&mav::ALTITUDE_DATA {
+            time_usec: st.t_ns / 1000,
+            altitude_monotonic: (c.home_alt_m - d) as f32,
+            altitude_amsl: (c.home_alt_m - d) as f32,
+            altitude_local: -d as f32,
+            altitude_relative: -d as f32,
+            altitude_terrain: height,
+            bottom_clearance: height,
+        })
+    }
+
+    /// DISTANCE_SENSOR: the downward rangefinder's slant range, cm.
+    fn encode_distance_sensor(st: &VehicleState, tel: &Telemetry, t_ms: u32) -> Outgoing {
+        let d = st.position_ned_m[2];
+        // A downward rangefinder at the centre of mass measures along body z: the
+        // slant range height / cos(tilt).
+        let cos_tilt = st.body_to_ned[2][2];
+        let height = tel.height_m.unwrap_or(-d);
+        let out_of_range = RANGEFINDER_MAX_CM + 1;
+        let current = if cos_tilt > 0.1 && height.is_finite() {
+            let cm = (height / cos_tilt * 100.0).round();
+            if cm > f64::from(RANGEFINDER_MAX_CM) {
+                out_of_range
+            } else {
+                cm.max(0.0) as u16
+            }
+        } else {
+            out_of_range
+        };
+        Outgoing::of(&mav::DISTANCE_SENSOR_DATA {
+            time_boot_ms: t_ms,
+            min_distance: RANGEFINDER_MIN_CM,
+            max_distance: RANGEFINDER_MAX_CM,
+            current_distance: current,
+            mavtype: mav::MavDistanceSensor::MAV_DISTANCE_SENSOR_LASER,
+            id: 0,
+            orientation: mav::MavSensorOrientation::MAV_SENSOR_ROTATION_PITCH_270,
+            covariance: 0,
+        })
+    }
+
+    /// HOME_POSITION: the configured home, in MAVLink's integer units.
+    fn encode_home_position(&self) -> Outgoing {
+        let c = &self.config;
+        Outgoing::of(&mav::HOME_POSITION_DATA {
+            latitude: (c.home_lat_deg * 1e7).round() as i32,
+            longitude: (c.home_lon_deg * 1e7).round() as i32,
+            altitude: (c.home_alt_m * 1e3).round() as i32,
+            x: 0.0,
+            y: 0.0,
+            z: 0.0,
+            q: [1.0, 0.0, 0.0, 0.0],
+            approach_x: 0.0,
+            approach_y: 0.0,
+            approach_z: 0.0,
+        })
     }
 }
 

@@ -8,7 +8,7 @@ use config::ClientUrl;
 use flight::sync::lock;
 use std::collections::VecDeque;
 use std::io::{Read, Write};
-use std::net::{SocketAddr, TcpStream, ToSocketAddrs, UdpSocket};
+use std::net::{SocketAddr, TcpStream, UdpSocket};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Condvar, Mutex, MutexGuard};
 use std::thread::JoinHandle;
@@ -168,7 +168,6 @@ struct Shared {
     /// has heard one).
     heartbeat: bool,
 }
-
 
 /// One MAVLink link of the pilot's.
 pub struct Client {
@@ -576,169 +575,193 @@ fn scan_into(shared: &Shared, bytes: &[u8], complete: bool) -> usize {
     used
 }
 
+/// Files one frame from the flight controller in the inbox, by its message.
 fn dispatch(inbox: &mut Inbox, frame: &RawFrame<'_>) {
     let now = Instant::now();
     let mut r = PayloadReader::new(frame.payload);
     match frame.message_id {
-        MSG_HEARTBEAT => {
-            let custom_mode = r.u32();
-            let _vehicle_type = r.u8();
-            let autopilot = r.u8();
-            let base_mode = r.u8();
-            let system_status = r.u8();
-            inbox.heartbeats += 1;
-            inbox.heartbeat = Some((
-                now,
-                Heartbeat {
-                    custom_mode,
-                    autopilot,
-                    base_mode,
-                    system_status,
-                },
-            ));
-        }
-        MSG_COMMAND_ACK => {
-            let command = r.u16();
-            let result = r.u8();
-            if inbox.acks.len() >= MAX_ACKS {
-                inbox.acks.pop_front();
-            }
-            inbox.acks.push_back((now, command, result));
-        }
-        MSG_STATUSTEXT => {
-            let severity = r.u8();
-            let raw = r.text(50);
-            // MAVLink 2 extensions: a long text comes in chunks sharing a non-zero id; a chunk
-            // shorter than 50 bytes is the last.
-            let id = r.u16();
-            let last_chunk = raw.len() < 50;
-            let text = if id == 0 {
-                raw
-            } else {
-                let mut joined = inbox.chunks.remove(&id).unwrap_or_default();
-                joined.push_str(&raw);
-                if !last_chunk {
-                    inbox.chunks.insert(id, joined);
-                    return;
-                }
-                joined
-            };
-            // PX4 ends its texts with a tab (its events' separator).
-            let text = text.trim_end().to_string();
-            let index = inbox.texts.last().map_or(0, |t| t.index + 1);
-            if inbox.texts.len() >= MAX_TEXTS {
-                inbox.texts.remove(0);
-            }
-            tracing::info!("autopilot says ({severity}): {text}");
-            inbox.texts.push(StatusText {
-                index,
-                received: now,
-                severity,
-                text,
-            });
-        }
-        MSG_EXTENDED_SYS_STATE => {
-            let _vtol = r.u8();
-            inbox.landed_state = Some(r.u8());
-        }
-        MSG_HOME_POSITION => {
-            let lat = r.i32();
-            let lon = r.i32();
-            let alt_mm = r.i32();
-            inbox.home = Some(Geodetic {
-                lat_deg: f64::from(lat) * 1e-7,
-                lon_deg: f64::from(lon) * 1e-7,
-                alt_m: f64::from(alt_mm) * 1e-3,
-            });
-        }
-        MSG_GLOBAL_POSITION_INT => {
-            let _time_boot_ms = r.u32();
-            let lat = r.i32();
-            let lon = r.i32();
-            let alt_mm = r.i32();
-            let relative_alt_mm = r.i32();
-            let v = [r.i16(), r.i16(), r.i16()].map(|c| f64::from(c) * 0.01);
-            let hdg_cdeg = r.u16();
-            inbox.estimate = Some(Estimate {
-                received: now,
-                position: Geodetic {
-                    lat_deg: f64::from(lat) * 1e-7,
-                    lon_deg: f64::from(lon) * 1e-7,
-                    alt_m: f64::from(alt_mm) * 1e-3,
-                },
-                relative_alt_m: f64::from(relative_alt_mm) * 1e-3,
-                heading_rad: (hdg_cdeg != u16::MAX)
-                    .then(|| (f64::from(hdg_cdeg) * 0.01).to_radians()),
-                velocity_ned_mps: v,
-            });
-        }
-        MSG_PARAM_VALUE => {
-            let raw = r.f32();
-            r.skip(4);
-            let name = r.text(16);
-            let param_type = r.u8();
-            inbox.params.insert(name, ParamValue { raw, param_type });
-        }
-        MSG_HIL_STATE_QUATERNION => {
-            let _time_usec = r.u64();
-            let q = [r.f32(), r.f32(), r.f32(), r.f32()].map(f64::from);
-            let rates = [r.f32(), r.f32(), r.f32()].map(f64::from);
-            let lat = r.i32();
-            let lon = r.i32();
-            let alt_mm = r.i32();
-            let v = [r.i16(), r.i16(), r.i16()].map(|c| f64::from(c) * 0.01);
-            push_truth(
-                inbox,
-                TruthSample {
-                    t_ns: 0,
-                    position: Geodetic {
-                        lat_deg: f64::from(lat) * 1e-7,
-                        lon_deg: f64::from(lon) * 1e-7,
-                        alt_m: f64::from(alt_mm) * 1e-3,
-                    },
-                    velocity_ned_mps: v,
-                    q_body_to_ned: q,
-                    angular_rate_body_radps: rates,
-                },
-                now,
-            );
-        }
-        MSG_SIM_STATE => {
-            let q = [r.f32(), r.f32(), r.f32(), r.f32()].map(f64::from);
-            // roll, pitch, yaw, xacc, yacc, zacc: the quaternion says the same.
-            r.skip(6 * 4);
-            let rates = [r.f32(), r.f32(), r.f32()].map(f64::from);
-            let lat_f = f64::from(r.f32());
-            let lon_f = f64::from(r.f32());
-            let alt_m = f64::from(r.f32());
-            r.skip(2 * 4);
-            let v = [r.f32(), r.f32(), r.f32()].map(f64::from);
-            // The extension fields lat_int and lon_int (degE7) are exact to a centimetre; the
-            // float fields (degE7 in a float on ArduPilot) only to about a metre.
-            let (lat_int, lon_int) = (r.i32(), r.i32());
-            let (lat_deg, lon_deg) = if lat_int != 0 || lon_int != 0 {
-                (f64::from(lat_int) * 1e-7, f64::from(lon_int) * 1e-7)
-            } else {
-                (lat_f * 1e-7, lon_f * 1e-7)
-            };
-            push_truth(
-                inbox,
-                TruthSample {
-                    t_ns: 0,
-                    position: Geodetic {
-                        lat_deg,
-                        lon_deg,
-                        alt_m,
-                    },
-                    velocity_ned_mps: v,
-                    q_body_to_ned: q,
-                    angular_rate_body_radps: rates,
-                },
-                now,
-            );
-        }
+        MSG_HEARTBEAT => on_heartbeat(inbox, &mut r, now),
+        MSG_COMMAND_ACK => on_command_ack(inbox, &mut r, now),
+        MSG_STATUSTEXT => on_statustext(inbox, &mut r, now),
+        MSG_EXTENDED_SYS_STATE => on_extended_sys_state(inbox, &mut r),
+        MSG_HOME_POSITION => on_home_position(inbox, &mut r),
+        MSG_GLOBAL_POSITION_INT => on_global_position_int(inbox, &mut r, now),
+        MSG_PARAM_VALUE => on_param_value(inbox, &mut r),
+        MSG_HIL_STATE_QUATERNION => on_hil_state_quaternion(inbox, &mut r, now),
+        MSG_SIM_STATE => on_sim_state(inbox, &mut r, now),
         _ => {}
     }
+}
+
+/// A position given in degE7 and millimetres, in degrees and metres.
+fn geodetic_e7(lat: i32, lon: i32, alt_mm: i32) -> Geodetic {
+    Geodetic {
+        lat_deg: f64::from(lat) * 1e-7,
+        lon_deg: f64::from(lon) * 1e-7,
+        alt_m: f64::from(alt_mm) * 1e-3,
+    }
+}
+
+/// HEARTBEAT: the flight controller's mode, arming and state.
+fn on_heartbeat(inbox: &mut Inbox, r: &mut PayloadReader<'_>, now: Instant) {
+    let custom_mode = r.u32();
+    let _vehicle_type = r.u8();
+    let autopilot = r.u8();
+    let base_mode = r.u8();
+    let system_status = r.u8();
+    inbox.heartbeats += 1;
+    inbox.heartbeat = Some((
+        now,
+        Heartbeat {
+            custom_mode,
+            autopilot,
+            base_mode,
+            system_status,
+        },
+    ));
+}
+
+/// COMMAND_ACK: kept (the last [`MAX_ACKS`]) for the command that waits for it.
+fn on_command_ack(inbox: &mut Inbox, r: &mut PayloadReader<'_>, now: Instant) {
+    let command = r.u16();
+    let result = r.u8();
+    if inbox.acks.len() >= MAX_ACKS {
+        inbox.acks.pop_front();
+    }
+    inbox.acks.push_back((now, command, result));
+}
+
+/// STATUSTEXT: a text (once all its chunks are in), numbered and logged.
+fn on_statustext(inbox: &mut Inbox, r: &mut PayloadReader<'_>, now: Instant) {
+    let severity = r.u8();
+    let raw = r.text(50);
+    // MAVLink 2 extensions: a long text comes in chunks sharing a non-zero id; a chunk
+    // shorter than 50 bytes is the last.
+    let id = r.u16();
+    let last_chunk = raw.len() < 50;
+    let text = if id == 0 {
+        raw
+    } else {
+        let mut joined = inbox.chunks.remove(&id).unwrap_or_default();
+        joined.push_str(&raw);
+        if !last_chunk {
+            inbox.chunks.insert(id, joined);
+            return;
+        }
+        joined
+    };
+    // PX4 ends its texts with a tab (its events' separator).
+    let text = text.trim_end().to_string();
+    let index = inbox.texts.last().map_or(0, |t| t.index + 1);
+    if inbox.texts.len() >= MAX_TEXTS {
+        inbox.texts.remove(0);
+    }
+    tracing::info!("autopilot says ({severity}): {text}");
+    inbox.texts.push(StatusText {
+        index,
+        received: now,
+        severity,
+        text,
+    });
+}
+
+/// EXTENDED_SYS_STATE: the landed state.
+fn on_extended_sys_state(inbox: &mut Inbox, r: &mut PayloadReader<'_>) {
+    let _vtol = r.u8();
+    inbox.landed_state = Some(r.u8());
+}
+
+/// HOME_POSITION: where home is.
+fn on_home_position(inbox: &mut Inbox, r: &mut PayloadReader<'_>) {
+    let lat = r.i32();
+    let lon = r.i32();
+    let alt_mm = r.i32();
+    inbox.home = Some(geodetic_e7(lat, lon, alt_mm));
+}
+
+/// GLOBAL_POSITION_INT: the autopilot's own estimate.
+fn on_global_position_int(inbox: &mut Inbox, r: &mut PayloadReader<'_>, now: Instant) {
+    let _time_boot_ms = r.u32();
+    let lat = r.i32();
+    let lon = r.i32();
+    let alt_mm = r.i32();
+    let relative_alt_mm = r.i32();
+    let v = [r.i16(), r.i16(), r.i16()].map(|c| f64::from(c) * 0.01);
+    let hdg_cdeg = r.u16();
+    inbox.estimate = Some(Estimate {
+        received: now,
+        position: geodetic_e7(lat, lon, alt_mm),
+        relative_alt_m: f64::from(relative_alt_mm) * 1e-3,
+        heading_rad: (hdg_cdeg != u16::MAX).then(|| (f64::from(hdg_cdeg) * 0.01).to_radians()),
+        velocity_ned_mps: v,
+    });
+}
+
+/// PARAM_VALUE: a parameter's value, by its name.
+fn on_param_value(inbox: &mut Inbox, r: &mut PayloadReader<'_>) {
+    let raw = r.f32();
+    r.skip(4);
+    let name = r.text(16);
+    let param_type = r.u8();
+    inbox.params.insert(name, ParamValue { raw, param_type });
+}
+
+/// HIL_STATE_QUATERNION: a ground-truth sample (PX4's simulator).
+fn on_hil_state_quaternion(inbox: &mut Inbox, r: &mut PayloadReader<'_>, now: Instant) {
+    let _time_usec = r.u64();
+    let q = [r.f32(), r.f32(), r.f32(), r.f32()].map(f64::from);
+    let rates = [r.f32(), r.f32(), r.f32()].map(f64::from);
+    let lat = r.i32();
+    let lon = r.i32();
+    let alt_mm = r.i32();
+    let v = [r.i16(), r.i16(), r.i16()].map(|c| f64::from(c) * 0.01);
+    push_truth(
+        inbox,
+        TruthSample {
+            t_ns: 0,
+            position: geodetic_e7(lat, lon, alt_mm),
+            velocity_ned_mps: v,
+            q_body_to_ned: q,
+            angular_rate_body_radps: rates,
+        },
+        now,
+    );
+}
+
+/// SIM_STATE: a ground-truth sample (ArduPilot's simulator).
+fn on_sim_state(inbox: &mut Inbox, r: &mut PayloadReader<'_>, now: Instant) {
+    let q = [r.f32(), r.f32(), r.f32(), r.f32()].map(f64::from);
+    // roll, pitch, yaw, xacc, yacc, zacc: the quaternion says the same.
+    r.skip(6 * 4);
+    let rates = [r.f32(), r.f32(), r.f32()].map(f64::from);
+    let lat_f = f64::from(r.f32());
+    let lon_f = f64::from(r.f32());
+    let alt_m = f64::from(r.f32());
+    r.skip(2 * 4);
+    let v = [r.f32(), r.f32(), r.f32()].map(f64::from);
+    // The extension fields lat_int and lon_int (degE7) are exact to a centimetre; the
+    // float fields (degE7 in a float on ArduPilot) only to about a metre.
+    let (lat_int, lon_int) = (r.i32(), r.i32());
+    let (lat_deg, lon_deg) = if lat_int != 0 || lon_int != 0 {
+        (f64::from(lat_int) * 1e-7, f64::from(lon_int) * 1e-7)
+    } else {
+        (lat_f * 1e-7, lon_f * 1e-7)
+    };
+    push_truth(
+        inbox,
+        TruthSample {
+            t_ns: 0,
+            position: Geodetic {
+                lat_deg,
+                lon_deg,
+                alt_m,
+            },
+            velocity_ned_mps: v,
+            q_body_to_ned: q,
+            angular_rate_body_radps: rates,
+        },
+        now,
+    );
 }
 
 fn push_truth(inbox: &mut Inbox, mut sample: TruthSample, now: Instant) {

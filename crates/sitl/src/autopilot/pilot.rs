@@ -57,7 +57,6 @@ impl std::fmt::Debug for Pilot {
     }
 }
 
-
 fn wrap_pi(a: f64) -> f64 {
     let t = std::f64::consts::TAU;
     (a + std::f64::consts::PI).rem_euclid(t) - std::f64::consts::PI

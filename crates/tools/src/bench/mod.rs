@@ -7,14 +7,13 @@ use std::time::Instant;
 use anyhow::{Context, Result, bail};
 use detect::scene::{PadPose, Scene, SceneSpec, render};
 use detect::{Detector, DetectorConfig, DetectorKind, PadTemplate, RoiHint};
+use flight::stats::median;
 use indicatif::{ProgressBar, ProgressStyle};
 use nalgebra::{SMatrix, SVector};
 use opencv::calib3d;
 use opencv::core::{self, DMatch, KeyPoint, Mat, Point2f, Ptr, Vector};
 use opencv::features2d::{BFMatcher, Feature2D};
 use opencv::prelude::*;
-use flight::stats::median;
-use serde::Serialize;
 pub mod board;
 #[cfg(feature = "sim")]
 pub mod logging;
@@ -271,9 +270,9 @@ fn bench_kf(batches: usize, bar: &ProgressBar, subject: KfSubject) -> Result<Ben
         );
     }
     let per = KF_STEPS_PER_BATCH as f64;
-    let ns_generic = median(t_generic) / per;
-    let ns_structured = median(t_structured) / per;
-    let ns_ref = median(t_ref) / per;
+    let ns_generic = median(&t_generic) / per;
+    let ns_structured = median(&t_structured) / per;
+    let ns_ref = median(&t_ref) / per;
     let baseline = "dynamic-matrix filter (heap DMatrix, explicit inverse: the original's Eigen MatrixXd form)";
     Ok(match subject {
         KfSubject::Generic => BenchResult {
@@ -844,7 +843,7 @@ fn bench_frame_transport(frames: usize, bar: &ProgressBar) -> Result<BenchResult
         results.push((iox, unix));
     }
     bar.inc(frames as u64);
-    let us = |v: &[f64]| median(v.to_vec());
+    let us = median;
     let (gray_iox, gray_unix) = &results[0];
     let (rgb_iox, rgb_unix) = &results[1];
     let (m, b) = (us(&gray_iox.0) * 1e3, us(&gray_unix.0) * 1e3);
