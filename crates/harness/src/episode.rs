@@ -623,7 +623,3 @@ fn pad_image(template: &detect::PadTemplate) -> Result<GrayImage> {
         pixels: bytes,
     })
 }
-
-#[cfg(test)]
-#[path = "/tmp/eqtest_mod.rs"]
-mod equivalence_tmp;
