@@ -85,3 +85,24 @@ pub fn unique_tag() -> String {
         .map_or(0, |d| d.as_secs());
     format!("{secs}-{}", std::process::id())
 }
+
+/// The first seed and the worker threads of a campaign of landings (`campaign`, `faults`).
+#[cfg(feature = "sim")]
+#[derive(Args, Debug)]
+pub struct EpisodesArgs {
+    /// Seed of the first episode.
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+    /// Worker threads (default: all cores).
+    #[arg(long)]
+    workers: Option<usize>,
+}
+
+#[cfg(feature = "sim")]
+impl EpisodesArgs {
+    /// The worker threads asked for, or one a core.
+    pub fn workers(&self) -> usize {
+        self.workers
+            .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()))
+    }
+}

@@ -3,6 +3,7 @@
 use std::path::PathBuf;
 use std::process::ExitCode;
 
+use crate::args::EpisodesArgs;
 use crate::output;
 use ::config::Config;
 use anyhow::{Result, bail};
@@ -15,12 +16,8 @@ pub struct CampaignArgs {
     /// Number of landings (any number: they are flown lazily and streamed to the CSV).
     #[arg(long, default_value_t = 100)]
     episodes: usize,
-    /// Seed of the first episode.
-    #[arg(long, default_value_t = 1)]
-    seed: u64,
-    /// Worker threads (default: all cores).
-    #[arg(long)]
-    workers: Option<usize>,
+    #[command(flatten)]
+    pool: EpisodesArgs,
     /// Folder for the CSV and PNG.
     #[arg(long, default_value = "runs")]
     out: PathBuf,
@@ -43,12 +40,10 @@ pub fn execute(args: CampaignArgs) -> Result<ExitCode> {
     }
     // Ctrl-C stops the campaign within a second: the table covers the episodes flown.
     let stop = crate::signals::install()?;
-    let workers = args
-        .workers
-        .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()));
+    let workers = args.pool.workers();
     let options = harness::campaign::CampaignOptions {
         episodes: args.episodes,
-        seed: args.seed,
+        seed: args.pool.seed,
         workers,
         out_dir: args.out.clone(),
         progress: !args.json,

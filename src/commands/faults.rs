@@ -4,6 +4,7 @@ use std::io::Write;
 use std::path::PathBuf;
 use std::process::ExitCode;
 
+use crate::args::EpisodesArgs;
 use crate::output;
 use ::config::Config;
 use anyhow::{Context, Result, bail};
@@ -16,12 +17,8 @@ pub struct FaultsArgs {
     /// Number of landings.
     #[arg(long, default_value_t = 1000)]
     episodes: usize,
-    /// Seed of the first episode.
-    #[arg(long, default_value_t = 1)]
-    seed: u64,
-    /// Worker threads (default: all cores).
-    #[arg(long)]
-    workers: Option<usize>,
+    #[command(flatten)]
+    pool: EpisodesArgs,
     /// Folder for the episodes' records (faults-seed<S>-n<N>.jsonl) and, while they are
     /// checked, their logs.
     #[arg(long, default_value = "runs")]
@@ -39,14 +36,13 @@ pub fn execute(args: FaultsArgs) -> Result<ExitCode> {
     // Every episode is logged and read back; one frame a second keeps the logs small.
     loaded.config.log.record.image_every_n = loaded.config.log.record.image_every_n.max(30);
     let stop = crate::signals::install()?;
-    let workers = args
-        .workers
-        .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()));
+    let workers = args.pool.workers();
     std::fs::create_dir_all(&args.out)
         .with_context(|| format!("cannot create {}", args.out.display()))?;
-    let records = args
-        .out
-        .join(format!("faults-seed{}-n{}.jsonl", args.seed, args.episodes));
+    let records = args.out.join(format!(
+        "faults-seed{}-n{}.jsonl",
+        args.pool.seed, args.episodes
+    ));
     let mut file = std::io::BufWriter::new(
         std::fs::File::create(&records)
             .with_context(|| format!("cannot write {}", records.display()))?,
@@ -55,7 +51,7 @@ pub fn execute(args: FaultsArgs) -> Result<ExitCode> {
     let report = harness::faults::campaign(
         &loaded,
         args.episodes,
-        args.seed,
+        args.pool.seed,
         workers,
         &log_dir,
         Some(&mut file),

@@ -79,7 +79,7 @@ impl PadConfig {
 
 /// Resolution of the built-in pad with a marker: the marker's cells stay several texels wide
 /// in the simulator's texture when the camera is a few centimetres above them.
-pub const GENERATED_MARKER_TEMPLATE_PX: u32 = 1024;
+pub(crate) const GENERATED_MARKER_TEMPLATE_PX: u32 = 1024;
 
 /// Resolution the built-in pad is rendered at for matching (the detector resizes it to its
 /// `template_px`; this is only the source).

@@ -435,7 +435,7 @@ fn table() -> Vec<(String, Range)> {
 }
 
 /// The range of `key`, if it has one.
-pub fn range_of(key: &str) -> Option<Range> {
+pub(crate) fn range_of(key: &str) -> Option<Range> {
     RANGES.iter().find(|(k, _)| k == key).map(|(_, r)| *r)
 }
 

@@ -402,25 +402,29 @@ mod tests {
 
     #[test]
     fn bad_paths_are_named() {
-        let c = ScenarioConfig {
-            pad_circle_radius_m: 0.0,
-            ..ScenarioConfig::default()
-        };
-        let e = c
-            .validate()
-            .err()
-            .map(|e| e.to_string())
-            .unwrap_or_default();
-        assert!(e.contains("pad_circle_radius_m"), "{e}");
-        let c = ScenarioConfig {
-            pad_speed_mps: [1.0, 0.5],
-            ..ScenarioConfig::default()
-        };
-        let e = c
-            .validate()
-            .err()
-            .map(|e| e.to_string())
-            .unwrap_or_default();
-        assert!(e.contains("pad_speed_mps"), "{e}");
+        let cases = [
+            (
+                ScenarioConfig {
+                    pad_circle_radius_m: 0.0,
+                    ..ScenarioConfig::default()
+                },
+                "pad_circle_radius_m",
+            ),
+            (
+                ScenarioConfig {
+                    pad_speed_mps: [1.0, 0.5],
+                    ..ScenarioConfig::default()
+                },
+                "pad_speed_mps",
+            ),
+        ];
+        for (c, field) in cases {
+            let e = c
+                .validate()
+                .err()
+                .map(|e| e.to_string())
+                .unwrap_or_default();
+            assert!(e.contains(field), "{e}");
+        }
     }
 }

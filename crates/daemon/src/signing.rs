@@ -34,7 +34,7 @@ pub struct SigningReport {
 }
 
 /// Writes a new random key to `path` (owner-only), refusing to overwrite one.
-pub fn generate_key(path: &Path) -> Result<[u8; 32]> {
+pub(crate) fn generate_key(path: &Path) -> Result<[u8; 32]> {
     let mut key = [0u8; 32];
     std::fs::File::open("/dev/urandom")
         .and_then(|mut f| f.read_exact(&mut key))

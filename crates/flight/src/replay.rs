@@ -87,7 +87,11 @@ pub struct ReplayReport {
 }
 
 /// Loads a log's config (from its metadata) or another one.
-pub fn config_for(log: &record::Log, path: &Path, other: Option<&Path>) -> Result<LoadedConfig> {
+pub(crate) fn config_for(
+    log: &record::Log,
+    path: &Path,
+    other: Option<&Path>,
+) -> Result<LoadedConfig> {
     if let Some(other) = other {
         return Config::load(Some(other));
     }

@@ -42,7 +42,7 @@ pub mod topics {
 
 /// Detection outcome of one frame, as logged.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
-pub struct DetectionRecord {
+pub(crate) struct DetectionRecord {
     pub t_ns: u64,
     pub sequence: u64,
     pub searched: bool,
@@ -55,7 +55,7 @@ pub struct DetectionRecord {
 
 /// One controller step, as logged.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
-pub struct CommandRecord {
+pub(crate) struct CommandRecord {
     pub t_ns: u64,
     /// The frame it followed (None: a tick without a frame).
     pub sequence: Option<u64>,
@@ -66,14 +66,14 @@ pub struct CommandRecord {
 
 /// A control step without a frame, as logged.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, JsonSchema)]
-pub struct TickRecord {
+pub(crate) struct TickRecord {
     pub t_ns: u64,
     pub telemetry: Telemetry,
 }
 
 /// A line of text with its source.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, JsonSchema)]
-pub struct TextEvent {
+pub(crate) struct TextEvent {
     pub t_ns: u64,
     pub source: String,
     pub what: String,
@@ -346,7 +346,7 @@ fn tracked_box(track: &TrackState) -> Option<TrackedBox> {
 
 /// What a frame's result is logged as, on DETECTION, OBSERVATION, TRACK and COMMAND: the
 /// records a replay compares.
-pub fn records_of(
+pub(crate) fn records_of(
     result: &FrameResult,
 ) -> (
     DetectionRecord,

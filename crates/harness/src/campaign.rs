@@ -270,7 +270,7 @@ impl From<&Summary> for EpisodeRow {
 }
 
 /// The campaign CSV's first line.
-pub const CSV_HEADER: &str = "seed,landed,reason,time_s,error_x_m,error_y_m,error_m,heading_error_deg,centroid_rmse_px,detection_rmse_px,detection_rate,frames,touchdown_speed_over_pad_mps";
+pub(crate) const CSV_HEADER: &str = "seed,landed,reason,time_s,error_x_m,error_y_m,error_m,heading_error_deg,centroid_rmse_px,detection_rmse_px,detection_rate,frames,touchdown_speed_over_pad_mps";
 
 impl EpisodeRow {
     /// The row as a CSV line (without the newline).
@@ -295,9 +295,9 @@ impl EpisodeRow {
 }
 
 /// Failed episodes listed in the table (the CSV has them all).
-pub const LISTED_FAILURES: usize = 20;
+pub(crate) const LISTED_FAILURES: usize = 20;
 /// Landed episodes drawn in the picture (the first ones, in seed order).
-pub const PICTURE_POINTS: usize = 10_000;
+pub(crate) const PICTURE_POINTS: usize = 10_000;
 /// How far ahead of the oldest unfinished episode a worker may start one: finished episodes
 /// wait in a reorder buffer of at most this many rows, so that the CSV comes out in seed order
 /// and the statistics (summed in seed order) are the same for any number of workers.
@@ -767,38 +767,28 @@ pub fn print_campaign(out: &mut impl Write, report: &CampaignReport) -> Result<(
         "{:<22} {:>10} {:>10}",
         "touchdown (landed)", "mean", "std"
     )?;
-    writeln!(
-        out,
-        "{:<22} {:>10.4} {:>10.4}",
-        "error north (m)", s.error_x_m_mean, s.error_x_m_std
-    )?;
-    writeln!(
-        out,
-        "{:<22} {:>10.4} {:>10.4}",
-        "error east (m)", s.error_y_m_mean, s.error_y_m_std
-    )?;
-    writeln!(
-        out,
-        "{:<22} {:>10.4} {:>10.4}",
-        "error (m)", s.error_m_mean, s.error_m_std
-    )?;
-    writeln!(
-        out,
-        "{:<22} {:>10.3} {:>10.3}",
-        "|heading error| (°)", s.heading_error_deg_mean, s.heading_error_deg_std
-    )?;
-    writeln!(
-        out,
-        "{:<22} {:>10.2} {:>10.2}",
-        "time (s)", s.time_s_mean, s.time_s_std
-    )?;
-    writeln!(
-        out,
-        "{:<22} {:>10.3} {:>10.3}",
-        "speed over pad (m/s)",
-        s.touchdown_speed_over_pad_mps_mean,
-        s.touchdown_speed_over_pad_mps_std
-    )?;
+    // One line a figure: its label, mean, std and how many decimals it is worth.
+    let rows = [
+        ("error north (m)", s.error_x_m_mean, s.error_x_m_std, 4),
+        ("error east (m)", s.error_y_m_mean, s.error_y_m_std, 4),
+        ("error (m)", s.error_m_mean, s.error_m_std, 4),
+        (
+            "|heading error| (°)",
+            s.heading_error_deg_mean,
+            s.heading_error_deg_std,
+            3,
+        ),
+        ("time (s)", s.time_s_mean, s.time_s_std, 2),
+        (
+            "speed over pad (m/s)",
+            s.touchdown_speed_over_pad_mps_mean,
+            s.touchdown_speed_over_pad_mps_std,
+            3,
+        ),
+    ];
+    for (label, mean, std, p) in rows {
+        writeln!(out, "{label:<22} {mean:>10.p$} {std:>10.p$}")?;
+    }
     writeln!(out, "error p95: {:.4} m", s.error_m_p95)?;
     if s.failed > 0 {
         writeln!(

@@ -123,7 +123,7 @@ static RENDER_THREADS: std::sync::atomic::AtomicUsize = std::sync::atomic::Atomi
 /// Renders the frames of the lockstep runs that start after this on `threads` threads: for
 /// one simulation on an otherwise idle machine. Campaigns keep 1 (their episodes already run
 /// one per core). The frames, and so the results, are the same bit for bit whatever the count.
-pub fn set_render_threads(threads: usize) {
+pub(crate) fn set_render_threads(threads: usize) {
     RENDER_THREADS.store(threads.max(1), std::sync::atomic::Ordering::Relaxed);
 }
 
@@ -201,7 +201,7 @@ pub struct FrameSample<'a> {
 }
 
 /// Reason of a run that [`run_observed`]'s observer stopped.
-pub const STOPPED_REASON: &str = "stopped by the caller";
+pub(crate) const STOPPED_REASON: &str = "stopped by the caller";
 
 /// [`run`], with an observer that sees every frame in full (for time series) and may end the
 /// run: `ControlFlow::Break` ends it after that frame (unless the frame ended it anyway), with
@@ -220,7 +220,7 @@ pub fn run_observed(
 
 /// [`run`] through a [`Disturbance`] (`touchdown faults`: the telemetry goes through the
 /// MAVLink receive path, and the injector changes frames, their delivery and the link).
-pub fn run_disturbed(
+pub(crate) fn run_disturbed(
     config: &Config,
     base_dir: &std::path::Path,
     episode: &Episode,

@@ -115,7 +115,7 @@ impl Fault {
 /// The faults of an episode: one of each kind in turn (`seed` mod 9), a second one at random
 /// for a third of the seeds, each at a random time within the landing (1–9 s) and burst
 /// length (0.2–2 s).
-pub fn plan_for(seed: u64) -> Vec<Fault> {
+pub(crate) fn plan_for(seed: u64) -> Vec<Fault> {
     let mut draw = SplitMix64::new(seed ^ 0xFA17_FA17_FA17_FA17);
     let mut kinds = vec![FaultKind::ALL[(seed % FaultKind::ALL.len() as u64) as usize]];
     if draw.unit() < 1.0 / 3.0 {

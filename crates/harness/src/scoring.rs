@@ -326,7 +326,7 @@ fn sq_dist(a: [f64; 2], b: [f64; 2]) -> f64 {
     (a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2)
 }
 
-pub fn horizontal_error(p: &[f64; 3], pad: [f64; 2]) -> (f64, f64, f64) {
+pub(crate) fn horizontal_error(p: &[f64; 3], pad: [f64; 2]) -> (f64, f64, f64) {
     let (ex, ey) = (p[0] - pad[0], p[1] - pad[1]);
     (ex, ey, ex.hypot(ey))
 }

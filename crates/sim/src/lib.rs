@@ -78,6 +78,7 @@ mod wind;
 
 pub use config::{OffboardLossAction, Px4Params, SimConfig, VehicleParams, WindConfig};
 pub use error::SimError;
+pub use math::quat_to_matrix;
 pub use mavlink_vehicle::{
     CommandResult, Px4CustomMode, Severity, VehicleLink, VehicleLinkConfig, VehicleLinkError,
     VehicleLinkEvent, VehicleLinkEventKind, VehicleLinkStats, VehiclePeer,

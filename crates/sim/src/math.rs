@@ -263,6 +263,13 @@ impl Quat {
     }
 }
 
+/// The body → NED rotation matrix (row major) of a unit quaternion `[w, x, y, z]`, for the
+/// autopilots' truth stream: the same formula as the simulator's own attitude.
+pub fn quat_to_matrix(q: [f64; 4]) -> [[f64; 3]; 3] {
+    let [w, x, y, z] = q;
+    Quat { w, x, y, z }.to_matrix()
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -289,13 +289,7 @@ impl<'a> BuiltinRun<'a> {
             .map_err(|e| anyhow::anyhow!("publishing camera frame {sequence}: {e}"))?;
         if let Some(r) = rendered {
             let truth = episode::truth_of(sequence, &state, &pad, &r, self.vehicle.wind_ned_mps());
-            if let Some(log) = self.log.as_mut() {
-                log.truth(&truth);
-            }
-            self.truths.insert(t_ns, (truth, false));
-            while self.truths.len() > 64 {
-                self.truths.pop_first();
-            }
+            keep_truth(&mut self.log, &mut self.truths, t_ns, truth);
         }
         self.sequence += 1;
         Ok(())
@@ -384,6 +378,23 @@ impl<'a> BuiltinRun<'a> {
             summary.log_error = log.finish_reporting(&summary).1;
         }
         Ok(summary)
+    }
+}
+
+/// Logs a frame's ground truth and keeps it (the last 64 frames) for scoring the daemon's
+/// track of that frame when it comes.
+pub(crate) fn keep_truth(
+    log: &mut Option<RunLog>,
+    truths: &mut BTreeMap<u64, (Truth, bool)>,
+    t_ns: u64,
+    truth: Truth,
+) {
+    if let Some(log) = log.as_mut() {
+        log.truth(&truth);
+    }
+    truths.insert(t_ns, (truth, false));
+    while truths.len() > 64 {
+        truths.pop_first();
     }
 }
 

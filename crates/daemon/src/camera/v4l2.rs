@@ -216,7 +216,11 @@ pub fn convert(
 
 /// The frame's time on CLOCK_MONOTONIC: the driver's stamp when it says it is monotonic and it
 /// is plausible (not in the future, not older than a second), else the dequeue time.
-pub fn frame_stamp_ns(driver_ns: u64, monotonic_flag: bool, dequeued_ns: u64) -> (u64, bool) {
+pub(crate) fn frame_stamp_ns(
+    driver_ns: u64,
+    monotonic_flag: bool,
+    dequeued_ns: u64,
+) -> (u64, bool) {
     let plausible = monotonic_flag
         && driver_ns > 0
         && driver_ns <= dequeued_ns

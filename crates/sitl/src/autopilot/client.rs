@@ -462,11 +462,7 @@ fn receive_loop(shared: &Shared) {
                         *lock(peer) = Some(from);
                     }
                 }
-                Err(e)
-                    if matches!(
-                        e.kind(),
-                        std::io::ErrorKind::WouldBlock | std::io::ErrorKind::TimedOut
-                    ) => {}
+                Err(e) if timed_out(&e) => {}
                 Err(e) => {
                     tracing::debug!(error = %e, "pilot: UDP receive failed");
                     std::thread::sleep(Duration::from_millis(10));
@@ -488,9 +484,7 @@ fn receive_loop(shared: &Shared) {
                         // The autopilot closed the connection (a reboot re-executes it).
                         tracing::info!("pilot: {} closed the connection", shared.url);
                         tcp_reader = None;
-                        *lock(stream) = None;
-                        lock(&shared.inbox).connected = false;
-                        shared.changed.notify_all();
+                        disconnected(shared, stream);
                     }
                     Ok(n) => {
                         pending.extend_from_slice(&buf[..n]);
@@ -501,22 +495,31 @@ fn receive_loop(shared: &Shared) {
                             pending.clear();
                         }
                     }
-                    Err(e)
-                        if matches!(
-                            e.kind(),
-                            std::io::ErrorKind::WouldBlock | std::io::ErrorKind::TimedOut
-                        ) => {}
+                    Err(e) if timed_out(&e) => {}
                     Err(e) => {
                         tracing::debug!(error = %e, "pilot: TCP receive failed");
                         tcp_reader = None;
-                        *lock(stream) = None;
-                        lock(&shared.inbox).connected = false;
-                        shared.changed.notify_all();
+                        disconnected(shared, stream);
                     }
                 }
             }
         }
     }
+}
+
+/// A read that only timed out (the sockets have a read timeout): nothing came, no error.
+fn timed_out(e: &std::io::Error) -> bool {
+    matches!(
+        e.kind(),
+        std::io::ErrorKind::WouldBlock | std::io::ErrorKind::TimedOut
+    )
+}
+
+/// The TCP link is gone: forgets the stream and wakes whoever waits for the connection.
+fn disconnected(shared: &Shared, stream: &Mutex<Option<TcpStream>>) {
+    *lock(stream) = None;
+    lock(&shared.inbox).connected = false;
+    shared.changed.notify_all();
 }
 
 /// The reading half of the TCP link, connecting again if the link has none.

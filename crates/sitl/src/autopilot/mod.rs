@@ -820,13 +820,7 @@ impl<'a> Flight<'a> {
                 pad_yaw_rad: pad.yaw_rad,
                 wind_ned_mps: [0.0; 3],
             };
-            if let Some(log) = self.log.as_mut() {
-                log.truth(&truth);
-            }
-            self.truths.insert(t_ns, (truth, false));
-            while self.truths.len() > 64 {
-                self.truths.pop_first();
-            }
+            crate::builtin::keep_truth(&mut self.log, &mut self.truths, t_ns, truth);
         }
         self.sequence += 1;
         Ok(())

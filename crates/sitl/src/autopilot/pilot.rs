@@ -30,14 +30,14 @@ pub type Status = Arc<Mutex<String>>;
 
 /// Where the pilot left the vehicle for the daemon.
 #[derive(Debug, Clone, Copy, PartialEq)]
-pub struct StartReport {
+pub(crate) struct StartReport {
     pub pose: Pose,
     /// When it began to hold there (CLOCK_MONOTONIC ns).
     pub holding_since_ns: u64,
 }
 
 /// The pilot of one autopilot.
-pub struct Pilot {
+pub(crate) struct Pilot {
     pub autopilot: Autopilot,
     pub fcu: Arc<Client>,
     pub plane: LocalTangentPlane,

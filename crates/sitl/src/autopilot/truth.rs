@@ -151,27 +151,6 @@ fn normalised(q: [f64; 4]) -> [f64; 4] {
     }
 }
 
-fn rotation(q: [f64; 4]) -> [[f64; 3]; 3] {
-    let [w, x, y, z] = q;
-    [
-        [
-            1.0 - 2.0 * (y * y + z * z),
-            2.0 * (x * y - w * z),
-            2.0 * (x * z + w * y),
-        ],
-        [
-            2.0 * (x * y + w * z),
-            1.0 - 2.0 * (x * x + z * z),
-            2.0 * (y * z - w * x),
-        ],
-        [
-            2.0 * (x * z - w * y),
-            2.0 * (y * z + w * x),
-            1.0 - 2.0 * (x * x + y * y),
-        ],
-    ]
-}
-
 impl TruthSample {
     /// This sample on `plane`.
     pub fn pose(&self, plane: &LocalTangentPlane) -> Pose {
@@ -192,7 +171,7 @@ fn pose_from(
     q: [f64; 4],
     angular_rate_body_radps: [f64; 3],
 ) -> Pose {
-    let r = rotation(normalised(q));
+    let r = sim::quat_to_matrix(normalised(q));
     // ZYX Euler angles of R = Rz(yaw) Ry(pitch) Rx(roll).
     let pitch = (-r[2][0]).clamp(-1.0, 1.0).asin();
     let roll = r[2][1].atan2(r[2][2]);
@@ -211,7 +190,7 @@ fn pose_from(
 
 /// What [`PoseBuffer::at`] knows about an instant.
 #[derive(Debug, Clone, Copy, PartialEq)]
-pub enum PoseAt {
+pub(crate) enum PoseAt {
     /// Interpolated between the samples around it.
     Known(Pose),
     /// Later than the newest sample: wait for the next one.
@@ -222,7 +201,7 @@ pub enum PoseAt {
 
 /// The last couple of seconds of ground truth, on the local tangent plane.
 #[derive(Debug, Clone)]
-pub struct PoseBuffer {
+pub(crate) struct PoseBuffer {
     samples: VecDeque<Pose>,
     keep_ns: u64,
 }

@@ -16,7 +16,7 @@ use flight::pipeline::{FrameInput, Pipeline};
 use flight::stats::{percentile, proc_status_mb};
 
 /// The sizes a board is checked at.
-pub const BOARD_SIZES_PX: [(u32, u32); 2] = [(320, 240), (640, 480)];
+pub(crate) const BOARD_SIZES_PX: [(u32, u32); 2] = [(320, 240), (640, 480)];
 /// Every this many frames the pad is out of view: the window misses and the whole frame is
 /// searched, the frame path's worst case.
 const MISS_EVERY: usize = 25;

@@ -206,7 +206,7 @@ fn mean(v: &[f64]) -> f64 {
 
 /// The control loop's step time with every frame logged (ours) against the same loop without
 /// a log (baseline), `frames` steps each, 640×480 at 10 Hz, raw images.
-pub fn bench_record_overhead(frames: usize, bar: &ProgressBar) -> Result<BenchResult> {
+pub(crate) fn bench_record_overhead(frames: usize, bar: &ProgressBar) -> Result<BenchResult> {
     let mut config = Config::default();
     config.camera.width_px = 640;
     config.camera.height_px = 480;

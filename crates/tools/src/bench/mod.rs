@@ -27,7 +27,7 @@ use track::{
 };
 
 /// The benchmarks, in the order they run.
-pub const NAMES: [&str; 12] = [
+pub(crate) const NAMES: [&str; 12] = [
     "kf_step",
     "kf_step_structured",
     "control_step",

@@ -18,8 +18,8 @@ use anyhow::{Context, Result, anyhow};
 use detect::scene::{self, PadPose, Scene, SceneSpec, SplitMix64};
 
 /// Frame size of every hard case.
-pub const WIDTH_PX: u32 = 640;
-pub const HEIGHT_PX: u32 = 480;
+pub(crate) const WIDTH_PX: u32 = 640;
+pub(crate) const HEIGHT_PX: u32 = 480;
 
 /// One kind of difficulty.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
