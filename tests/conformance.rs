@@ -161,6 +161,7 @@ const HEARTBEAT_PERIOD: Duration = Duration::from_secs(1);
 const ACK_TIMEOUT: Duration = Duration::from_secs(3);
 
 const MSG_HEARTBEAT: u32 = 0;
+const MSG_SYS_STATUS: u32 = 1;
 const MSG_ATTITUDE: u32 = 30;
 const MSG_LOCAL_POSITION_NED: u32 = 32;
 const MSG_GLOBAL_POSITION_INT: u32 = 33;
@@ -171,6 +172,8 @@ const MSG_STATUSTEXT: u32 = 253;
 /// MAV_RESULT_IN_PROGRESS: not the final answer.
 const RESULT_IN_PROGRESS: u8 = 5;
 const LANDED_ON_GROUND: u8 = 1;
+/// MAV_SYS_STATUS_PREARM_CHECK: what MAVSDK's `health().is_armable` reads.
+const SENSOR_PREARM_CHECK: u32 = 0x1000_0000;
 
 /// type_masks (a set bit ignores the field).
 const MASK_VEL_YAW: u16 = 2503;
@@ -294,6 +297,9 @@ struct Trace {
     modes: Vec<ModeChange>,
     /// EXTENDED_SYS_STATE landed_state changes: (t, state).
     landed: Vec<(f64, u8)>,
+    /// SYS_STATUS: changes of "armable" (the pre-arm check's bit in `health`, which PX4 sets
+    /// without listing it as present): (t, armable).
+    armable: Vec<(f64, bool)>,
     /// COMMAND_ACK: (t, command, result).
     acks: Vec<(f64, u16, u8)>,
     /// STATUSTEXT, chunks joined: (t, text).
@@ -354,6 +360,12 @@ impl Trace {
                     relative_alt_m: f64::from(p.i32(16)) * 1e-3,
                 });
             }
+            MSG_SYS_STATUS => {
+                let armable = p.u32(8) & SENSOR_PREARM_CHECK != 0;
+                if self.armable.last().is_none_or(|a| a.1 != armable) {
+                    self.armable.push((t, armable));
+                }
+            }
             MSG_COMMAND_ACK => self.acks.push((t, p.u16(0), p.u8(2))),
             MSG_EXTENDED_SYS_STATE => {
                 let state = p.u8(1);
@@ -387,6 +399,28 @@ impl Trace {
 
     fn mode(&self) -> Option<Mode> {
         self.modes.last().map(|m| m.mode)
+    }
+
+    /// What SYS_STATUS said of arming over [t0, t1]: "no", "yes", "no → yes", ... ("(no
+    /// SYS_STATUS)" before the first one).
+    fn armable_between(&self, t0: f64, t1: f64) -> String {
+        let name = |a: bool| if a { "yes" } else { "no" };
+        let mut seen: Vec<&str> = self
+            .armable
+            .iter()
+            .rev()
+            .find(|a| a.0 <= t0)
+            .map(|a| name(a.1))
+            .into_iter()
+            .collect();
+        for a in self.armable.iter().filter(|a| a.0 > t0 && a.0 <= t1) {
+            seen.push(name(a.1));
+        }
+        if seen.is_empty() {
+            "(no SYS_STATUS)".into()
+        } else {
+            seen.join(" → ")
+        }
     }
 
     fn armed(&self) -> bool {
@@ -758,6 +792,8 @@ struct Flight {
     notes: Vec<String>,
     boot_arm: Option<u8>,
     boot_text: Option<String>,
+    /// What SYS_STATUS said of arming from the boot ARM to 1.5 s after it.
+    boot_armable: String,
     offboard_unstreamed: Option<u8>,
     /// The mode a second after that request.
     mode_after_offboard: Option<Mode>,
@@ -811,6 +847,7 @@ fn boot(link: &mut Link, f: &mut Flight) {
     f.boot_arm = link.arm(true);
     link.wait(Duration::from_millis(1500));
     f.boot_text = link.trace.texts_between(t, link.now());
+    f.boot_armable = link.trace.armable_between(t, link.now());
     disarm_if_armed(link, f, "1 boot ARM");
 }
 
@@ -1198,6 +1235,30 @@ fn metrics(f: &Flight) -> Vec<Metric> {
         .map_or("(no heartbeat)".into(), Mode::name);
     m.text("2 disarmed: mode 1 s after AUTO.LOITER", mode, Tol::Exact);
     m.num("3 ready: ARM accepted at (s)", f.ready_s, "never", READY);
+    // The health a client reads (MAVSDK's is_armable) agrees with the arming check: not
+    // armable while the ARM is refused, armable once it is accepted (SYS_STATUS comes about
+    // once a second, hence the 1.5 s). Real PX4 here became armable 3.7 s and 4.0 s into the
+    // script (two runs, 2026-12-25); the boot ARM goes at about 0.6 s.
+    m.text(
+        "1 boot: SYS_STATUS armable, boot ARM to 1.5 s after",
+        f.boot_armable.clone(),
+        Tol::Exact,
+    );
+    m.text(
+        "3 ready: SYS_STATUS armable 1.5 s after the accepted ARM",
+        f.ready_s.map_or("never".into(), |t| {
+            let said = tr.armable_between(t, t + 1.5);
+            said.rsplit(" → ").next().unwrap_or_default().to_string()
+        }),
+        Tol::Exact,
+    );
+    let armable_from = tr.armable.iter().find(|a| a.1).map(|a| a.0);
+    m.num(
+        "3 ready: SYS_STATUS armable from (s)",
+        armable_from,
+        "never",
+        Tol::Info,
+    );
     takeoff_metrics(&mut m, f);
     m.ack("5 OFFBOARD ack", f.offboard_ack);
     for s in &f.segments {

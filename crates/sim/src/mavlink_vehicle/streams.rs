@@ -359,15 +359,21 @@ impl VehicleLink {
             | S::MAV_SYS_STATUS_SENSOR_Z_ALTITUDE_CONTROL
             | S::MAV_SYS_STATUS_SENSOR_XY_POSITION_CONTROL
             | S::MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS
-            | S::MAV_SYS_STATUS_AHRS
-            | S::MAV_SYS_STATUS_PREARM_CHECK;
+            | S::MAV_SYS_STATUS_AHRS;
         if sim.config().rangefinder {
             sensors |= S::MAV_SYS_STATUS_SENSOR_LASER_POSITION;
+        }
+        // PX4 sets the pre-arm check in `health` alone (never in present or enabled), once
+        // arming would be accepted (EKF2 aligned): MAVSDK's `is_armable` reads that bit, so
+        // it must agree with `Simulator::arm`.
+        let mut health = sensors;
+        if sim.preflight_wait_s().is_none() {
+            health |= S::MAV_SYS_STATUS_PREARM_CHECK;
         }
         Outgoing::of(&mav::SYS_STATUS_DATA {
             onboard_control_sensors_present: sensors,
             onboard_control_sensors_enabled: sensors,
-            onboard_control_sensors_health: sensors,
+            onboard_control_sensors_health: health,
             load: 0,
             // No battery is simulated: "not sent" / "unknown".
             voltage_battery: u16::MAX,
@@ -528,5 +534,38 @@ mod tests {
         assert!((east_m - 100.0).abs() < 1e-3, "{east_m}");
         assert!((lat - lat0).abs() < 1e-8);
         assert_eq!(local_to_global(lat0, lon0, 0.0, 0.0), (lat0, lon0));
+    }
+
+    /// SYS_STATUS's pre-arm health, as MAVSDK's `is_armable` reads it.
+    fn armable(sim: &Simulator) -> bool {
+        let out = VehicleLink::encode_sys_status(sim);
+        let status =
+            mav::SYS_STATUS_DATA::deser(mavlink::MavlinkVersion::V2, &out.payload[..out.len])
+                .unwrap();
+        let prearm = mav::MavSysStatusSensor::MAV_SYS_STATUS_PREARM_CHECK;
+        assert!(
+            !status.onboard_control_sensors_present.contains(prearm),
+            "as PX4: health only"
+        );
+        status.onboard_control_sensors_health.contains(prearm)
+    }
+
+    #[test]
+    fn sys_status_says_armable_exactly_when_arming_is_accepted() {
+        let config = crate::SimConfig::default();
+        let align_s = config.px4.preflight_align_s;
+        assert!(align_s > 0.5, "the default aligns for a while: {align_s}");
+        let mut sim = Simulator::new_on_ground(config, [0.0, 0.0], 0.0, 1).unwrap();
+        assert!(
+            !armable(&sim),
+            "not armable at boot, while the estimator aligns"
+        );
+        assert!(sim.arm().is_err(), "and the arm is refused");
+        while sim.preflight_wait_s().is_some() {
+            assert!(!armable(&sim));
+            sim.step(0.01);
+        }
+        assert!(armable(&sim), "armable once aligned");
+        sim.arm().unwrap();
     }
 }
