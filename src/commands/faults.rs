@@ -48,16 +48,14 @@ pub fn execute(args: FaultsArgs) -> Result<ExitCode> {
             .with_context(|| format!("cannot write {}", records.display()))?,
     );
     let log_dir = args.out.join(format!("faults-logs-{}", std::process::id()));
-    let report = harness::faults::campaign(
-        &loaded,
-        args.episodes,
-        args.pool.seed,
+    let options = harness::faults::FaultCampaignOptions {
+        episodes: args.episodes,
+        seed: args.pool.seed,
         workers,
-        &log_dir,
-        Some(&mut file),
-        !args.json,
-        &stop,
-    );
+        log_dir: log_dir.clone(),
+        progress: !args.json,
+    };
+    let report = harness::faults::campaign(&loaded, &options, Some(&mut file), &stop);
     let _ = std::fs::remove_dir_all(&log_dir);
     let report = report?;
     output::report(args.json, &report, |out| {

@@ -839,21 +839,36 @@ impl FaultReport {
     }
 }
 
+/// What `touchdown faults` runs.
+#[derive(Debug, Clone)]
+pub struct FaultCampaignOptions {
+    pub episodes: usize,
+    /// Seed of the first episode; episode i uses `seed + i`.
+    pub seed: u64,
+    pub workers: usize,
+    /// Where each episode's log is written and read back.
+    pub log_dir: std::path::PathBuf,
+    /// Progress lines on stderr.
+    pub progress: bool,
+}
+
 /// The fault campaign: `episodes` seeds from `seed` on `workers` threads (the harness's
 /// pool), each episode logged under `log_dir` and read back, its record written to `jsonl` in
 /// seed order as it finishes. A stop ends it after the running episodes.
-#[allow(clippy::too_many_arguments)]
 pub fn campaign(
     loaded: &config::LoadedConfig,
-    episodes: usize,
-    seed: u64,
-    workers: usize,
-    log_dir: &std::path::Path,
+    options: &FaultCampaignOptions,
     mut jsonl: Option<&mut (dyn std::io::Write + Send)>,
-    progress: bool,
     stop: &flight::StopToken,
 ) -> anyhow::Result<FaultReport> {
     use std::io::Write as _;
+    let FaultCampaignOptions {
+        episodes,
+        seed,
+        workers,
+        ref log_dir,
+        progress,
+    } = *options;
     std::fs::create_dir_all(log_dir)
         .map_err(|e| anyhow::anyhow!("cannot create {}: {e}", log_dir.display()))?;
     opencv::core::set_num_threads(1)?;
@@ -865,14 +880,14 @@ pub fn campaign(
         let (loaded, log_dir, stop) = (loaded.clone(), log_dir.to_path_buf(), stop.clone());
         move |i: usize| run_episode(&loaded, seed.wrapping_add(i as u64), &log_dir, &stop)
     };
-    let options = PoolOptions {
+    let pool_options = PoolOptions {
         workers,
         jobs: episodes,
         reorder_window: 256,
         abandon_after: None,
     };
     crate::pool::run(
-        options,
+        pool_options,
         stop,
         job,
         |_, outcome| {
